@@ -1,0 +1,122 @@
+"""The controller's model of the two arms, without the object.
+
+This is what a real dual-arm controller knows: g(q), M(q), and the grasp-frame
+poses and Jacobians J_1, J_2, computed from the same model files that the
+simulation uses.  The object is not part of it (its weight enters the control
+laws only through the estimate g_o of method.md section 5).
+"""
+
+from dataclasses import dataclass
+
+import numpy as np
+from pydrake.multibody.plant import MultibodyPlant
+from pydrake.multibody.tree import JacobianWrtVariable
+
+from dualarm_drake.scene import DEFAULT_SCENE, add_arms, check_joint_order
+from dualarm_drake.spatial import drake_to_linear_first
+
+
+@dataclass
+class ArmKinematics:
+    """Everything the control laws need at one configuration (world frame W).
+
+    J_WG1, J_WG2 are 6x7 geometric Jacobians of the grasp frame origins, linear
+    rows first; J is blockdiag(J_WG1, J_WG2) (12x14) of method.md section 4.
+    """
+
+    X_WG1: object
+    X_WG2: object
+    J_WG1: np.ndarray
+    J_WG2: np.ndarray
+    g: np.ndarray | None = None  # g(q) of (3.29): left-hand-side gravity term
+    M: np.ndarray | None = None
+
+    @property
+    def J(self) -> np.ndarray:
+        J = np.zeros((12, 14))
+        J[:6, :7] = self.J_WG1
+        J[6:, 7:] = self.J_WG2
+        return J
+
+
+class ControlModel:
+    """A MultibodyPlant of the two arms only, and the quantities computed from it."""
+
+    def __init__(self, scene_file: str = DEFAULT_SCENE):
+        self.plant = MultibodyPlant(time_step=0.0)
+        self.arms = add_arms(self.plant, scene_file)
+        self.plant.Finalize()
+        check_joint_order(self.plant, self.arms)
+        self.scene_file = scene_file
+        self.G1, self.G2 = self.arms.grasp_frames
+        self.q_lower = self.plant.GetPositionLowerLimits()
+        self.q_upper = self.plant.GetPositionUpperLimits()
+        self.v_upper = self.plant.GetVelocityUpperLimits()
+        self.effort_limits = np.array(
+            [self.plant.get_joint_actuator(i).effort_limit() for i in self.plant.GetJointActuatorIndices()]
+        )
+
+    def CreateDefaultContext(self):
+        return self.plant.CreateDefaultContext()
+
+    def grasp_jacobian(self, context, frame) -> np.ndarray:
+        """6x14 Jacobian of `frame`'s origin in W, linear rows first."""
+        J = self.plant.CalcJacobianSpatialVelocity(
+            context, JacobianWrtVariable.kV, frame, np.zeros(3), self.plant.world_frame(), self.plant.world_frame()
+        )
+        return drake_to_linear_first(J)
+
+    def calc(self, context, with_dynamics: bool = True) -> ArmKinematics:
+        """Kinematics (and, if asked, g and M) at the configuration in `context`."""
+        W = self.plant.world_frame()
+        J1 = self.grasp_jacobian(context, self.G1)[:, :7]
+        J2 = self.grasp_jacobian(context, self.G2)[:, 7:]
+        kin = ArmKinematics(
+            X_WG1=self.plant.CalcRelativeTransform(context, W, self.G1),
+            X_WG2=self.plant.CalcRelativeTransform(context, W, self.G2),
+            J_WG1=J1,
+            J_WG2=J2,
+        )
+        if with_dynamics:
+            kin.g = -self.plant.CalcGravityGeneralizedForces(context)  # method.md section 7
+            kin.M = self.plant.CalcMassMatrix(context)
+        return kin
+
+
+class _KinematicsScratch:
+    """Per-context scratch: a plant context of the control model and the
+    kinematics last computed in it."""
+
+    def __init__(self, plant_context):
+        self.plant_context = plant_context
+        self.kinematics = None
+
+
+def DeclareArmKinematicsCache(system, model: ControlModel, get_q, prerequisites, with_dynamics=True):
+    """Declares on `system` a cache entry holding the ArmKinematics at
+    q = get_q(context); each system context gets its own plant context, so no
+    mutable context is shared between simulations.  Returns the CacheEntry;
+    `entry.Eval(context)` gives the ArmKinematics."""
+    from pydrake.common.value import AbstractValue
+    from pydrake.systems.framework import ValueProducer
+
+    def allocate():
+        return AbstractValue.Make(_KinematicsScratch(model.CreateDefaultContext()))
+
+    def calc(context, value):
+        scratch = value.get_mutable_value()
+        model.plant.SetPositions(scratch.plant_context, get_q(context))
+        scratch.kinematics = model.calc(scratch.plant_context, with_dynamics=with_dynamics)
+
+    entry = system.DeclareCacheEntry(
+        description="arm kinematics", value_producer=ValueProducer(allocate=allocate, calc=calc),
+        prerequisites_of_calc=set(prerequisites),
+    )
+
+    class _Getter:
+        def Eval(self, context):
+            return entry.Eval(context).kinematics
+
+        cache_entry = entry
+
+    return _Getter()
