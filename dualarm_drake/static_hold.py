@@ -35,6 +35,9 @@ class HoldResult:
     h_int: np.ndarray  # (N, 6)
     closed_chain_gap: float  # max over the run, m
     wall_time: float
+    p1: np.ndarray  # final grasp points and centre of mass, world
+    p2: np.ndarray
+    p_o: np.ndarray
 
     def summary(self) -> dict:
         h = self.h[-1]
@@ -115,4 +118,4 @@ def run_static_hold(
     keep = t > 0
     t, h, x = t[keep], h[keep], x[keep]
     h_int = h @ grasp.V_dual.T
-    return HoldResult(t, h, x, parts.q0, parts.g_o(), grasp.W_pinv @ parts.g_o(), h_int, gap, wall)
+    return HoldResult(t, h, x, parts.q0, parts.g_o(), grasp.W_pinv @ parts.g_o(), h_int, gap, wall, p1, p2, p_o)
