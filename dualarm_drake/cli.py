@@ -45,6 +45,36 @@ def cmd_hold(args):
     print(f"wrote {out / 'hold.npz'}, {out / 'hold_summary.json'}, {out / 'hold.png'}")
 
 
+def cmd_simulate(args):
+    from dualarm_drake.run import run_scenario_to_dir
+    from dualarm_drake.scenario import load_scenario
+
+    scenario = load_scenario(args.scenario)
+    if args.duration is not None:
+        scenario.duration = args.duration
+    if args.no_replay:
+        scenario.replay = False
+    out = Path(args.out or f"results/{scenario.name}")
+    print(f"scenario '{scenario.name}': {scenario.description}".rstrip(": "), flush=True)
+    metrics, files = run_scenario_to_dir(scenario, out, progress=True)
+    for key in ("absolute_position_error_max_m", "absolute_orientation_error_max_rad", "relative_position_error_max_m",
+                "closed_chain_gap_max_m", "internal_force_max_N", "internal_moment_max_Nm", "saturated_samples",
+                "real_time_factor"):
+        print(f"  {key:40s} {metrics[key]:.4g}")
+    print("wrote " + ", ".join(str(f) for f in files))
+    if metrics.get("failure"):
+        print(f"dualarm: error: {metrics['failure']}", file=sys.stderr)
+        return 1
+    return 0
+
+
+def cmd_diagram(args):
+    from dualarm_drake.run import export_diagrams
+
+    files = export_diagrams(Path(args.out), scenario=args.scenario)
+    print("wrote " + ", ".join(str(f) for f in files))
+
+
 def main(argv=None):
     parser = argparse.ArgumentParser(prog="dualarm", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
@@ -53,13 +83,22 @@ def main(argv=None):
     p.add_argument("--duration", type=float, default=2.0)
     p.add_argument("--out", default="results/hold")
     p.set_defaults(func=cmd_hold)
+    p = sub.add_parser("simulate", help="simulate a scenario (a YAML file, or a shipped one by name)")
+    p.add_argument("scenario", help="scenario file, or one of the shipped names (e.g. transport)")
+    p.add_argument("--out", help="output directory (default results/<scenario name>)")
+    p.add_argument("--duration", type=float, help="override the scenario's duration (s)")
+    p.add_argument("--no-replay", action="store_true", help="skip the Meshcat HTML replay")
+    p.set_defaults(func=cmd_simulate)
+    p = sub.add_parser("diagram", help="export the block diagrams (full system and each LeafSystem)")
+    p.add_argument("--out", default="diagrams")
+    p.add_argument("--scenario", default="transport")
+    p.set_defaults(func=cmd_diagram)
     args = parser.parse_args(argv)
     try:
-        args.func(args)
+        return args.func(args) or 0
     except (ValueError, FileNotFoundError) as e:
         print(f"dualarm: error: {e}", file=sys.stderr)
         return 2
-    return 0
 
 
 if __name__ == "__main__":

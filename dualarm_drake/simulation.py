@@ -1,0 +1,276 @@
+"""The closed loop of the chapter, as one Drake diagram built from a scenario.
+
+  TaskSpaceReference --(p_ad, R_ad, v_ad, p_rd_a, R_rd1, pdot_rd_a, omega_rd1)--> ClikIntegrator
+  ClikIntegrator --(q_d, qdot_d)--> KinetostaticFilterController --(actuation)--> station
+  station --(state, h)--> controller, InternalForceEstimator (h_ext, h_int), LyapunovMonitor (V, dissipation)
+
+The station is one sub-diagram (plant + scene graph + wrist wrench sensor), so
+the exported block diagram stays legible.  Every signal worth a plot is logged
+at the scenario's log period.
+"""
+
+import sys
+import time
+from dataclasses import dataclass
+
+import numpy as np
+from pydrake.systems.analysis import Simulator
+from pydrake.systems.framework import DiagramBuilder
+from pydrake.systems.primitives import VectorLogSink
+
+from dualarm_drake.clik import ClikIntegrator
+from dualarm_drake.closed_chain_ik import UnreachableError, solve_grasp_configuration
+from dualarm_drake.controller import KinetostaticFilterController
+from dualarm_drake.cooperative import CooperativeState, grasp_poses_from_task
+from dualarm_drake.estimator import InternalForceEstimator
+from dualarm_drake.lyapunov import LyapunovMonitor
+from dualarm_drake.reference import TaskSpaceReference
+from dualarm_drake.reference_ports import REFERENCE_PORTS, ConnectReference
+from dualarm_drake.scenario import Scenario, ScenarioError, validate_scenario
+from dualarm_drake.static_hold import closed_chain_gap, object_estimate_from_station
+from dualarm_drake.station import MakeDualArmStation
+
+# (log name, system name, output port name)
+LOGGED = (
+    ("x", "station", "state"),
+    ("h", "station", "h"),
+    ("q_d", "clik", "q_d"),
+    ("qdot_d", "clik", "qdot_d"),
+    ("e", "clik", "e"),
+    ("sigma_min", "clik", "sigma_min"),
+    ("tau", "controller", "actuation"),
+    ("tau_commanded", "controller", "tau_commanded"),
+    ("h_ext", "estimator", "h_ext"),
+    ("h_int", "estimator", "h_int"),
+    ("V", "lyapunov", "V"),
+    ("dissipation", "lyapunov", "dissipation"),
+) + tuple((name, "reference", name) for name, _ in REFERENCE_PORTS)
+
+
+@dataclass
+class ClosedLoop:
+    scenario: Scenario
+    diagram: object
+    station: object  # StationParts
+    systems: dict
+    loggers: dict
+    initial_state: CooperativeState
+    meshcat: object = None
+    visualizer: object = None
+
+
+def initial_task_state(station) -> CooperativeState:
+    model = station.control_model
+    context = model.CreateDefaultContext()
+    model.plant.SetPositions(context, station.q0)
+    kin = model.calc(context, with_dynamics=False)
+    return CooperativeState.from_grasp_poses(
+        kin.X_WG1.translation(), kin.X_WG1.rotation().matrix(), kin.X_WG2.translation(), kin.X_WG2.rotation().matrix()
+    )
+
+
+def check_waypoints_reachable(reference: TaskSpaceReference, scenario: Scenario, station) -> None:
+    """Solves the closed chain at every waypoint, so an unreachable waypoint is
+    reported before the run, by index and name."""
+    from pydrake.math import RigidTransform, RotationMatrix
+
+    t = 0.0
+    q_seed = station.q0
+    for i, wp in enumerate(scenario.waypoints):
+        t += wp.duration
+        ref = reference.reference_at(t)
+        (p1, R1), (p2, R2) = grasp_poses_from_task(ref.p_ad, ref.R_ad, ref.p_rd_a, ref.R_rd1)
+        X1 = RigidTransform(RotationMatrix(R1), p1)
+        X2 = RigidTransform(RotationMatrix(R2), p2)
+        try:
+            q_seed = solve_grasp_configuration(station.control_model, X1, X2, seeds=[q_seed, station.q0])
+        except UnreachableError as e:
+            label = f"waypoints[{i}]" + (f" '{wp.name}'" if wp.name else "")
+            raise ScenarioError(f"{label} is unreachable: {e}") from None
+
+
+def build_closed_loop(scenario: Scenario, meshcat=None) -> ClosedLoop:
+    validate_scenario(scenario)
+    station = MakeDualArmStation(scenario.station)
+    model = station.control_model
+    builder = DiagramBuilder()
+    systems = {}
+    systems["station"] = builder.AddSystem(station.diagram)
+    x0 = initial_task_state(station)
+    systems["reference"] = builder.AddSystem(TaskSpaceReference(x0, scenario.waypoints))
+    check_waypoints_reachable(systems["reference"], scenario, station)
+    systems["clik"] = builder.AddSystem(ClikIntegrator(model, scenario.clik, station.q0))
+    estimate = object_estimate_from_station(station)
+    systems["controller"] = builder.AddSystem(KinetostaticFilterController(model, scenario.controller, estimate))
+    systems["estimator"] = builder.AddSystem(InternalForceEstimator(model, estimate))
+    systems["lyapunov"] = builder.AddSystem(
+        LyapunovMonitor(station.plant, scenario.controller.kp, scenario.controller.kd)
+    )
+    for name, system in systems.items():
+        system.set_name(name)
+    st, ctrl = systems["station"], systems["controller"]
+    ConnectReference(builder, systems["reference"], systems["clik"])
+    builder.Connect(systems["clik"].GetOutputPort("q_d"), ctrl.GetInputPort("q_d"))
+    builder.Connect(systems["clik"].GetOutputPort("qdot_d"), ctrl.GetInputPort("qdot_d"))
+    builder.Connect(st.GetOutputPort("state"), ctrl.GetInputPort("state"))
+    builder.Connect(st.GetOutputPort("h"), ctrl.GetInputPort("h"))
+    builder.Connect(ctrl.GetOutputPort("actuation"), st.GetInputPort("actuation"))
+    builder.Connect(st.GetOutputPort("h"), systems["estimator"].GetInputPort("h"))
+    builder.Connect(st.GetOutputPort("state"), systems["estimator"].GetInputPort("state"))
+    builder.Connect(st.GetOutputPort("state"), systems["lyapunov"].GetInputPort("state"))
+    builder.Connect(systems["clik"].GetOutputPort("q_d"), systems["lyapunov"].GetInputPort("q_d"))
+
+    loggers = {}
+    for log_name, system_name, port_name in LOGGED:
+        port = systems[system_name].GetOutputPort(port_name)
+        logger = builder.AddSystem(VectorLogSink(port.size(), scenario.log_period))
+        logger.set_name(f"log_{log_name}")
+        builder.Connect(port, logger.get_input_port())
+        loggers[log_name] = logger
+
+    visualizer = None
+    if meshcat is not None:
+        from pydrake.geometry import MeshcatVisualizer, MeshcatVisualizerParams
+
+        visualizer = MeshcatVisualizer.AddToBuilder(
+            builder, st.GetOutputPort("query_object"), meshcat, MeshcatVisualizerParams(publish_period=1 / 30)
+        )
+    diagram = builder.Build()
+    diagram.set_name(f"dualarm_{scenario.name}")
+    return ClosedLoop(scenario, diagram, station, systems, loggers, x0, meshcat, visualizer)
+
+
+@dataclass
+class RunResult:
+    logs: dict
+    metrics: dict
+    failure: str | None = None
+    wall_time: float = 0.0
+
+
+class SimulationFailed(RuntimeError):
+    def __init__(self, message, result):
+        super().__init__(message)
+        self.result = result
+
+
+def _progress(fraction, t, total, start, stream):
+    width = 30
+    filled = int(width * fraction)
+    elapsed = time.perf_counter() - start
+    stream.write(f"\r  [{'#' * filled}{'.' * (width - filled)}] {100 * fraction:5.1f}%  t = {t:6.3f} / {total:.3f} s"
+                 f"  ({elapsed:5.1f} s wall)")
+    stream.flush()
+
+
+def run_closed_loop(loop: ClosedLoop, progress: bool = False, stream=None) -> RunResult:
+    """Simulates the scenario.  On failure the logs up to the failure are kept
+    and SimulationFailed (carrying them) says why."""
+    stream = stream or sys.stderr
+    scenario = loop.scenario
+    simulator = Simulator(loop.diagram)
+    context = simulator.get_mutable_context()
+    plant = loop.station.plant
+    plant_context = plant.GetMyContextFromRoot(context)
+    if loop.visualizer is not None:
+        loop.visualizer.StartRecording(False)
+    simulator.Initialize()
+    chunks = max(1, int(np.ceil(scenario.duration / 0.05)))
+    gap = 0.0
+    failure = None
+    start = time.perf_counter()
+    for k in range(1, chunks + 1):
+        t = min(scenario.duration, k * scenario.duration / chunks)
+        try:
+            simulator.AdvanceTo(t)
+        except Exception as e:  # the cause is reported, with the logs so far
+            failure = f"simulation failed at t = {context.get_time():.4f} s: {type(e).__name__}: {e}"
+            break
+        gap = max(gap, closed_chain_gap(loop.station, plant_context))
+        if not np.all(np.isfinite(plant.GetPositionsAndVelocities(plant_context))):
+            failure = f"simulation diverged at t = {context.get_time():.4f} s: the plant state is not finite"
+            break
+        if progress:
+            _progress(k / chunks, t, scenario.duration, start, stream)
+    if progress:
+        stream.write("\n")
+    wall = time.perf_counter() - start
+    if loop.visualizer is not None:
+        loop.visualizer.StopRecording()
+        loop.visualizer.PublishRecording()
+    logs = collect_logs(loop, context)
+    metrics, traces = compute_metrics(loop, logs, gap)
+    logs.update(traces)
+    result = RunResult(logs, metrics, failure, wall)
+    metrics["wall_time_s"] = wall
+    metrics["real_time_factor"] = float(context.get_time() / wall) if wall > 0 else float("nan")
+    if failure:
+        metrics["failure"] = failure
+        raise SimulationFailed(failure, result)
+    return result
+
+
+def collect_logs(loop: ClosedLoop, context) -> dict:
+    logs = {}
+    for name, logger in loop.loggers.items():
+        log = logger.FindLog(context)
+        if "t" not in logs:
+            logs["t"] = log.sample_times().copy()
+        logs[name] = log.data().T.copy()
+    # The plant's sampled outputs read zero before its first step: the samples
+    # at t = 0 of the measured wrenches are not measurements.
+    logs["measured_from"] = np.array([loop.station.config.time_step])
+    return logs
+
+
+def compute_metrics(loop: ClosedLoop, logs: dict, gap: float):
+    """Task-space tracking of the actual (simulated) arms against the reference:
+    (summary metrics, per-sample error traces)."""
+    model = loop.station.control_model
+    context = model.CreateDefaultContext()
+    t = logs["t"]
+    n = len(t)
+    pos_err = np.zeros(n)
+    rot_err = np.zeros(n)
+    rel_pos_err = np.zeros(n)
+    rel_rot_err = np.zeros(n)
+    for k in range(n):
+        model.plant.SetPositions(context, logs["x"][k, :14])
+        kin = model.calc(context, with_dynamics=False)
+        s = CooperativeState.from_grasp_poses(
+            kin.X_WG1.translation(), kin.X_WG1.rotation().matrix(),
+            kin.X_WG2.translation(), kin.X_WG2.rotation().matrix(),
+        )
+        pos_err[k] = np.linalg.norm(logs["p_ad"][k] - s.p_a)
+        rot_err[k] = _angle(logs["R_ad"][k].reshape(3, 3).T @ s.R_a)
+        rel_pos_err[k] = np.linalg.norm(logs["p_rd_a"][k] - s.p_r_a)
+        rel_rot_err[k] = _angle(logs["R_rd1"][k].reshape(3, 3).T @ s.R_r1)
+    measured = t >= logs["measured_from"][0]
+    h_int = logs["h_int"][measured]
+    tau, tau_c = logs["tau"], logs["tau_commanded"]
+    V = logs["V"][:, 0]
+    return {
+        "duration_s": float(t[-1]) if n else 0.0,
+        "absolute_position_error_max_m": float(pos_err.max()) if n else 0.0,
+        "absolute_orientation_error_max_rad": float(rot_err.max()) if n else 0.0,
+        "relative_position_error_max_m": float(rel_pos_err.max()) if n else 0.0,
+        "relative_orientation_error_max_rad": float(rel_rot_err.max()) if n else 0.0,
+        "clik_error_max": float(np.abs(logs["e"]).max()) if n else 0.0,
+        "closed_chain_gap_max_m": float(gap),
+        "internal_force_max_N": float(np.linalg.norm(h_int[:, :3], axis=1).max()) if len(h_int) else 0.0,
+        "internal_moment_max_Nm": float(np.linalg.norm(h_int[:, 3:], axis=1).max()) if len(h_int) else 0.0,
+        "internal_force_final": h_int[-1].tolist() if len(h_int) else [],
+        "saturated_samples": int(np.count_nonzero(np.any(np.abs(tau_c - tau) > 1e-9, axis=1))),
+        "V_initial": float(V[0]) if n else 0.0,
+        "V_final": float(V[-1]) if n else 0.0,
+    }, {
+        "absolute_position_error": pos_err,
+        "absolute_orientation_error": rot_err,
+        "relative_position_error": rel_pos_err,
+        "relative_orientation_error": rel_rot_err,
+    }
+
+
+def _angle(R) -> float:
+    return float(np.arccos(np.clip((np.trace(R) - 1) / 2, -1.0, 1.0)))
+

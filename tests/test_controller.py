@@ -1,0 +1,377 @@
+"""KinetostaticFilterController: the torque against an independent numpy
+evaluation of (3.38), (3.40) + null-space extension and (3.61); the filtering
+identities of method.md section 5; saturation; the force loop on the station."""
+
+import dataclasses
+
+import numpy as np
+import pytest
+from pydrake.multibody.tree import JacobianWrtVariable
+from pydrake.systems.analysis import Simulator
+from pydrake.systems.framework import DiagramBuilder
+from pydrake.systems.primitives import ConstantVectorSource, VectorLogSink
+
+from dualarm_drake.controller import (
+    AddKinetostaticFilterController,
+    ControllerConfig,
+    KinetostaticFilterController,
+    ObjectEstimate,
+)
+from dualarm_drake.station import MakeDualArmStation
+
+G = 9.81
+RNG_SEEDS = [0, 1, 2]
+
+
+@pytest.fixture(scope="module")
+def parts():
+    return MakeDualArmStation()
+
+
+# ---------------------------------------------------------------------------
+# Independent numpy reference (nothing from dualarm_drake.grasp / controller).
+
+
+def S(x):
+    return np.array([[0.0, -x[2], x[1]], [x[2], 0.0, -x[0]], [-x[1], x[0], 0.0]])
+
+
+I3, O3 = np.eye(3), np.zeros((3, 3))
+
+
+def grasp_quantities(model, q, p_G1Ocm_G1):
+    """J (12x14), M, g, and W, W#, V, V# (numpy, method.md section 4) at q."""
+    plant = model.plant
+    ctx = plant.CreateDefaultContext()
+    plant.SetPositions(ctx, q)
+    Wf = plant.world_frame()
+    J = np.zeros((12, 14))
+    for i, (frame, cols) in enumerate(((model.G1, slice(0, 7)), (model.G2, slice(7, 14)))):
+        Jw_v = plant.CalcJacobianSpatialVelocity(ctx, JacobianWrtVariable.kV, frame, np.zeros(3), Wf, Wf)
+        J[6 * i : 6 * i + 3, cols] = Jw_v[3:6, cols]  # linear rows first
+        J[6 * i + 3 : 6 * i + 6, cols] = Jw_v[0:3, cols]
+    X_WG1 = plant.CalcRelativeTransform(ctx, Wf, model.G1)
+    X_WG2 = plant.CalcRelativeTransform(ctx, Wf, model.G2)
+    p1, p2 = X_WG1.translation(), X_WG2.translation()
+    p_o = p1 + X_WG1.rotation().matrix() @ np.asarray(p_G1Ocm_G1)
+    r1, r2 = p1 - p_o, p2 - p_o
+    Wm = np.block([[I3, O3, I3, O3], [S(r1), I3, S(r2), I3]])
+    Wp = np.block([[I3 / 2, O3], [-S(r1) / 2, I3 / 2], [I3 / 2, O3], [-S(r2) / 2, I3 / 2]])
+    V = np.block([[I3, O3], [O3, I3], [-I3, O3], [S(p2 - p1), -I3]])
+    Vd = np.linalg.inv(np.hstack([Wp, V]))[6:]
+    return dict(
+        J=J, M=plant.CalcMassMatrix(ctx), g=-plant.CalcGravityGeneralizedForces(ctx),
+        W=Wm, Wp=Wp, V=V, Vd=Vd, p1=p1, p2=p2, p_o=p_o,
+    )
+
+
+def jt_pinv(J, M=None):
+    if M is None:
+        return np.linalg.inv(J @ J.T) @ J
+    Minv = np.linalg.inv(M)
+    return np.linalg.inv(J @ Minv @ J.T) @ J @ Minv
+
+
+def reference_tau(model, cfg, est, q, v, q_d, qdot_d, h, h_f_state=None, z=None, primed=True):
+    """tau_commanded of method.md section 5, evaluated from scratch."""
+    k = grasp_quantities(model, q, est.p_G1Ocm_G1)
+    J, Wm, Wp, V, Vd = k["J"], k["W"], k["Wp"], k["V"], k["Vd"]
+    x = np.asarray(cfg.kp) * (q_d - q)
+    if cfg.mode == "pd":
+        tau = x.copy()  # (3.38)
+    else:
+        JtT = jt_pinv(J, k["M"] if cfg.null_space == "dynamic" else None)
+        tau = J.T @ Wp @ Wm @ JtT @ x  # (3.40)
+        if cfg.null_space != "none":
+            tau += (np.eye(14) - J.T @ JtT) @ x
+    g_o_hat = np.array([0, 0, cfg.object_mass_factor * est.mass * G, 0, 0, 0])
+    tau += np.asarray(cfg.kd) * (qdot_d - v) + cfg.arm_gravity_factor * k["g"] + J.T @ Wp @ g_o_hat
+    if cfg.force_loop:
+        hd = np.asarray(cfg.h_int_d)
+        a = cfg.force_filter_a
+        hf = h_f_state if not primed else a * h_f_state + (1 - a) * Vd @ h
+        tau += J.T @ V @ (hd + cfg.k_f * (hd - hf) + cfg.integral_gain * z)  # (3.61)
+    return tau
+
+
+def random_inputs(parts, seed, dq=0.05):
+    rng = np.random.default_rng(seed)
+    q = parts.q0 + rng.normal(scale=0.05, size=14)
+    v = rng.normal(scale=0.3, size=14)
+    q_d = q + rng.normal(scale=dq, size=14)
+    qdot_d = rng.normal(scale=0.1, size=14)
+    h = rng.normal(scale=10.0, size=12)
+    return q, v, q_d, qdot_d, h
+
+
+EST = ObjectEstimate(4.0, np.array([0.12, 0.03, -0.02]))  # off-centre, in G1
+
+
+def eval_controller(parts, cfg, est, q, v, q_d, qdot_d, h, force_state=None):
+    ctrl = KinetostaticFilterController(parts.control_model, cfg, est)
+    ctx = ctrl.CreateDefaultContext()
+    ctrl.GetInputPort("state").FixValue(ctx, np.r_[q, v])
+    ctrl.GetInputPort("q_d").FixValue(ctx, q_d)
+    ctrl.GetInputPort("qdot_d").FixValue(ctx, qdot_d)
+    ctrl.GetInputPort("h").FixValue(ctx, h)
+    if force_state is not None:
+        ctrl.SetForceLoopState(ctx, **force_state)
+    out = {n: ctrl.GetOutputPort(n).Eval(ctx) for n in ("tau_commanded", "actuation", "saturated")}
+    return ctrl, ctx, out
+
+
+CASES = {
+    "pd": ControllerConfig(mode="pd"),
+    "pd-estimates": ControllerConfig(mode="pd", object_mass_factor=0.7, arm_gravity_factor=0.9),
+    "filtered-dynamic": ControllerConfig(mode="filtered", null_space="dynamic"),
+    "filtered-euclidean": ControllerConfig(mode="filtered", null_space="euclidean"),
+    "filtered-none": ControllerConfig(mode="filtered", null_space="none"),
+    "filtered-estimates": ControllerConfig(object_mass_factor=1.3, arm_gravity_factor=1.1),
+    "filtered-force-loop": ControllerConfig(
+        force_loop=True, k_f=0.7, h_int_d=[3.0, -1.0, 2.0, 0.2, -0.1, 0.3]),
+    "pd-force-loop-filter-integral": ControllerConfig(
+        mode="pd", force_loop=True, k_f=2.0, force_filter_a=0.6, integral_gain=15.0,
+        h_int_d=[-5.0, 1.0, 0.5, 0.1, 0.4, -0.2]),
+    "euclidean-force-loop-estimates": ControllerConfig(
+        null_space="euclidean", force_loop=True, k_f=0.3, force_filter_a=0.2, integral_gain=4.0,
+        object_mass_factor=0.5, arm_gravity_factor=0.95, h_int_d=[10.0, 0.0, 0.0, 0.5, 0.0, 0.0]),
+}
+
+
+@pytest.mark.parametrize("seed", RNG_SEEDS)
+@pytest.mark.parametrize("name", list(CASES))
+def test_tau_matches_numpy_formula(parts, name, seed):
+    cfg = CASES[name]
+    q, v, q_d, qdot_d, h = random_inputs(parts, seed)
+    rng = np.random.default_rng(100 + seed)
+    force_state = None
+    h_f_state = z = None
+    if cfg.force_loop:
+        h_f_state, z = rng.normal(scale=5.0, size=6), rng.normal(scale=0.5, size=6)
+        force_state = dict(h_f=h_f_state, z=z, primed=True)
+    _, _, out = eval_controller(parts, cfg, EST, q, v, q_d, qdot_d, h, force_state)
+    expected = reference_tau(parts.control_model, cfg, EST, q, v, q_d, qdot_d, h, h_f_state, z)
+    np.testing.assert_allclose(out["tau_commanded"], expected, rtol=1e-9, atol=1e-8)
+
+
+@pytest.mark.parametrize("initial", [None, [1.0, 2.0, -3.0, 0.1, 0.2, 0.3]])
+def test_first_tick_ignores_the_wrist_reading(parts, initial):
+    """Before the first update the reading is no measurement: h_f = initial_h_int
+    (default h_int,d), whatever "h" says, so there is no (1 + K_F) h_int,d kick."""
+    hd = [10.0, 0.0, 0.0, 0.5, 0.0, 0.0]
+    cfg = ControllerConfig(force_loop=True, k_f=0.5, force_filter_a=0.3, h_int_d=hd, initial_h_int=initial)
+    q, v, q_d, qdot_d, h = random_inputs(parts, 7)
+    _, _, out = eval_controller(parts, cfg, EST, q, v, q_d, qdot_d, h)
+    h0 = np.asarray(hd if initial is None else initial)
+    expected = reference_tau(parts.control_model, cfg, EST, q, v, q_d, qdot_d, h, h0, np.zeros(6), primed=False)
+    np.testing.assert_allclose(out["tau_commanded"], expected, rtol=1e-9, atol=1e-8)
+    if initial is None:  # the force term is the feed-forward J^T V h_int,d alone
+        no_loop = dataclasses.replace(cfg, force_loop=False)
+        k = grasp_quantities(parts.control_model, q, EST.p_G1Ocm_G1)
+        expected = reference_tau(parts.control_model, no_loop, EST, q, v, q_d, qdot_d, h) + k["J"].T @ k["V"] @ hd
+        np.testing.assert_allclose(out["tau_commanded"], expected, rtol=1e-9, atol=1e-8)
+
+
+def test_force_state_update(parts):
+    """One periodic update: h_f <- a h_f + (1 - a) V# h, z <- z + T (h_int,d - h_f), primed."""
+    a, T = 0.4, 0.002
+    hd = np.array([2.0, 1.0, 0.0, 0.1, 0.0, 0.3])
+    cfg = ControllerConfig(force_loop=True, k_f=1.0, force_filter_a=a, integral_gain=3.0, h_int_d=list(hd), period=T)
+    q, v, q_d, qdot_d, h = random_inputs(parts, 3)
+    ctrl, ctx, _ = eval_controller(parts, cfg, EST, q, v, q_d, qdot_d, h)
+    k = grasp_quantities(parts.control_model, q, EST.p_G1Ocm_G1)
+    simulator = Simulator(ctrl, ctx)
+    simulator.AdvanceTo(0.5 * T)  # the update at t = 0: unprimed, h_f stays h_int,d
+    x = ctx.get_discrete_state_vector().CopyToVector()
+    np.testing.assert_allclose(x[:6], hd, atol=1e-12)
+    np.testing.assert_allclose(x[6:12], np.zeros(6), atol=1e-12)  # h_int,d - h_f = 0
+    assert x[12] == 1.0
+    simulator.AdvanceTo(1.5 * T)  # the update at t = T: primed
+    hf = a * hd + (1 - a) * k["Vd"] @ h
+    x = ctx.get_discrete_state_vector().CopyToVector()
+    np.testing.assert_allclose(x[:6], hf, rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(x[6:12], T * (hd - hf), rtol=1e-12, atol=1e-12)
+    # It is an unrestricted update (as the plant's step), not a discrete update.
+    assert ctrl.GetUniquePeriodicDiscreteUpdateAttribute() is None
+
+
+def _stiffness_part(parts, cfg, q, q_d):
+    """The part of tau due to Kp q~ at qdot = qdot_d = 0: tau(q_d) - tau(q_d = q)."""
+    zeros = np.zeros(14)
+    h = np.zeros(12)
+    _, _, a = eval_controller(parts, cfg, EST, q, zeros, q_d, zeros, h)
+    _, _, b = eval_controller(parts, cfg, EST, q, zeros, q, zeros, h)
+    return a["tau_commanded"] - b["tau_commanded"]
+
+
+@pytest.mark.parametrize("seed", RNG_SEEDS)
+@pytest.mark.parametrize("null_space", ["dynamic", "euclidean"])
+def test_filter_identities(parts, null_space, seed):
+    """Filtered law, qdot = 0, s = its Kp q~ part (method.md section 5):
+    W (J^T)# s = W (J^T)# Kp q~ (external part kept), V# (J^T)# s = 0 (no
+    internal force), N s = N Kp q~ (null-space part kept), (J^T)# N Kp q~ = 0;
+    with the dynamically consistent pair also J M^-1 N Kp q~ = 0."""
+    cfg = ControllerConfig(mode="filtered", null_space=null_space)
+    q, _, q_d, _, _ = random_inputs(parts, seed, dq=0.1)
+    s = _stiffness_part(parts, cfg, q, q_d)
+    x = np.asarray(cfg.kp) * (q_d - q)
+    k = grasp_quantities(parts.control_model, q, EST.p_G1Ocm_G1)
+    J, M = k["J"], k["M"]
+    JtT = jt_pinv(J, M if null_space == "dynamic" else None)
+    N = np.eye(14) - J.T @ JtT
+    scale = np.abs(x).max()
+    np.testing.assert_allclose(k["W"] @ JtT @ s, k["W"] @ JtT @ x, atol=1e-9 * scale)
+    np.testing.assert_allclose(k["Vd"] @ JtT @ s, np.zeros(6), atol=1e-9 * scale)
+    assert np.abs(k["Vd"] @ JtT @ x).max() > 1e-3 * scale  # the identity is not trivial
+    np.testing.assert_allclose(N @ s, N @ x, atol=1e-9 * scale)
+    n_part = s - J.T @ k["Wp"] @ k["W"] @ JtT @ x
+    np.testing.assert_allclose(n_part, N @ x, atol=1e-9 * scale)
+    np.testing.assert_allclose(JtT @ n_part, np.zeros(12), atol=1e-9 * scale)  # no wrench at rest
+    acc = J @ np.linalg.solve(M, n_part)  # end-effector acceleration the N-part causes
+    if null_space == "dynamic":
+        np.testing.assert_allclose(acc, np.zeros(12), atol=1e-9 * scale)
+    else:
+        assert np.abs(acc).max() > 1e-3 * scale  # the Euclidean N couples transiently
+
+
+@pytest.mark.parametrize("seed", RNG_SEEDS)
+def test_filter_without_null_space_lies_in_range_of_Jt(parts, seed):
+    cfg = ControllerConfig(mode="filtered", null_space="none")
+    q, _, q_d, _, _ = random_inputs(parts, seed, dq=0.1)
+    s = _stiffness_part(parts, cfg, q, q_d)
+    k = grasp_quantities(parts.control_model, q, EST.p_G1Ocm_G1)
+    JtT = jt_pinv(k["J"])
+    x = np.asarray(cfg.kp) * (q_d - q)
+    np.testing.assert_allclose((np.eye(14) - k["J"].T @ JtT) @ s, np.zeros(14), atol=1e-9 * np.abs(x).max())
+    np.testing.assert_allclose(JtT @ s, k["Wp"] @ k["W"] @ JtT @ x, atol=1e-9 * np.abs(x).max())
+
+
+@pytest.mark.parametrize("mode", ["pd", "filtered"])
+def test_actuation_is_clipped_and_saturation_flagged(parts, mode):
+    cfg = ControllerConfig(mode=mode)
+    q, v, q_d, qdot_d, h = random_inputs(parts, 11, dq=0.4)
+    _, _, out = eval_controller(parts, cfg, EST, q, v, q_d, qdot_d, h)
+    tau, limits = out["tau_commanded"], parts.control_model.effort_limits
+    np.testing.assert_array_equal(out["actuation"], np.clip(tau, -limits, limits))
+    expected = (np.abs(tau) > limits).astype(float)
+    np.testing.assert_array_equal(out["saturated"], expected)
+    assert 0 < expected.sum() < 14  # the case exercises both branches
+    inside = expected == 0
+    np.testing.assert_array_equal(out["actuation"][inside], tau[inside])
+    np.testing.assert_array_equal(np.abs(out["actuation"][~inside]), limits[~inside])
+
+
+@pytest.mark.parametrize(
+    "change,field",
+    [
+        (dict(mode="p"), "mode"),
+        (dict(null_space="x"), "null_space"),
+        (dict(kp=[1.0] * 13), "kp"),
+        (dict(kd=[-1.0] * 14), "kd"),
+        (dict(k_f=float("nan")), "k_f"),
+        (dict(h_int_d=[0.0] * 5), "h_int_d"),
+        (dict(force_filter_a=1.0), "force_filter_a"),
+        (dict(force_filter_a=-0.1), "force_filter_a"),
+        (dict(integral_gain=-1.0), "integral_gain"),
+        (dict(period=0.0), "period"),
+        (dict(initial_h_int=[0.0] * 3), "initial_h_int"),
+    ],
+)
+def test_bad_config_names_the_field(parts, change, field):
+    cfg = dataclasses.replace(ControllerConfig(), **change)
+    with pytest.raises(ValueError, match=field):
+        KinetostaticFilterController(parts.control_model, cfg, EST)
+
+
+def test_force_loop_state_needs_force_loop(parts):
+    ctrl = KinetostaticFilterController(parts.control_model, ControllerConfig(), EST)
+    with pytest.raises(ValueError, match="force_loop"):
+        ctrl.SetForceLoopState(ctrl.CreateDefaultContext(), np.zeros(6))
+
+
+# ---------------------------------------------------------------------------
+# The force loop on the simulated station.
+
+
+def _squeeze_and_twist(parts):
+    """h_int,d: 10 N squeeze along the grasp axis and a 0.5 N m twist about it."""
+    plant = parts.control_model.plant
+    ctx = plant.CreateDefaultContext()
+    plant.SetPositions(ctx, parts.q0)
+    Wf = plant.world_frame()
+    p1 = plant.CalcRelativeTransform(ctx, Wf, parts.control_model.G1).translation()
+    p2 = plant.CalcRelativeTransform(ctx, Wf, parts.control_model.G2).translation()
+    u = (p2 - p1) / np.linalg.norm(p2 - p1)
+    return np.r_[10.0 * u, 0.5 * u]
+
+
+def run_force_loop(k_f, a, duration, **extra):
+    """A fresh station + filtered controller at q_d = q0; returns t, the
+    measured h_int = V# h of the station's "h" (numpy V#), the saturation log,
+    h_int,d, the state log and the object estimate."""
+    parts = MakeDualArmStation()
+    h_int_d = _squeeze_and_twist(parts)
+    cfg = ControllerConfig(force_loop=True, k_f=k_f, force_filter_a=a, h_int_d=list(h_int_d),
+                           period=parts.config.time_step, **extra)
+    builder = DiagramBuilder()
+    station = builder.AddSystem(parts.diagram)
+    est = ObjectEstimate(parts.config.object.mass, parts.X_OG1.inverse() @ np.asarray(parts.config.object.p_OoOcm_O))
+    ctrl = AddKinetostaticFilterController(builder, parts.control_model, cfg, est, station=station)
+    builder.Connect(builder.AddSystem(ConstantVectorSource(parts.q0)).get_output_port(), ctrl.GetInputPort("q_d"))
+    builder.Connect(builder.AddSystem(ConstantVectorSource(np.zeros(14))).get_output_port(),
+                    ctrl.GetInputPort("qdot_d"))
+    dt = parts.config.time_step
+    logs = {}
+    for name, port in (("h", station.GetOutputPort("h")), ("x", station.GetOutputPort("state")),
+                       ("sat", ctrl.GetOutputPort("saturated"))):
+        logs[name] = builder.AddSystem(VectorLogSink(port.size(), dt))
+        builder.Connect(port, logs[name].get_input_port())
+    diagram = builder.Build()
+    simulator = Simulator(diagram)
+    simulator.AdvanceTo(duration)
+    ctx = simulator.get_context()
+    t = logs["h"].FindLog(ctx).sample_times()
+    H = logs["h"].FindLog(ctx).data().T
+    X = logs["x"].FindLog(ctx).data().T
+    sat = logs["sat"].FindLog(ctx).data().T
+    keep = np.r_[1, np.arange(10, len(t), 10)]  # the first real measurement (t = dt), then every 10th
+    h_int = np.array([grasp_quantities(parts.control_model, X[k, :14], est.p_G1Ocm_G1)["Vd"] @ H[k] for k in keep])
+    return t[keep], h_int, sat, h_int_d, X, est
+
+
+@pytest.mark.parametrize("k_f,a", [(0.0, 0.0), (0.5, 0.0), (3.0, 0.8), (7.0, 0.8)])
+def test_force_loop_converges(k_f, a):
+    """h_int -> h_int,d (within 1 %) inside the stability bound K_F < (1 + a)/(1 - a)
+    (K_F = 7 with a = 0.8 converges only because the filter is updated with the
+    plant's step: a filter seeing the post-step sample would be bounded by 1/(1 - a) = 5)."""
+    t, h_int, sat, h_int_d, _, _ = run_force_loop(k_f, a, duration=0.3)
+    tol = 0.01 * np.linalg.norm(h_int_d)
+    late = t > 0.2
+    assert np.linalg.norm(h_int[late] - h_int_d, axis=1).max() < tol
+    assert sat.max() == 0.0
+    # No (1 + K_F) h_int,d kick at t = 0: the first real measurement (t = dt) is already there.
+    assert t[0] == pytest.approx(0.001)
+    assert np.linalg.norm(h_int[0] - h_int_d) < 0.01 * np.linalg.norm(h_int_d)
+
+
+@pytest.mark.parametrize("k_f,a", [(1.5, 0.0), (11.0, 0.8)])
+def test_force_loop_diverges_beyond_the_bound(k_f, a):
+    """Beyond K_F = (1 + a)/(1 - a) the force channel diverges (to saturation)."""
+    t, h_int, sat, h_int_d, _, _ = run_force_loop(k_f, a, duration=0.2)
+    assert np.linalg.norm(h_int[-1] - h_int_d) > 10 * np.linalg.norm(h_int_d)
+    assert sat.max() == 1.0
+
+
+def test_integral_action_removes_the_arm_gravity_bias(parts):
+    """With g^ = 0.95 g the proportional loop leaves the bias
+    (1 + K_F)^-1 V# (J^T)#_M (g^ - g) (method.md (3.59), (3.61)); K_I removes it."""
+    k_f, factor = 0.5, 0.95
+    t, h_int, _, h_int_d, X, est = run_force_loop(k_f, 0.0, duration=0.6, arm_gravity_factor=factor)
+    k = grasp_quantities(parts.control_model, X[-1, :14], est.p_G1Ocm_G1)
+    JtT = jt_pinv(k["J"], k["M"])
+    predicted = h_int_d + k["Vd"] @ JtT @ ((factor - 1.0) * k["g"]) / (1.0 + k_f)
+    assert np.linalg.norm(predicted - h_int_d) > 0.5  # a visible bias
+    np.testing.assert_allclose(h_int[-1], predicted, atol=0.02)
+    t, h_int, _, h_int_d, _, _ = run_force_loop(
+        k_f, 0.0, duration=0.6, arm_gravity_factor=factor, integral_gain=50.0)
+    np.testing.assert_allclose(h_int[-1], h_int_d, atol=0.01 * np.linalg.norm(h_int_d))
