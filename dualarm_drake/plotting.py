@@ -116,7 +116,8 @@ def plot_run(logs: dict, out_dir, title: str = "") -> list:
     axes[1].set_ylabel("power [W]")
     axes[1].set_xlabel("t [s]")
     axes[1].legend(fontsize=8)
-    fig.suptitle(f"{title}: Lyapunov function (q_d moves with the reference)")
+    fig.suptitle(f"{title}: Lyapunov function V (3.44)\n"
+                 "(dV/dt = -qdot^T Kd qdot (3.48) holds while q_d is constant; a moving q_d feeds energy in)")
     fig.tight_layout()
     paths.append(out_dir / "lyapunov.png")
     fig.savefig(paths[-1], dpi=100)

@@ -74,10 +74,8 @@ def check_waypoints_reachable(reference: TaskSpaceReference, scenario: Scenario,
     reported before the run, by index and name."""
     from pydrake.math import RigidTransform, RotationMatrix
 
-    t = 0.0
     q_seed = station.q0
-    for i, wp in enumerate(scenario.waypoints):
-        t += wp.duration
+    for i, (wp, t) in enumerate(zip(scenario.waypoints, reference.waypoint_times()[1:])):
         ref = reference.reference_at(t)
         (p1, R1), (p2, R2) = grasp_poses_from_task(ref.p_ad, ref.R_ad, ref.p_rd_a, ref.R_rd1)
         X1 = RigidTransform(RotationMatrix(R1), p1)

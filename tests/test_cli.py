@@ -1,0 +1,76 @@
+"""The `dualarm` command: the artefacts a user gets, and the committed block diagrams."""
+
+import json
+import re
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from dualarm_drake.cli import main
+
+REPO = Path(__file__).resolve().parents[1]
+PNG = b"\x89PNG\r\n\x1a\n"
+
+
+@pytest.fixture(scope="module")
+def transport_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("transport")
+    assert main(["simulate", "transport", "--out", str(out)]) == 0
+    return out
+
+
+def test_simulate_writes_every_artefact(transport_run):
+    out = transport_run
+    logs = np.load(out / "logs.npz")
+    for key in ("t", "x", "h", "h_int", "h_ext", "q_d", "qdot_d", "e", "tau", "tau_commanded", "V", "dissipation",
+                "p_ad", "R_ad"):
+        assert key in logs.files, key
+    n = len(logs["t"])
+    assert n > 100 and logs["x"].shape == (n, 28) and logs["h"].shape == (n, 12)
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert metrics["absolute_position_error_max_m"] < 1e-3
+    for name in ("task_errors", "joint_torques", "wrenches", "lyapunov"):
+        data = (out / f"{name}.png").read_bytes()
+        assert data.startswith(PNG) and len(data) > 10_000, name
+    dot = (out / "diagram.dot").read_text()
+    for system in ("reference", "clik", "controller", "estimator", "lyapunov", "station"):
+        assert f"name={system}" in dot, system
+    assert (out / "diagram.svg").exists() == (shutil.which("dot") is not None)
+
+
+def test_replay_is_self_contained(transport_run):
+    html = (transport_run / "replay.html").read_text()
+    assert len(html) > 100_000  # the viewer's code is inside
+    # Nothing the page needs to render is fetched: no external scripts, styles or images.
+    external = re.findall(r"<(?:script|link|img)[^>]+(?:src|href)=[\"']https?://", html, flags=re.I)
+    assert external == []
+    assert "animation" in html or "Animation" in html  # the recording is in the page
+
+
+def test_hold_command(tmp_path):
+    assert main(["hold", "--duration", "0.5", "--out", str(tmp_path)]) == 0
+    summary = json.loads((tmp_path / "hold_summary.json").read_text())
+    assert summary["force_sum_N"][2] == pytest.approx(summary["weight_N"], rel=5e-3)
+    assert (tmp_path / "hold.png").read_bytes().startswith(PNG)
+
+
+def test_bad_scenario_exits_with_a_message(tmp_path, capsys):
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("name: x\nwaypoints:\n- duration: 1.0\n  p_Wa: [0, 0]\n")
+    assert main(["simulate", str(bad), "--out", str(tmp_path / "out")]) == 2
+    assert "p_Wa" in capsys.readouterr().err
+
+
+def test_committed_diagrams_are_current(tmp_path):
+    from dualarm_drake.run import export_diagrams
+
+    files = export_diagrams(tmp_path)
+    dots = sorted(f.name for f in files if f.suffix == ".dot")
+    committed = sorted(p.name for p in (REPO / "diagrams").glob("*.dot"))
+    assert dots == committed, "run `dualarm diagram --out diagrams/` and commit the result"
+    for name in dots:
+        assert (tmp_path / name).read_text() == (REPO / "diagrams" / name).read_text(), (
+            f"diagrams/{name} is stale: run `dualarm diagram --out diagrams/`"
+        )
