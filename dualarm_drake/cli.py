@@ -41,7 +41,8 @@ def cmd_hold(args):
     print(f"  hands' force sum  [{f[0]:.4f}, {f[1]:.4f}, {f[2]:.4f}] N   (object weight {summary['weight_N']:.4f} N)")
     print(f"  internal force    max |f_int| {summary['h_int_max_force_N']:.2e} N, "
           f"max |mu_int| {summary['h_int_max_moment_Nm']:.2e} N m")
-    print(f"  closed-chain gap  {summary['closed_chain_gap_max_m']:.2e} m;  joint drift {summary['joint_drift_max_rad']:.2e} rad")
+    print(f"  closed-chain gap  {summary['closed_chain_gap_max_m']:.2e} m;  "
+          f"joint drift {summary['joint_drift_max_rad']:.2e} rad")
     print(f"wrote {out / 'hold.npz'}, {out / 'hold_summary.json'}, {out / 'hold.png'}")
 
 

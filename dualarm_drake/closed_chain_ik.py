@@ -34,7 +34,6 @@ def _solve_arm(model, context, frame, arm_slice, X_WG_desired, seed, max_iterati
     W = plant.world_frame()
     q = plant.GetPositions(context).copy()
     q[arm_slice] = seed
-    lo, hi = model.q_lower[arm_slice], model.q_upper[arm_slice]
     for _ in range(max_iterations):
         plant.SetPositions(context, q)
         e = pose_error(plant.CalcRelativeTransform(context, W, frame), X_WG_desired)

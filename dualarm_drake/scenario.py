@@ -76,7 +76,7 @@ def _check(value, tp, path: str) -> None:
         for name, item in value.items():
             _check(item, hints[name], f"{path}.{name}" if path else name)
         return
-    if origin in (list, typing.List):
+    if origin in (list, list):
         if not isinstance(value, list):
             raise ScenarioError(f"{path}: expected a list, got {value!r}")
         (item_tp,) = typing.get_args(tp) or (typing.Any,)

@@ -108,6 +108,7 @@ class StationParts:
     q0: np.ndarray  # a configuration closing the chain at config.object.X_WO
     config: StationConfig
     control_model: ControlModel
+    weld_joint: object  # the WeldJoint holding the object on hand 1
 
     def g_o(self) -> np.ndarray:
         """The object's gravity wrench g_o = [-m g_vec; 0] = [0, 0, m g, 0, 0, 0] (3.30)."""
@@ -124,7 +125,9 @@ def MakeDualArmStation(config: StationConfig | None = None, name: str = "station
     config = config or StationConfig()
     _check_object(config.object)
     if not (np.isfinite(config.time_step) and config.time_step > 0):
-        raise ValueError(f"time_step must be positive (the weld constraint needs a discrete plant), got {config.time_step}")
+        raise ValueError(
+            f"time_step must be positive (the weld constraint needs a discrete plant), got {config.time_step}"
+        )
     if len(config.q_seed) != 7 or not np.all(np.isfinite(config.q_seed)):
         raise ValueError(f"q_seed must be 7 finite joint angles, got {config.q_seed}")
 
@@ -185,9 +188,7 @@ def MakeDualArmStation(config: StationConfig | None = None, name: str = "station
     builder.ExportOutput(scene_graph.get_query_output_port(), "query_object")
     diagram = builder.Build()
     diagram.set_name(name)
-    parts = StationParts(diagram, plant, scene_graph, arms, body, X_OG1, X_OG2, q0, config, control_model)
-    parts.weld_joint = weld
-    return parts
+    return StationParts(diagram, plant, scene_graph, arms, body, X_OG1, X_OG2, q0, config, control_model, weld)
 
 
 def _seeds(q_seed):

@@ -309,7 +309,8 @@ def test_tracking_constant_velocity_error_is_second_order(model, q0):
         e_ss = -0.5 * DT * Jdot_qdot(model, out["q_d"][n], out["qdot_d"][n]) / K
         worst = max(worst, np.linalg.norm(out["e"][n] - e_ss) / np.linalg.norm(e_ss))
         np.testing.assert_allclose(out["e"][n], e_ss, atol=0.06 * np.abs(e_ss).max())
-    print("tracking: max |e|", np.abs(out["e"]).max(), "worst |e - e_ss|/|e_ss|", worst, "|v| dt", np.linalg.norm(v) * DT)
+    print("tracking: max |e|", np.abs(out["e"]).max(), "worst |e - e_ss|/|e_ss|", worst,
+          "|v| dt", np.linalg.norm(v) * DT)
     assert worst < 0.06
     assert np.abs(out["e"]).max() < 0.05 * np.linalg.norm(v) * DT
 

@@ -6,9 +6,12 @@ rotation is checked against a quaternion midpoint and an eigen-decomposition
 square root, and velocities against central finite differences.
 """
 
+import dataclasses
+
 import numpy as np
 import pytest
-from hypothesis import given, settings, strategies as st
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from dualarm_drake.cooperative import (
     CooperativeReference,
@@ -247,7 +250,7 @@ def test_state_from_grasp_poses_matches_functions():
                       (s.R_r1, R_r1), (s.R_1, R1)]:
         np.testing.assert_allclose(got, want, atol=1e-15)
     # immutable and not aliasing the caller's arrays
-    with pytest.raises(Exception):
+    with pytest.raises(dataclasses.FrozenInstanceError):
         s.p_a = p1
     with pytest.raises(ValueError):
         s.R_1[0, 0] = 5.0
@@ -435,7 +438,9 @@ def test_jacobians_map_joint_rates_to_absolute_and_relative_twists(seed):
 # task_error (3.24), (3.25)
 
 
-def some_state(Q=np.eye(3), c=np.zeros(3)):
+def some_state(Q=None, c=None):
+    Q = np.eye(3) if Q is None else Q
+    c = np.zeros(3) if c is None else c
     R1 = Q @ rot([0.3, 1.0, -0.4], 0.9)
     R2 = Q @ rot([-1.0, 0.2, 0.5], 2.0)
     p1 = Q @ np.array([0.4, -0.3, 0.8]) + c

@@ -116,7 +116,8 @@ def test_V_o_gravity_correction(parts, seed):
     arms.SetPositions(actx, q)
     X_WG1 = arms.CalcRelativeTransform(actx, arms.world_frame(), parts.control_model.G1)
     z_hat = (X_WG1 @ est.p_G1Ocm_G1)[2]
-    correction = parts.config.object.mass * G * z_cm - mf * est.mass * G * z_hat + (1 - af) * arms.CalcPotentialEnergy(actx)
+    correction = (parts.config.object.mass * G * z_cm - mf * est.mass * G * z_hat
+                  + (1 - af) * arms.CalcPotentialEnergy(actx))
     assert out["V_o"] - out["V"] == pytest.approx(correction, rel=1e-10, abs=1e-10)
 
 
@@ -176,7 +177,7 @@ def runs():
 
 def test_V_is_non_increasing_and_balances_power(runs):
     worst = {}
-    for dt, (parts, cfg, est, q_d, logs) in runs.items():
+    for dt, (_parts, _cfg, _est, _q_d, logs) in runs.items():
         assert logs["sat"].max() == 0.0  # no saturation: (3.48) applies
         t, V, D = logs["t"], logs["V"][:, 0], logs["D"][:, 0]
         pb = power_balance(t[t <= 0.5], V[t <= 0.5], D[t <= 0.5])

@@ -48,7 +48,8 @@ def test_good_scenario_loads(tmp_path):
     [
         (GOOD.replace("duration: 0.2", "duraton: 0.2"), r"unknown key\(s\) \['duraton'\]"),
         (GOOD.replace("  mode: pd", "  mode: pd\n  kpp: 3"), r"controller: unknown key\(s\) \['kpp'\]"),
-        (GOOD.replace("  p_Wa: [0.0, 0.0, 0.9]", "  p_Wa: [0.0, zero, 0.9]"), r"waypoints\[0\]\.p_Wa\[1\]: expected a number"),
+        (GOOD.replace("  p_Wa: [0.0, 0.0, 0.9]", "  p_Wa: [0.0, zero, 0.9]"),
+         r"waypoints\[0\]\.p_Wa\[1\]: expected a number"),
         (GOOD.replace("duration: 0.2", "duration: fast"), r"^.*duration: expected a number"),
         (GOOD.replace("  duration: 0.1\n", ""), r"waypoints\[0\]: missing required field 'duration'"),
         (GOOD.replace("  duration: 0.1", "  duration: .nan"), r"waypoints\[0\]\.duration: must be finite"),
