@@ -76,6 +76,18 @@ def cmd_diagram(args):
     print("wrote " + ", ".join(str(f) for f in files))
 
 
+def cmd_reproduce(args):
+    from dualarm_drake.reproduce import reproduce_main
+
+    return reproduce_main(args.out)
+
+
+def cmd_analyze(args):
+    from dualarm_drake.analysis import analyze_main
+
+    return analyze_main(args.scenario, args.out)
+
+
 def main(argv=None):
     parser = argparse.ArgumentParser(prog="dualarm", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
@@ -94,6 +106,13 @@ def main(argv=None):
     p.add_argument("--out", default="diagrams")
     p.add_argument("--scenario", default="transport")
     p.set_defaults(func=cmd_diagram)
+    p = sub.add_parser("reproduce", help="measure every claim of the chapter and write REPRODUCTION.md")
+    p.add_argument("--out", default="results/reproduction")
+    p.set_defaults(func=cmd_reproduce)
+    p = sub.add_parser("analyze", help="Lyapunov analysis of a scenario: V, V_o, rest-state conditions, certificate")
+    p.add_argument("scenario", help="scenario file, or one of the shipped names")
+    p.add_argument("--out", help="write analysis.json and analysis.png here")
+    p.set_defaults(func=cmd_analyze)
     args = parser.parse_args(argv)
     try:
         return args.func(args) or 0
