@@ -88,6 +88,12 @@ def cmd_analyze(args):
     return analyze_main(args.scenario, args.out)
 
 
+def cmd_bench(args):
+    from dualarm_drake.bench import bench_main
+
+    return bench_main(args.out, quick=args.quick)
+
+
 def main(argv=None):
     parser = argparse.ArgumentParser(prog="dualarm", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
@@ -113,6 +119,10 @@ def main(argv=None):
     p.add_argument("scenario", help="scenario file, or one of the shipped names")
     p.add_argument("--out", help="write analysis.json and analysis.png here")
     p.set_defaults(func=cmd_analyze)
+    p = sub.add_parser("bench", help="measure the closed loop and CLIK against peers; write BENCHMARKS.md")
+    p.add_argument("--out", default="BENCHMARKS.md")
+    p.add_argument("--quick", action="store_true", help="tiny horizons and few repetitions (a smoke run)")
+    p.set_defaults(func=cmd_bench)
     args = parser.parse_args(argv)
     try:
         return args.func(args) or 0

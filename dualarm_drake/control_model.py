@@ -6,14 +6,14 @@ simulation uses.  The object is not part of it (its weight enters the control
 laws only through the estimate g_o of method.md section 5).
 """
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 from pydrake.multibody.plant import MultibodyPlant
 from pydrake.multibody.tree import JacobianWrtVariable
 
 from dualarm_drake.scene import DEFAULT_SCENE, add_arms, check_joint_order
-from dualarm_drake.spatial import drake_to_linear_first
+from dualarm_drake.spatial import _SWAP, drake_to_linear_first
 
 
 @dataclass
@@ -31,13 +31,22 @@ class ArmKinematics:
     g: np.ndarray | None = None  # g(q) of (3.29): left-hand-side gravity term
     M: np.ndarray | None = None
     bias: np.ndarray | None = None  # C(q, v) v at the velocity given to the cache (if any)
+    _J: np.ndarray | None = field(default=None, repr=False, compare=False)
 
     @property
     def J(self) -> np.ndarray:
-        J = np.zeros((12, 14))
-        J[:6, :7] = self.J_WG1
-        J[6:, 7:] = self.J_WG2
-        return J
+        """blockdiag(J_WG1, J_WG2) (12x14), built on first use and kept (read-only)."""
+        if self._J is None:
+            J = np.zeros((12, 14))
+            J[:6, :7] = self.J_WG1
+            J[6:, 7:] = self.J_WG2
+            J.flags.writeable = False
+            self._J = J
+        return self._J
+
+
+_ORIGIN = np.zeros(3)
+_ORIGIN.flags.writeable = False
 
 
 class ControlModel:
@@ -69,18 +78,17 @@ class ControlModel:
 
     def calc(self, context, with_dynamics: bool = True) -> ArmKinematics:
         """Kinematics (and, if asked, g and M) at the configuration in `context`."""
-        W = self.plant.world_frame()
-        J1 = self.grasp_jacobian(context, self.G1)[:, :7]
-        J2 = self.grasp_jacobian(context, self.G2)[:, 7:]
+        plant, W, kV = self.plant, self.plant.world_frame(), JacobianWrtVariable.kV
+        # Each arm's 6x7 block of its 6x14 Drake Jacobian, rows reordered to linear first.
         kin = ArmKinematics(
-            X_WG1=self.plant.CalcRelativeTransform(context, W, self.G1),
-            X_WG2=self.plant.CalcRelativeTransform(context, W, self.G2),
-            J_WG1=J1,
-            J_WG2=J2,
+            X_WG1=plant.CalcRelativeTransform(context, W, self.G1),
+            X_WG2=plant.CalcRelativeTransform(context, W, self.G2),
+            J_WG1=plant.CalcJacobianSpatialVelocity(context, kV, self.G1, _ORIGIN, W, W)[_SWAP, :7],
+            J_WG2=plant.CalcJacobianSpatialVelocity(context, kV, self.G2, _ORIGIN, W, W)[_SWAP, 7:],
         )
         if with_dynamics:
-            kin.g = -self.plant.CalcGravityGeneralizedForces(context)  # method.md section 7
-            kin.M = self.plant.CalcMassMatrix(context)
+            kin.g = -plant.CalcGravityGeneralizedForces(context)  # method.md section 7
+            kin.M = plant.CalcMassMatrix(context)
         return kin
 
 

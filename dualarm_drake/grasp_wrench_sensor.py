@@ -29,7 +29,18 @@ from pydrake.multibody.math import SpatialAcceleration, SpatialForce, SpatialVel
 from pydrake.systems.framework import LeafSystem
 
 
+def _cross(a, b):
+    """a x b for 3-vectors (np.cross costs ~15 us per call; this < 1 us)."""
+    a0, a1, a2 = a.tolist()
+    b0, b1, b2 = b.tolist()
+    return np.array([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0])
+
+
 class GraspWrenchSensor(LeafSystem):
+    """h = [h1; h2] from the plant's wrist reactions (see the module docstring
+    for the ports).  Per hand, the constant body-frame quantities are folded
+    at construction, so a sample costs a handful of 3x3 products."""
+
     def __init__(self, plant, link7_bodies, wrist_joints, grasp_frames):
         super().__init__()
         self._gravity = np.asarray(plant.gravity_field().gravity_vector(), dtype=float)
@@ -43,14 +54,17 @@ class GraspWrenchSensor(LeafSystem):
             mass = M_BBo_B.get_mass()
             p_BoBcm_B = M_BBo_B.get_com()
             I_BBcm_B = M_BBo_B.Shift(p_BoBcm_B).CalcRotationalInertia().CopyToFullMatrix3()
+            X_BJc = joint.frame_on_child().GetFixedPoseInBodyFrame()
+            p_BoG_B = frame.GetFixedPoseInBodyFrame().translation()
             self._hands.append(
                 dict(
                     body=int(body.index()),
                     joint=int(joint.index()),
-                    X_BJc=joint.frame_on_child().GetFixedPoseInBodyFrame(),
-                    p_BoG_B=frame.GetFixedPoseInBodyFrame().translation(),
+                    R_BJc=X_BJc.rotation().matrix(),
+                    # Columns: p_GJc, p_GBcm, p_BoBcm (all in B); R_WB times them gives them in W.
+                    offsets_B=np.column_stack([X_BJc.translation() - p_BoG_B, p_BoBcm_B - p_BoG_B, p_BoBcm_B]),
                     mass=mass,
-                    p_BoBcm_B=p_BoBcm_B,
+                    f_g=mass * self._gravity,
                     I_BBcm_B=I_BBcm_B,
                 )
             )
@@ -67,31 +81,28 @@ class GraspWrenchSensor(LeafSystem):
         A_all = self.get_input_port(3).Eval(context)
         h = np.empty(12)
         for i, hand in enumerate(self._hands):
-            X_WB = X_all[hand["body"]]
-            R_WB = X_WB.rotation().matrix()
-            p_WBo = X_WB.translation()
-            p_WG = p_WBo + R_WB @ hand["p_BoG_B"]
-            # Joint reaction on the link, at Jc, expressed in Jc -> in W at Jc.
+            b = hand["body"]
+            R_WB = X_all[b].rotation().matrix()
+            # p_GJc, r = p_GBcm and r_cm = p_BoBcm, expressed in W.
+            offsets_W = R_WB @ hand["offsets_B"]
+            p_GJc, r, r_cm = offsets_W[:, 0], offsets_W[:, 1], offsets_W[:, 2]
+            # Joint reaction on the link, at Jc, expressed in Jc -> in W, about p_G.
             F_Jc = F_all[hand["joint"]]
-            X_WJc = X_WB @ hand["X_BJc"]
-            R_WJc = X_WJc.rotation().matrix()
+            R_WJc = R_WB @ hand["R_BJc"]
             f_J = R_WJc @ F_Jc.translational()
-            mu_J = R_WJc @ F_Jc.rotational() + np.cross(X_WJc.translation() - p_WG, f_J)
-            # Gravity on the link, at its centre of mass.
-            m = hand["mass"]
-            p_WBcm = p_WBo + R_WB @ hand["p_BoBcm_B"]
-            r = p_WBcm - p_WG
-            f_g = m * self._gravity
-            mu_g = np.cross(r, f_g)
+            mu_J = R_WJc @ F_Jc.rotational() + _cross(p_GJc, f_J)
+            # Gravity on the link, at its centre of mass: mu_g = r x f_g.
+            f_g = hand["f_g"]
+            mu_g = _cross(r, f_g)
             # Rate of change of the link's momentum, about p_G.
-            w = V_all[hand["body"]].rotational()
-            alpha = A_all[hand["body"]].rotational()
-            a_Bo = A_all[hand["body"]].translational()
-            r_cm = p_WBcm - p_WBo
-            a_cm = a_Bo + np.cross(alpha, r_cm) + np.cross(w, np.cross(w, r_cm))
-            I_W = R_WB @ hand["I_BBcm_B"] @ R_WB.T
-            f_dot = m * a_cm
-            mu_dot = I_W @ alpha + np.cross(w, I_W @ w) + np.cross(r, f_dot)
+            w = V_all[b].rotational()
+            A_WB = A_all[b]
+            alpha = A_WB.rotational()
+            a_cm = A_WB.translational() + _cross(alpha, r_cm) + _cross(w, _cross(w, r_cm))
+            # I_W x = R_WB I_B R_WB^T x for x = alpha, w.
+            I_alpha, I_w = (R_WB @ (hand["I_BBcm_B"] @ (R_WB.T @ np.column_stack([alpha, w])))).T
+            f_dot = hand["mass"] * a_cm
+            mu_dot = I_alpha + _cross(w, I_w) + _cross(r, f_dot)
             h[6 * i : 6 * i + 3] = f_J + f_g - f_dot
             h[6 * i + 3 : 6 * i + 6] = mu_J + mu_g - mu_dot
         output.SetFromVector(h)

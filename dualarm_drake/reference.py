@@ -23,6 +23,7 @@ For the relative orientation R_r^1 the "base" is frame 1, so omega_rd1 is
 expressed in frame 1, matching `dualarm_drake.cooperative.CooperativeReference`.
 """
 
+import bisect
 import math
 from dataclasses import dataclass
 from typing import Optional
@@ -30,9 +31,7 @@ from typing import Optional
 import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.math import RollPitchYaw, RotationMatrix
-from pydrake.polynomial import Polynomial
 from pydrake.systems.framework import LeafSystem, ValueProducer
-from pydrake.trajectories import PiecewisePolynomial
 
 from dualarm_drake.cooperative import CooperativeReference, CooperativeState
 from dualarm_drake.reference_ports import REFERENCE_PORTS
@@ -43,6 +42,11 @@ from dualarm_drake.spatial import skew
 #: (3.2) jumps there (see `cooperative.relative_rotation_axis_angle`), so a
 #: controller tracking it would see its own R_a flip.
 RELATIVE_ANGLE_MARGIN = 1e-2
+
+#: A segment that turns by more than pi - SEGMENT_ANGLE_MARGIN between two
+#: waypoints is rejected: at a half turn the rotation axis (k or -k), hence the
+#: path, is ambiguous.  Such a turn needs an intermediate waypoint.
+SEGMENT_ANGLE_MARGIN = 1e-2
 
 _I3 = np.eye(3)
 
@@ -140,7 +144,7 @@ class _Rotation:
     """R(s) = R_0 Rot(k, s phi) = R_0 + sin(s phi) R_0 K + (1 - cos(s phi)) R_0 K^2,
     with angular velocity (per unit sdot) phi R_0 k in R_0's base frame."""
 
-    __slots__ = ("R_0", "R_0K", "R_0K2", "k", "phi", "w")
+    __slots__ = ("R_0", "R_0K", "R_0K2", "k", "phi", "w", "flat")
 
     def __init__(self, R_0, R_1):
         aa = RotationMatrix(R_0.T @ R_1).ToAngleAxis()
@@ -152,15 +156,20 @@ class _Rotation:
         self.R_0K = R_0 @ K
         self.R_0K2 = self.R_0K @ K
         self.w = self.phi * (R_0 @ k)
+        # (R_0, R_0 K, R_0 K^2) row-major and w, as floats for `values_at`.
+        self.flat = (tuple(R_0.ravel().tolist()), tuple(self.R_0K.ravel().tolist()),
+                     tuple(self.R_0K2.ravel().tolist()), tuple(self.w.tolist()))
 
-    def at(self, s, sdot):
+    def values_at(self, s, sdot):
+        """R(s) (row-major, 9 floats) followed by its angular velocity sdot phi R_0 k (3), as a list."""
         a = s * self.phi
-        R = self.R_0 + math.sin(a) * self.R_0K + (1.0 - math.cos(a)) * self.R_0K2
-        return R, sdot * self.w
+        sn, cs = math.sin(a), 1.0 - math.cos(a)
+        R_0, R_0K, R_0K2, w = self.flat
+        return [R_0[i] + sn * R_0K[i] + cs * R_0K2[i] for i in range(9)] + [sdot * w[0], sdot * w[1], sdot * w[2]]
 
 
 class _Segment:
-    __slots__ = ("p_a0", "dp_a", "rot_a", "p_r0", "dp_r", "rot_r")
+    __slots__ = ("p_a0", "dp_a", "rot_a", "p_r0", "dp_r", "rot_r", "flat")
 
     def __init__(self, start, end):
         self.p_a0, self.p_r0 = start[0], start[2]
@@ -168,11 +177,16 @@ class _Segment:
         self.dp_r = end[2] - start[2]
         self.rot_a = _Rotation(start[1], end[1])
         self.rot_r = _Rotation(start[3], end[3])
+        self.flat = tuple(tuple(x.tolist()) for x in (self.p_a0, self.dp_a, self.p_r0, self.dp_r))
 
 
-def _quintic(T):
-    """s(u) = 10 (u/T)^3 - 15 (u/T)^4 + 6 (u/T)^5 in the segment-local time u = t - t_i."""
-    return Polynomial(np.array([0.0, 0.0, 0.0, 10.0 / T**3, -15.0 / T**4, 6.0 / T**5]))
+def _quintic(T, u):
+    """(s, ds/dt) of s(tau) = 10 tau^3 - 15 tau^4 + 6 tau^5, tau = u / T, at the
+    segment-local time u = t - t_i."""
+    tau = u / T
+    s = tau * tau * tau * (10.0 + tau * (-15.0 + 6.0 * tau))
+    sdot = 30.0 * tau * tau * (1.0 - tau) * (1.0 - tau) / T
+    return s, sdot
 
 
 # Offsets of the REFERENCE_PORTS in the stacked 36-vector that the cache holds.
@@ -248,7 +262,7 @@ class TaskSpaceReference(LeafSystem):
         self._hold_initial = _stack(pose[0], pose[1], zero, zero, pose[2], pose[3], zero, zero)
         self._segments = []
         breaks = [self._start_time]
-        polynomials = []
+        self._durations = []
         for i, wp in enumerate(waypoints):
             target = (
                 pose[0] if wp.p_Wa is None else np.asarray(wp.p_Wa, dtype=float),
@@ -257,6 +271,13 @@ class TaskSpaceReference(LeafSystem):
                 pose[3] if wp.rpy_r1_deg is None else _rpy_deg_to_matrix(wp.rpy_r1_deg),
             )
             segment = _Segment(pose, target)
+            for field_name, turn in (("rpy_Wa_deg", segment.rot_a), ("rpy_r1_deg", segment.rot_r)):
+                if turn.phi > math.pi - SEGMENT_ANGLE_MARGIN:
+                    raise ValueError(
+                        f"{_label(i, wp)}: {field_name}: the orientation turns by {math.degrees(turn.phi):.3f} deg "
+                        f"from the previous waypoint, within {SEGMENT_ANGLE_MARGIN} rad of a half turn, where the "
+                        "direction of the turn is ambiguous; add an intermediate waypoint"
+                    )
             rot = segment.rot_r
             # trace(R) = 1 + 2 cos(theta); reject theta > pi - margin along the arc.
             min_trace = _min_trace_on_arc(rot.R_0, rot.k, rot.phi)
@@ -268,14 +289,13 @@ class TaskSpaceReference(LeafSystem):
                     f"{RELATIVE_ANGLE_MARGIN} rad of a half turn, where the absolute frame (3.2) is ill-defined"
                 )
             self._segments.append(segment)
-            T = float(wp.duration)
-            polynomials.append(_quintic(T))
-            breaks.append(breaks[-1] + T)
+            self._durations.append(float(wp.duration))
+            breaks.append(breaks[-1] + float(wp.duration))
             pose = target
         self._breaks = np.array(breaks)
         self._hold_final = _stack(pose[0], pose[1], zero, zero, pose[2], pose[3], zero, zero)
-        # s(t) per segment, discontinuous (1 -> 0) at the interior breaks.
-        self._s = PiecewisePolynomial(polynomials, breaks) if polynomials else None
+        # s(t) per segment (`_quintic` of the segment's duration), discontinuous (1 -> 0) at the interior breaks.
+        self._breaks_list = breaks
         for x in (self._hold_initial, self._hold_final, self._breaks):
             x.flags.writeable = False
 
@@ -299,19 +319,21 @@ class TaskSpaceReference(LeafSystem):
 
     def _eval(self, t):
         """The stacked REFERENCE_PORTS vector (36) at time t."""
-        if self._s is None or t < self._start_time:
+        if not self._segments or t < self._start_time:
             return self._hold_initial
-        if t >= self._breaks[-1]:
+        breaks = self._breaks_list
+        if t >= breaks[-1]:
             return self._hold_final
-        i = self._s.get_segment_index(t)
-        s = self._s.value(t)[0, 0]
-        sdot = self._s.EvalDerivative(t, 1)[0, 0]
+        i = bisect.bisect_right(breaks, t) - 1  # breaks[i] <= t < breaks[i + 1]
+        s, sdot = _quintic(self._durations[i], t - breaks[i])
         seg = self._segments[i]
-        R_ad, omega_ad = seg.rot_a.at(s, sdot)
-        R_rd1, omega_rd1 = seg.rot_r.at(s, sdot)
-        return _stack(
-            seg.p_a0 + s * seg.dp_a, R_ad, sdot * seg.dp_a, omega_ad,
-            seg.p_r0 + s * seg.dp_r, R_rd1, sdot * seg.dp_r, omega_rd1,
+        p_a0, dp_a, p_r0, dp_r = seg.flat
+        rot_a = seg.rot_a.values_at(s, sdot)
+        rot_r = seg.rot_r.values_at(s, sdot)
+        # The order of REFERENCE_PORTS (see `_stack`), on floats: one array per sample.
+        return np.array(
+            [p_a0[j] + s * dp_a[j] for j in range(3)] + rot_a[:9] + [sdot * dp_a[j] for j in range(3)] + rot_a[9:]
+            + [p_r0[j] + s * dp_r[j] for j in range(3)] + rot_r[:9] + [sdot * dp_r[j] for j in range(3)] + rot_r[9:]
         )
 
     def reference_at(self, t: float) -> CooperativeReference:

@@ -16,7 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
-from pydrake.systems.primitives import VectorLogSink
+from pydrake.systems.primitives import Multiplexer, VectorLogSink
 
 from dualarm_drake.clik import ClikIntegrator
 from dualarm_drake.closed_chain_ik import UnreachableError, solve_grasp_configuration
@@ -57,6 +57,7 @@ class ClosedLoop:
     initial_state: CooperativeState
     meshcat: object = None
     visualizer: object = None
+    log_slices: dict = None  # log name -> rows of loggers["all"]'s samples
 
 
 def initial_task_state(station) -> CooperativeState:
@@ -118,13 +119,21 @@ def build_closed_loop(scenario: Scenario, meshcat=None) -> ClosedLoop:
     builder.Connect(st.GetOutputPort("state"), systems["lyapunov"].GetInputPort("state"))
     builder.Connect(systems["clik"].GetOutputPort("q_d"), systems["lyapunov"].GetInputPort("q_d"))
 
-    loggers = {}
-    for log_name, system_name, port_name in LOGGED:
-        port = systems[system_name].GetOutputPort(port_name)
-        logger = builder.AddSystem(VectorLogSink(port.size(), scenario.log_period))
-        logger.set_name(f"log_{log_name}")
-        builder.Connect(port, logger.get_input_port())
-        loggers[log_name] = logger
+    # One logger for all the logged signals, through a Multiplexer: one publish
+    # event per log sample instead of one per signal (the signals evaluated are
+    # the same); `log_slices` says where each signal sits in the stacked sample.
+    ports = [systems[system_name].GetOutputPort(port_name) for _, system_name, port_name in LOGGED]
+    mux = builder.AddSystem(Multiplexer([port.size() for port in ports]))
+    mux.set_name("log_signals")
+    log_slices, start = {}, 0
+    for i, ((log_name, _, _), port) in enumerate(zip(LOGGED, ports)):
+        builder.Connect(port, mux.get_input_port(i))
+        log_slices[log_name] = slice(start, start + port.size())
+        start += port.size()
+    logger = builder.AddSystem(VectorLogSink(start, scenario.log_period))
+    logger.set_name("log")
+    builder.Connect(mux.get_output_port(0), logger.get_input_port())
+    loggers = {"all": logger}
 
     visualizer = None
     if meshcat is not None:
@@ -135,7 +144,7 @@ def build_closed_loop(scenario: Scenario, meshcat=None) -> ClosedLoop:
         )
     diagram = builder.Build()
     diagram.set_name(f"dualarm_{scenario.name}")
-    return ClosedLoop(scenario, diagram, station, systems, loggers, x0, meshcat, visualizer)
+    return ClosedLoop(scenario, diagram, station, systems, loggers, x0, meshcat, visualizer, log_slices)
 
 
 @dataclass
@@ -209,12 +218,11 @@ def run_closed_loop(loop: ClosedLoop, progress: bool = False, stream=None) -> Ru
 
 
 def collect_logs(loop: ClosedLoop, context) -> dict:
-    logs = {}
-    for name, logger in loop.loggers.items():
-        log = logger.FindLog(context)
-        if "t" not in logs:
-            logs["t"] = log.sample_times().copy()
-        logs[name] = log.data().T.copy()
+    log = loop.loggers["all"].FindLog(context)
+    logs = {"t": log.sample_times().copy()}
+    data = log.data()
+    for name, rows in loop.log_slices.items():
+        logs[name] = data[rows].T.copy()
     # The plant's sampled outputs read zero before its first step: the samples
     # at t = 0 of the measured wrenches are not measurements.
     logs["measured_from"] = np.array([loop.station.config.time_step])

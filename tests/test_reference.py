@@ -22,6 +22,7 @@ from dualarm_drake.cooperative import (
 )
 from dualarm_drake.reference import (
     RELATIVE_ANGLE_MARGIN,
+    SEGMENT_ANGLE_MARGIN,
     AddTaskSpaceReference,
     TaskSpaceReference,
     Waypoint,
@@ -527,6 +528,12 @@ def test_half_turn_check_agrees_with_sampled_path(rpy0, rpy1):
     s = _state_with_relative(R0)
     # Independent: sample the constant-axis path R0 Rot(k, s phi) densely.
     k, phi = relative_rotation_axis_angle(R0.T @ rpy_deg(*rpy1), pi_margin=0.0)
+    wp = [Waypoint(duration=1.0, rpy_r1_deg=list(rpy1))]
+    if phi > math.pi - SEGMENT_ANGLE_MARGIN - 1e-9:
+        # A (near) half-turn segment has no well-defined direction: rejected as such.
+        with pytest.raises(ValueError, match="rpy_r1_deg.*ambiguous"):
+            TaskSpaceReference(s, wp)
+        return
     max_angle = max(rotation_angle(R0 @ rot_axis(k, a)) for a in np.linspace(0.0, phi, 2001))
     wp = [Waypoint(duration=1.0, rpy_r1_deg=list(rpy1))]
     limit = math.pi - RELATIVE_ANGLE_MARGIN
@@ -561,3 +568,14 @@ waypoints:
     ref = TaskSpaceReference(initial_state(), plan.waypoints)
     np.testing.assert_allclose(ref.reference_at(1.5).R_ad, Rz(math.radians(30.0)), atol=1e-15)
     np.testing.assert_allclose(ref.reference_at(2.0).p_rd_a, [0.0, -0.3, 0.0], atol=1e-15)
+
+
+def test_half_turn_segment_of_the_absolute_orientation_is_rejected():
+    """A 180 deg turn between two waypoints has no defined direction (k or -k)."""
+    s = CooperativeState.from_grasp_poses([0.5, 0.2, 0.3], np.eye(3), [0.6, -0.2, 0.3], np.eye(3))
+    with pytest.raises(ValueError, match=r"waypoint 0 \('flip'\): rpy_Wa_deg.*ambiguous"):
+        TaskSpaceReference(s, [Waypoint(duration=1.0, rpy_Wa_deg=[0.0, 0.0, 180.0], name="flip")])
+    # Split into two waypoints it is fine, and ends at the half turn.
+    ref = TaskSpaceReference(s, [Waypoint(duration=1.0, rpy_Wa_deg=[0.0, 0.0, 90.0]),
+                                 Waypoint(duration=1.0, rpy_Wa_deg=[0.0, 0.0, 180.0])])
+    np.testing.assert_allclose(ref.reference_at(2.0).R_ad, rpy_deg(0.0, 0.0, 180.0), atol=1e-12)
