@@ -6,6 +6,8 @@ Rotation matrices travel as 9-vectors, row-major (`R.reshape(9)`, back with
 """
 
 import numpy as np
+from pydrake.common.value import AbstractValue
+from pydrake.systems.framework import LeafSystem, ValueProducer
 
 from dualarm_drake.cooperative import CooperativeReference
 
@@ -58,3 +60,30 @@ def ConnectReference(builder, source, sink) -> None:
     """Connects every reference port of `source` to the same-named input of `sink`."""
     for name, _ in REFERENCE_PORTS:
         builder.Connect(source.GetOutputPort(name), sink.GetInputPort(name))
+
+
+
+class FunctionReferenceSource(LeafSystem):
+    """The REFERENCE_PORTS of a CooperativeReference given as a function of
+    time, `ref_of_t(t) -> CooperativeReference` (for driving a ClikIntegrator
+    with an analytic reference in tests and studies).  The vectors are
+    computed once per time, in a cache entry.
+
+    Ports: output p_ad, R_ad, v_ad, p_rd_a, R_rd1, pdot_rd_a, omega_rd1."""
+
+    def __init__(self, ref_of_t):
+        super().__init__()
+        self._ref_of_t = ref_of_t
+        self._vectors = self.DeclareCacheEntry(
+            description="reference vectors",
+            value_producer=ValueProducer(
+                allocate=lambda: AbstractValue.Make(None),
+                calc=lambda c, v: v.set_value(reference_to_vectors(self._ref_of_t(c.get_time()))),
+            ),
+            prerequisites_of_calc={self.time_ticket()},
+        )
+        for name, size in REFERENCE_PORTS:
+            self.DeclareVectorOutputPort(
+                name, size, lambda c, out, name=name: out.SetFromVector(self._vectors.Eval(c)[name]),
+                prerequisites_of_calc={self.time_ticket()},
+            )

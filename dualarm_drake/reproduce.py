@@ -26,7 +26,7 @@ from pathlib import Path
 import numpy as np
 from pydrake.math import RigidTransform, RotationMatrix
 from pydrake.systems.analysis import Simulator
-from pydrake.systems.framework import DiagramBuilder, LeafSystem
+from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import LogVectorOutput
 
 from dualarm_drake.analysis import RegulationLoop, grasp_algebra, lyapunov_certificate
@@ -36,7 +36,7 @@ from dualarm_drake.control_model import ControlModel
 from dualarm_drake.controller import ControllerConfig
 from dualarm_drake.cooperative import CooperativeReference, CooperativeState, grasp_poses_from_task, task_jacobian
 from dualarm_drake.lyapunov import power_balance
-from dualarm_drake.reference_ports import REFERENCE_PORTS, reference_to_vectors
+from dualarm_drake.reference_ports import REFERENCE_PORTS, FunctionReferenceSource
 from dualarm_drake.spatial import skew
 from dualarm_drake.station import MakeDualArmStation, StationConfig, object_spatial_inertia
 
@@ -98,29 +98,12 @@ def rot(u, angle):
     return np.eye(3) + np.sin(angle) * K + (1 - np.cos(angle)) * K @ K
 
 
-class _ReferenceSource(LeafSystem):
-    """The REFERENCE_PORTS of a CooperativeReference given as a function of time."""
-
-    def __init__(self, ref_of_t):
-        super().__init__()
-        self._ref_of_t = ref_of_t
-        self._last = (None, None)
-        for name, size in REFERENCE_PORTS:
-            self.DeclareVectorOutputPort(name, size, lambda c, out, name=name: out.SetFromVector(self._vec(c)[name]))
-
-    def _vec(self, context):
-        t = context.get_time()
-        if self._last[0] != t:
-            self._last = (t, reference_to_vectors(self._ref_of_t(t)))
-        return self._last[1]
-
-
 def run_clik(model, cfg: ClikConfig, q_init, ref_of_t, T) -> dict:
     """Simulates the ClikIntegrator alone for T s; logs every step (sample n:
     q_d[n] and the outputs at t_n, before the update at t_n)."""
     builder = DiagramBuilder()
     clik = builder.AddSystem(ClikIntegrator(model, cfg, q_init))
-    source = builder.AddSystem(_ReferenceSource(ref_of_t))
+    source = builder.AddSystem(FunctionReferenceSource(ref_of_t))
     for name, _ in REFERENCE_PORTS:
         builder.Connect(source.GetOutputPort(name), clik.GetInputPort(name))
     loggers = {name: LogVectorOutput(clik.GetOutputPort(name), builder, publish_period=cfg.period)

@@ -19,13 +19,13 @@ import numpy as np
 import pytest
 from pydrake.common.yaml import yaml_load_typed
 from pydrake.systems.analysis import Simulator
-from pydrake.systems.framework import DiagramBuilder, LeafSystem
+from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import LogVectorOutput
 
 from dualarm_drake.clik import AddClikIntegrator, ClikConfig, ClikIntegrator, damping_lambda2
 from dualarm_drake.control_model import ControlModel
 from dualarm_drake.cooperative import CooperativeReference, CooperativeState, task_jacobian
-from dualarm_drake.reference_ports import REFERENCE_PORTS, reference_to_vectors
+from dualarm_drake.reference_ports import REFERENCE_PORTS, FunctionReferenceSource, reference_to_vectors
 from dualarm_drake.station import MakeDualArmStation
 
 DT = 0.001
@@ -97,29 +97,12 @@ def config(k=50.0, **kwargs):
     )
 
 
-class ReferenceSource(LeafSystem):
-    """The REFERENCE_PORTS of a CooperativeReference that is a function of time."""
-
-    def __init__(self, ref_of_t):
-        super().__init__()
-        self._ref_of_t = ref_of_t
-        self._last = (None, None)
-        for name, size in REFERENCE_PORTS:
-            self.DeclareVectorOutputPort(name, size, lambda c, out, name=name: out.SetFromVector(self._vec(c)[name]))
-
-    def _vec(self, context):
-        t = context.get_time()
-        if self._last[0] != t:
-            self._last = (t, reference_to_vectors(self._ref_of_t(t)))
-        return self._last[1]
-
-
 def run_clik(model, cfg, q_init, ref_of_t, T):
     """Simulates the CLIK for T s; returns the logs sampled at every step
     (sample n: state q_d[n] and the outputs at t_n, before the update at t_n)."""
     builder = DiagramBuilder()
     clik = AddClikIntegrator(builder, model, cfg, q_init)
-    source = builder.AddSystem(ReferenceSource(ref_of_t))
+    source = builder.AddSystem(FunctionReferenceSource(ref_of_t))
     for name, _ in REFERENCE_PORTS:
         builder.Connect(source.GetOutputPort(name), clik.GetInputPort(name))
     loggers = {

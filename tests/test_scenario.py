@@ -99,3 +99,17 @@ def test_failed_simulation_keeps_logs_and_says_why(tmp_path):
     assert np.all(np.isfinite(result.logs["x"]))
     assert "failure" in result.metrics
     json.dumps(result.metrics)  # the metrics stay writable
+
+
+def test_readme_example_scenario_loads_and_builds(tmp_path):
+    """The scenario shown in README.md stays valid."""
+    import re
+    from pathlib import Path
+
+    readme = (Path(__file__).resolve().parents[1] / "README.md").read_text()
+    example = re.search(r"```yaml\n(.*?)```", readme, re.S).group(1)
+    scenario = load_scenario(_write(tmp_path, example))
+    scenario.replay = False
+    loop = build_closed_loop(scenario)
+    assert loop.station.config.object.p_OoOcm_O == [0.03, 0.0, 0.0]
+    assert [wp.name for wp in scenario.waypoints] == ["lift", "squeeze"]
