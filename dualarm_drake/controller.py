@@ -172,25 +172,41 @@ def _cross(a, b):
     return np.array([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0])
 
 
+def _cross_l(a, b):
+    """a x b for 3-sequences of floats, as a list."""
+    return [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]]
+
+
 # Closed forms of the grasp matrices of method.md section 4 applied to vectors
-# (no 12x12 inverse, no matrix built per tick).  r_i = p_i - p_o.
+# (no 12x12 inverse, no matrix built per tick), on Python floats (a tick's
+# handful of 3-vectors costs less so than as numpy arrays).  r_i = p_i - p_o.
 
-def _W_pinv_times(r1, r2, h_ext):
-    """W# h_ext (3.34): each hand takes half of h_ext, referred to p_o."""
-    f, mu = 0.5 * h_ext[:3], 0.5 * h_ext[3:]
-    return np.concatenate([f, mu - _cross(r1, f), f, mu - _cross(r2, f)])
+def _task_wrench(r1, r2, g_o, y=None):
+    """W# (W y + g_o) (3.34), (3.31) as a 12-list; W# g_o when y is None.
+    r1, r2, g_o (6) and y (12) are lists of floats."""
+    a0, a1, a2 = r1
+    b0, b1, b2 = r2
+    f0, f1, f2, m0, m1, m2 = g_o
+    if y is not None:
+        # + W y (3.31): the resultant wrench about p_o.
+        u0, u1, u2, n0, n1, n2, v0, v1, v2, o0, o1, o2 = y
+        f0, f1, f2 = u0 + v0 + f0, u1 + v1 + f1, u2 + v2 + f2
+        m0 = n0 + o0 + (a1 * u2 - a2 * u1) + (b1 * v2 - b2 * v1) + m0
+        m1 = n1 + o1 + (a2 * u0 - a0 * u2) + (b2 * v0 - b0 * v2) + m1
+        m2 = n2 + o2 + (a0 * u1 - a1 * u0) + (b0 * v1 - b1 * v0) + m2
+    # W# h_ext (3.34): each hand takes half of h_ext, referred to p_o.
+    f0, f1, f2, m0, m1, m2 = 0.5 * f0, 0.5 * f1, 0.5 * f2, 0.5 * m0, 0.5 * m1, 0.5 * m2
+    return [f0, f1, f2,
+            m0 - (a1 * f2 - a2 * f1), m1 - (a2 * f0 - a0 * f2), m2 - (a0 * f1 - a1 * f0),
+            f0, f1, f2,
+            m0 - (b1 * f2 - b2 * f1), m1 - (b2 * f0 - b0 * f2), m2 - (b0 * f1 - b1 * f0)]
 
 
-def _W_times(r1, r2, h):
-    """W h (3.31): the resultant wrench about p_o."""
-    f1, mu1, f2, mu2 = h[0:3], h[3:6], h[6:9], h[9:12]
-    return np.concatenate([f1 + f2, mu1 + mu2 + _cross(r1, f1) + _cross(r2, f2)])
-
-
-def _V_times(p1, p2, x):
-    """V x with V = [I O; O I; -I O; S(p2 - p1) -I]."""
+def _V_times(p21, x):
+    """V x with V = [I O; O I; -I O; S(p2 - p1) -I] as a 12-list (p21 = p2 - p1, x: 6 floats)."""
     f, mu = x[:3], x[3:]
-    return np.concatenate([f, mu, -f, _cross(p2 - p1, f) - mu])
+    c = _cross_l(p21, f)
+    return f + mu + [-fk for fk in f] + [c[k] - mu[k] for k in range(3)]
 
 
 def _V_dual_times(p1, p2, h):
@@ -221,7 +237,15 @@ class KinetostaticFilterController(LeafSystem):
         self._g_o_hat = np.r_[-config.object_mass_factor * object_estimate.mass * g_vec, np.zeros(3)]
         self._h_int_d = np.asarray(config.h_int_d, dtype=float)
         self._limits = np.asarray(control_model.effort_limits, dtype=float)
+        self._neg_limits = -self._limits
+        self._g_o_hat_list = self._g_o_hat.tolist()
         self._dynamic = config.mode == "filtered" and config.null_space == "dynamic"
+        if self._dynamic:
+            # The per-arm solves (see _transpose_pinv_times) need M block-diagonal:
+            # the arms share no body (structural, so one configuration tells).
+            M = control_model.plant.CalcMassMatrix(control_model.CreateDefaultContext())
+            if np.any(M[:7, 7:]) or np.any(M[7:, :7]):
+                raise ValueError("control_model: the arms' mass matrix is not block-diagonal (the arms share a body)")
         self._state = self.DeclareVectorInputPort("state", 28)
         self._q_d = self.DeclareVectorInputPort("q_d", 14)
         self._qdot_d = self.DeclareVectorInputPort("qdot_d", 14)
@@ -260,20 +284,20 @@ class KinetostaticFilterController(LeafSystem):
             ),
             prerequisites_of_calc=prerequisites,
         )
+        # [tau_commanded; actuation] (2x14): the limited torque is kept with the unlimited one.
         self._tau = self.DeclareCacheEntry(
-            description="tau_commanded",
+            description="tau_commanded and actuation",
             value_producer=ValueProducer(
-                allocate=lambda: AbstractValue.Make(np.zeros(14)),
-                calc=lambda c, value: value.set_value(self._calc_tau(c)),
+                allocate=lambda: AbstractValue.Make(np.zeros((2, 14))),
+                calc=lambda c, value: value.set_value(self._calc_tau_and_actuation(c)),
             ),
             prerequisites_of_calc=prerequisites,
         )
+        self.DeclareVectorOutputPort("actuation", 14, lambda c, out: out.SetFromVector(self._tau.Eval(c)[1]))
+        self.DeclareVectorOutputPort("tau_commanded", 14, lambda c, out: out.SetFromVector(self._tau.Eval(c)[0]))
         self.DeclareVectorOutputPort(
-            "actuation", 14, lambda c, out: out.SetFromVector(np.clip(self._tau.Eval(c), -self._limits, self._limits))
-        )
-        self.DeclareVectorOutputPort("tau_commanded", 14, lambda c, out: out.SetFromVector(self._tau.Eval(c)))
-        self.DeclareVectorOutputPort(
-            "saturated", 14, lambda c, out: out.SetFromVector((np.abs(self._tau.Eval(c)) > self._limits).astype(float))
+            "saturated", 14,
+            lambda c, out: out.SetFromVector((np.abs(self._tau.Eval(c)[0]) > self._limits).astype(float)),
         )
 
     @property
@@ -318,51 +342,85 @@ class KinetostaticFilterController(LeafSystem):
         x[14] = 1.0
         discrete_state.get_mutable_vector(self._qdot_prev).SetFromVector(x)
 
-    def _feedforward(self, context, kin):
+    def _feedforward(self, context, kin, qdot_d):
         """M(q) qddot_d + C(q, qdot_d) qdot_d, qddot_d by backward difference."""
         prev = context.get_discrete_state(self._qdot_prev).get_value()
-        qddot_d = (self._qdot_d.Eval(context) - prev[:14]) / self._config.period if prev[14] else np.zeros(14)
-        return kin.M @ qddot_d + kin.bias
+        if not prev[14]:
+            return kin.bias  # M 0 + C(q, qdot_d) qdot_d
+        return kin.M @ ((qdot_d - prev[:14]) / self._config.period) + kin.bias
 
-    def _filter(self, kin, J, r1, r2, tau_joint):
-        """J^T W# W (J^T)# tau_joint (+ N tau_joint with the null-space term): (3.40)."""
-        # y = (J^T)# tau_joint, with (J^T)# Euclidean or dynamically consistent.
+    def _transpose_pinv_times(self, kin, Jb, Jb_T, tau_joint):
+        """y = (J^T)# tau_joint, Euclidean or dynamically consistent (method.md
+        section 5), per arm: J = blockdiag(J_WG1, J_WG2) and the arms-only M are
+        block-diagonal (the arms share no body), so J J^T, M and J M^-1 J^T are
+        too and the solves split into a batch of two (Jb: 2x6x7, Jb_T: 2x7x6).
+        Euclidean: y_i = (J_i J_i^T)^-1 J_i tau_i.  Dynamic: y_i = (J_i M_i^-1
+        J_i^T)^-1 J_i M_i^-1 tau_i, as the multiplier of the saddle-point system
+        [M_i J_i^T; J_i 0] [a_i; y_i] = [tau_i; 0] (eliminating a_i = M_i^-1
+        (tau_i - J_i^T y_i) gives it), one 13x13 solve per arm."""
+        t = tau_joint.reshape(2, 7, 1)
         if self._dynamic:
-            Minv = np.linalg.solve(kin.M, np.column_stack([J.T, tau_joint]))  # M^-1 [J^T, tau]
-            y = np.linalg.solve(J @ Minv[:, :12], J @ Minv[:, 12])
+            M = kin.M
+            K = np.zeros((2, 13, 13))
+            K[0, :7, :7] = M[:7, :7]
+            K[1, :7, :7] = M[7:, 7:]
+            K[:, :7, 7:] = Jb_T
+            K[:, 7:, :7] = Jb
+            rhs = np.zeros((2, 13, 1))
+            rhs[:, :7] = t
+            y = np.linalg.solve(K, rhs)[:, 7:]
         else:
-            y = np.linalg.solve(J @ J.T, J @ tau_joint)
-        out = J.T @ _W_pinv_times(r1, r2, _W_times(r1, r2, y))  # (3.40) kinetostatic filtering
-        if self._config.null_space != "none":
-            out = out + (tau_joint - J.T @ y)  # N tau_joint: the redundant-arm extension
+            y = np.linalg.solve(Jb @ Jb_T, Jb @ t)
+        return y.reshape(12)
+
+    def _calc_tau_and_actuation(self, context):
+        """[tau_commanded; actuation]: tau and tau limited to the effort limits."""
+        out = np.empty((2, 14))
+        tau = out[0]
+        tau[:] = self._calc_tau(context)
+        np.minimum(np.maximum(tau, self._neg_limits, out=out[1]), self._limits, out=out[1])  # = np.clip
         return out
 
     def _calc_tau(self, context):
         cfg = self._config
         x = self._state.Eval(context)
-        q, v = x[:14], x[14:]
-        kp_q = self._kp * (self._q_d.Eval(context) - q)
+        qdot_d = self._qdot_d.Eval(context)
         kin = self._kin.Eval(context)
-        J = kin.J
-        p1 = kin.X_WG1.translation()
+        kp_q = self._kp * (self._q_d.Eval(context) - x[:14])
+        kd_v = self._kd * (qdot_d - x[14:])
+        X_WG1 = kin.X_WG1
+        p1 = X_WG1.translation()
         p2 = kin.X_WG2.translation()
-        p_o = p1 + kin.X_WG1.rotation().matrix() @ self._p_G1Ocm
-        r1, r2 = p1 - p_o, p2 - p_o
-        kd_v = self._kd * (self._qdot_d.Eval(context) - v)
+        p_o = p1 + X_WG1.rotation().matrix() @ self._p_G1Ocm
+        r1, r2 = (p1 - p_o).tolist(), (p2 - p_o).tolist()
+        Jb = np.empty((2, 6, 7))
+        Jb[0] = kin.J_WG1
+        Jb[1] = kin.J_WG2
+        Jb_T = Jb.transpose(0, 2, 1)
+        # tau = tau_j + J^T w, w summing every task-space term (J^T distributes over them).
         if cfg.mode == "pd":
             tau = kp_q + kd_v  # (3.38)
-        elif cfg.filter_damping:
-            tau = self._filter(kin, J, r1, r2, kp_q + kd_v)  # (3.40), damping filtered too [extension]
+            w = _task_wrench(r1, r2, self._g_o_hat_list)  # J^T W# g^_o
         else:
-            tau = self._filter(kin, J, r1, r2, kp_q) + kd_v  # (3.40)
-        tau = tau + cfg.arm_gravity_factor * kin.g + J.T @ _W_pinv_times(r1, r2, self._g_o_hat)  # g^ + J^T W# g^_o
-        if self._qdot_prev is not None:
-            tau = tau + self._feedforward(context, kin)
+            # (3.40) kinetostatic filtering: J^T W# W (J^T)# tau_joint (+ N tau_joint,
+            # N tau_joint = tau_joint - J^T y, the redundant-arm extension), plus J^T W# g^_o.
+            tau_joint = kp_q + kd_v if cfg.filter_damping else kp_q  # damping filtered too [extension]
+            y = self._transpose_pinv_times(kin, Jb, Jb_T, tau_joint)
+            w = np.array(_task_wrench(r1, r2, self._g_o_hat_list, y.tolist()))
+            if cfg.null_space != "none":
+                w -= y
+                tau = tau_joint if cfg.filter_damping else tau_joint + kd_v
+            else:
+                tau = np.zeros(14) if cfg.filter_damping else kd_v
         if self._force_state is not None:
             h_f = self._h_f.Eval(context)
             z = context.get_discrete_state(self._force_state).get_value()[_Z]
             x_int = self._h_int_d + cfg.k_f * (self._h_int_d - h_f) + cfg.integral_gain * z
-            tau = tau + J.T @ _V_times(p1, p2, x_int)  # (3.61)
+            w = w + np.array(_V_times((p2 - p1).tolist(), x_int.tolist()))  # (3.61)
+        g_hat = kin.g if cfg.arm_gravity_factor == 1.0 else cfg.arm_gravity_factor * kin.g  # g^
+        tau = tau + g_hat + (Jb_T @ np.reshape(w, (2, 6, 1))).reshape(14)  # + J^T w
+        if self._qdot_prev is not None:
+            tau = tau + self._feedforward(context, kin, qdot_d)
         return tau
 
 
