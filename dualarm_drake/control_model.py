@@ -13,7 +13,7 @@ from pydrake.multibody.plant import MultibodyPlant
 from pydrake.multibody.tree import JacobianWrtVariable
 
 from dualarm_drake.scene import DEFAULT_SCENE, add_arms, check_joint_order
-from dualarm_drake.spatial import _SWAP, drake_to_linear_first
+from dualarm_drake.spatial import LINEAR_FIRST_ROWS
 
 
 @dataclass
@@ -69,13 +69,6 @@ class ControlModel:
     def CreateDefaultContext(self):
         return self.plant.CreateDefaultContext()
 
-    def grasp_jacobian(self, context, frame) -> np.ndarray:
-        """6x14 Jacobian of `frame`'s origin in W, linear rows first."""
-        J = self.plant.CalcJacobianSpatialVelocity(
-            context, JacobianWrtVariable.kV, frame, np.zeros(3), self.plant.world_frame(), self.plant.world_frame()
-        )
-        return drake_to_linear_first(J)
-
     def calc(self, context, with_dynamics: bool = True) -> ArmKinematics:
         """Kinematics (and, if asked, g and M) at the configuration in `context`."""
         plant, W, kV = self.plant, self.plant.world_frame(), JacobianWrtVariable.kV
@@ -83,8 +76,8 @@ class ControlModel:
         kin = ArmKinematics(
             X_WG1=plant.CalcRelativeTransform(context, W, self.G1),
             X_WG2=plant.CalcRelativeTransform(context, W, self.G2),
-            J_WG1=plant.CalcJacobianSpatialVelocity(context, kV, self.G1, _ORIGIN, W, W)[_SWAP, :7],
-            J_WG2=plant.CalcJacobianSpatialVelocity(context, kV, self.G2, _ORIGIN, W, W)[_SWAP, 7:],
+            J_WG1=plant.CalcJacobianSpatialVelocity(context, kV, self.G1, _ORIGIN, W, W)[LINEAR_FIRST_ROWS, :7],
+            J_WG2=plant.CalcJacobianSpatialVelocity(context, kV, self.G2, _ORIGIN, W, W)[LINEAR_FIRST_ROWS, 7:],
         )
         if with_dynamics:
             kin.g = -plant.CalcGravityGeneralizedForces(context)  # method.md section 7

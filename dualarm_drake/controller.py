@@ -157,14 +157,6 @@ class ObjectEstimate:
     p_G1Ocm_G1: np.ndarray
 
 
-def transpose_pinv(J, M=None):
-    """(J^T)#: (J J^T)^-1 J, or (J M^-1 J^T)^-1 J M^-1 when M is given."""
-    if M is None:
-        return np.linalg.solve(J @ J.T, J)
-    Minv_Jt = np.linalg.solve(M, J.T)
-    return np.linalg.solve(J @ Minv_Jt, Minv_Jt.T)
-
-
 def _cross(a, b):
     """a x b for 3-vectors (np.cross costs ~40 us per call; this ~2 us)."""
     a0, a1, a2 = a.tolist()

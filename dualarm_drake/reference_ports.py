@@ -52,10 +52,6 @@ def DeclareReferenceInputPorts(system) -> dict:
     return {name: system.DeclareVectorInputPort(name, size) for name, size in REFERENCE_PORTS}
 
 
-def EvalReference(ports: dict, context) -> CooperativeReference:
-    return reference_from_vectors({name: port.Eval(context) for name, port in ports.items()})
-
-
 def ConnectReference(builder, source, sink) -> None:
     """Connects every reference port of `source` to the same-named input of `sink`."""
     for name, _ in REFERENCE_PORTS:

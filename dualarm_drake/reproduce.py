@@ -36,7 +36,7 @@ from dualarm_drake.control_model import ControlModel
 from dualarm_drake.controller import ControllerConfig
 from dualarm_drake.cooperative import CooperativeReference, CooperativeState, grasp_poses_from_task, task_jacobian
 from dualarm_drake.lyapunov import power_balance
-from dualarm_drake.reference_ports import REFERENCE_PORTS, FunctionReferenceSource
+from dualarm_drake.reference_ports import ConnectReference, FunctionReferenceSource
 from dualarm_drake.spatial import skew
 from dualarm_drake.station import MakeDualArmStation, StationConfig, object_spatial_inertia
 
@@ -104,8 +104,7 @@ def run_clik(model, cfg: ClikConfig, q_init, ref_of_t, T) -> dict:
     builder = DiagramBuilder()
     clik = builder.AddSystem(ClikIntegrator(model, cfg, q_init))
     source = builder.AddSystem(FunctionReferenceSource(ref_of_t))
-    for name, _ in REFERENCE_PORTS:
-        builder.Connect(source.GetOutputPort(name), clik.GetInputPort(name))
+    ConnectReference(builder, source, clik)
     loggers = {name: LogVectorOutput(clik.GetOutputPort(name), builder, publish_period=cfg.period)
                for name in ("q_d", "qdot_d", "e", "sigma_min")}
     simulator = Simulator(builder.Build())

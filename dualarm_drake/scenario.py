@@ -108,7 +108,7 @@ class _Loader(yaml.SafeLoader):
     """Accepts Drake's YAML tags (!Rpy, !AngleAxis, ...) as plain mappings."""
 
 
-_Loader.add_multi_constructor("!", lambda loader, suffix, node: loader.construct_mapping(node, deep=True))
+_Loader.add_multi_constructor("!", lambda loader, _suffix, node: loader.construct_mapping(node, deep=True))
 
 
 def load_scenario(path_or_name) -> Scenario:

@@ -2,7 +2,8 @@
 
 Convention (method.md): twists and wrenches are stacked linear part first,
 v = [pdot; omega], h = [f; mu].  Drake's spatial vectors are angular first;
-`drake_to_linear_first` is the one place where that order is swapped.
+`LINEAR_FIRST_ROWS` (the row permutation) and `drake_to_linear_first` are the
+only places where that order is swapped.
 """
 
 import numpy as np
@@ -15,9 +16,9 @@ def skew(x):
 
 
 # Row permutation taking Drake's [w; v] to the method's [v; w].
-_SWAP = np.r_[3:6, 0:3]
+LINEAR_FIRST_ROWS = np.r_[3:6, 0:3]
 
 
 def drake_to_linear_first(J_or_V):
     """Reorders the 6 rows of a Drake spatial Jacobian/velocity ([w; v]) to [v; w]."""
-    return np.asarray(J_or_V)[_SWAP]
+    return np.asarray(J_or_V)[LINEAR_FIRST_ROWS]

@@ -114,10 +114,6 @@ class StationParts:
         """The object's gravity wrench g_o = [-m g_vec; 0] = [0, 0, m g, 0, 0, 0] (3.30)."""
         return np.array([0.0, 0.0, self.config.object.mass * GRAVITY, 0.0, 0.0, 0.0])
 
-    def SetDefaultState(self, diagram_context, q=None):
-        plant_context = self.plant.GetMyMutableContextFromRoot(diagram_context)
-        self.plant.SetPositions(plant_context, self.q0 if q is None else q)
-        self.plant.SetVelocities(plant_context, np.zeros(14))
 
 
 def MakeDualArmStation(config: StationConfig | None = None, name: str = "station") -> StationParts:
