@@ -266,7 +266,7 @@ def _build_partial_loop(scenario, stage):
     from dualarm_drake.clik import ClikIntegrator
     from dualarm_drake.controller import KinetostaticFilterController
     from dualarm_drake.cooperative import CooperativeReference
-    from dualarm_drake.reference_ports import REFERENCE_PORTS, reference_to_vectors
+    from dualarm_drake.reference_ports import REFERENCE_PORT, stack_reference
     from dualarm_drake.simulation import initial_task_state
     from dualarm_drake.static_hold import object_estimate_from_station
     from dualarm_drake.station import MakeDualArmStation
@@ -287,28 +287,38 @@ def _build_partial_loop(scenario, stage):
         builder.Connect(qdot_d.get_output_port(), ctrl.GetInputPort("qdot_d"))
     else:
         clik = builder.AddSystem(ClikIntegrator(station.control_model, scenario.clik, station.q0))
-        values = reference_to_vectors(CooperativeReference.from_state(initial_task_state(station)))
-        for name, _ in REFERENCE_PORTS:
-            source = builder.AddSystem(ConstantVectorSource(np.asarray(values[name], dtype=float)))
-            builder.Connect(source.get_output_port(), clik.GetInputPort(name))
+        stacked = stack_reference(CooperativeReference.from_state(initial_task_state(station)))
+        source = builder.AddSystem(ConstantVectorSource(stacked))
+        builder.Connect(source.get_output_port(), clik.GetInputPort(REFERENCE_PORT))
         builder.Connect(clik.GetOutputPort("q_d"), ctrl.GetInputPort("q_d"))
         builder.Connect(clik.GetOutputPort("qdot_d"), ctrl.GetInputPort("qdot_d"))
     return builder.Build()
 
 
+SKELETON = "skeleton (same ports and events, no work)"
+SKELETON_QUERIES = "skeleton + the Drake queries"
+FULL_NO_LOG = "+ reference (full loop, no logging)"
+SHIPPED = "+ logging (shipped loop)"
+
+
 def bench_build_up(duration, repeats, progress) -> dict:
     """Per-tick wall time of the loop built up one system at a time, in the
-    running simulation (so each increment is that system's in-situ cost)."""
+    running simulation (so each increment is that system's in-situ cost), and
+    of the Python-LeafSystem skeletons of `bench_skeleton` (the floor of this
+    structure); every stage's ratio to the bare plant of the same repetition."""
+    from dualarm_drake.bench_skeleton import build_skeleton_loop
     from dualarm_drake.simulation import build_closed_loop
 
     scenario = transport_scenario(duration)
     no_logging = transport_scenario(duration, log_period=duration)
     stages = {
         "plant": lambda: build_bare_plant(scenario),
+        SKELETON: lambda: build_skeleton_loop(scenario, queries=False),
+        SKELETON_QUERIES: lambda: build_skeleton_loop(scenario, queries=True),
         "+ controller": lambda: _build_partial_loop(scenario, "controller"),
         "+ clik": lambda: _build_partial_loop(scenario, "clik"),
-        "+ reference (full loop, no logging)": lambda: build_closed_loop(no_logging).diagram,
-        "+ logging (shipped loop)": lambda: build_closed_loop(scenario).diagram,
+        FULL_NO_LOG: lambda: build_closed_loop(no_logging).diagram,
+        SHIPPED: lambda: build_closed_loop(scenario).diagram,
     }
     ticks = round(duration / scenario.station.time_step)
     walls = {name: [] for name in stages}
@@ -317,10 +327,11 @@ def bench_build_up(duration, repeats, progress) -> dict:
         for name in names:
             walls[name].append(time_diagram(stages[name](), duration))
     per_tick = {name: 1e6 * float(np.median(w)) / ticks for name, w in walls.items()}
-    names = list(stages)
-    increments = {names[i]: per_tick[names[i]] - per_tick[names[i - 1]] for i in range(1, len(names))}
-    progress("  " + ", ".join(f"{n} {per_tick[n]:.0f} us" for n in names))
-    return {"duration_s": duration, "us_per_tick": per_tick, "increment_us": increments,
+    ratios = {name: summary([a / b for a, b in zip(w, walls["plant"])]) for name, w in walls.items()}
+    chain = ["plant", "+ controller", "+ clik", FULL_NO_LOG, SHIPPED]
+    increments = {chain[i]: per_tick[chain[i]] - per_tick[chain[i - 1]] for i in range(1, len(chain))}
+    progress("  " + ", ".join(f"{n} {per_tick[n]:.0f} us ({ratios[n]['median']:.2f})" for n in stages))
+    return {"duration_s": duration, "us_per_tick": per_tick, "increment_us": increments, "ratio_to_plant": ratios,
             "spread_us_per_tick": {n: [1e6 * min(w) / ticks, 1e6 * max(w) / ticks] for n, w in walls.items()}}
 
 
@@ -330,7 +341,7 @@ def bench_systems_isolated(pause_at, n, repeats, progress) -> dict:
     "tick": what the 1 kHz step needs of it; "log": what a log sample adds."""
     from pydrake.systems.analysis import Simulator
 
-    from dualarm_drake.reference_ports import REFERENCE_PORTS
+    from dualarm_drake.reference_ports import REFERENCE_PORT
     from dualarm_drake.simulation import build_closed_loop
 
     scenario = transport_scenario(max(pause_at, 0.01))
@@ -361,7 +372,7 @@ def bench_systems_isolated(pause_at, n, repeats, progress) -> dict:
     none = None
     work = {
         # system: (tick work, log-sample work)
-        "reference": (outputs(*[name for name, _ in REFERENCE_PORTS]), none),
+        "reference": (outputs(REFERENCE_PORT), none),
         "clik": (outputs_and_update("qdot_d", "q_d"), outputs("e", "sigma_min")),
         "controller": (outputs_and_update("actuation"), outputs("tau_commanded")),
         "estimator": (none, outputs("h_ext", "h_int")),
@@ -518,6 +529,7 @@ def bench_clik_peers(n, repeats, config_duration, progress) -> dict:
 
     from dualarm_drake.clik import ClikIntegrator
     from dualarm_drake.control_model import ControlModel
+    from dualarm_drake.reference_ports import REFERENCE_PORT, stack_reference
 
     scenario, q0, configs = clik_configurations(8, config_duration, progress)
     model = ControlModel(scenario.station.scene_file)
@@ -527,8 +539,7 @@ def bench_clik_peers(n, repeats, config_duration, progress) -> dict:
     contexts = []
     for q, ref in configs:
         context = clik.CreateDefaultContext()
-        for name, value in ref.items():
-            clik.GetInputPort(name).FixValue(context, value)
+        clik.GetInputPort(REFERENCE_PORT).FixValue(context, stack_reference(ref))
         context.SetDiscreteState(0, q)
         contexts.append(context)
     q_posture = clik.q_posture  # the posture of the "posture" null space (q_d0 unless configured)
@@ -914,15 +925,23 @@ def render_markdown(results, before=None) -> str:
     L.append("")
     bu = results["build_up"]
     python_us = cl["loop_us_per_tick"] - cl["bare_us_per_tick"]
+    rp = bu.get("ratio_to_plant", {})
     L.append(f"Where the time goes: the loop spends {python_us:.0f} us per 1 ms tick beyond the plant's "
              f"{cl['bare_us_per_tick']:.0f} us; built up one system at a time in the running loop, that is "
              + ", ".join(f"{name.lstrip('+ ')} {inc:.0f} us" for name, inc in bu["increment_us"].items())
-             + f". The ratio target needs all of it within {(TARGET_LOOP - 1) * cl['bare_us_per_tick']:.0f} us per "
-             "tick. The same Python code costs more in the running loop than in a hot loop (the CLIK: "
-             f"{results['isolated']['systems']['clik']['per_tick_us']:.0f} us per tick isolated, "
-             f"{bu['increment_us'].get('+ clik', float('nan')):.0f} us in the loop; presumably the plant's solver "
-             "evicts the interpreter's caches between ticks), so per-call overheads (Python callbacks, small numpy "
-             "calls) dominate.")
+             + f". The ratio target leaves {(TARGET_LOOP - 1) * cl['bare_us_per_tick']:.0f} us per tick for all "
+             "of it.")
+    if SKELETON in rp and SKELETON_QUERIES in rp:
+        L.append("")
+        L.append(f"The floor of this structure: the same loop with the reference, CLIK and controller replaced by "
+                 f"Python LeafSystems with the same ports, per-tick events and cache entries that compute nothing "
+                 f"(`dualarm_drake/bench_skeleton.py`) runs at {rp[SKELETON]['median']:.2f} x the bare plant, and "
+                 f"at {rp[SKELETON_QUERIES]['median']:.2f} x when they also make the Drake queries the real systems "
+                 f"make per tick (Jacobians, poses, g, M, C v), against {rp[FULL_NO_LOG]['median']:.2f} x for the "
+                 f"real loop without logging and {rp[SHIPPED]['median']:.2f} x with it (same repetitions). So the "
+                 f"{TARGET_LOOP} target is out of reach while these systems are Python LeafSystems called every "
+                 "tick: the callbacks and port evaluations alone (pybind11, cold caches after each plant step) use "
+                 "about the whole budget, before any control law is computed.")
     L.append("")
     if before is not None:
         b_heads = headline_values(before)
@@ -986,11 +1005,13 @@ def render_markdown(results, before=None) -> str:
     L.append(f"Per-tick cost in the running loop, built up one system at a time ({bu['duration_s']} s each, "
              "median; the increment is the in-situ cost of what was added):")
     L.append("")
-    L.append("| diagram | us per tick | increment, us per tick |")
-    L.append("| --- | ---: | ---: |")
+    L.append("| diagram | us per tick | increment, us per tick | / bare plant |")
+    L.append("| --- | ---: | ---: | ---: |")
     for name, v in bu["us_per_tick"].items():
         inc = bu["increment_us"].get(name)
-        L.append(f"| {name} | {v:.0f} | {'' if inc is None else f'{inc:.0f}'} |")
+        ratio = bu.get("ratio_to_plant", {}).get(name)
+        ratio_text = "" if ratio is None else f"{ratio['median']:.2f}"
+        L.append(f"| {name} | {v:.0f} | {'' if inc is None else f'{inc:.0f}'} | {ratio_text} |")
     L.append("")
     iso = results["isolated"]
     L.append(f"Per-call cost of each LeafSystem in isolation (context copied from the loop at t = "

@@ -30,7 +30,6 @@ class ArmKinematics:
     J_WG2: np.ndarray
     g: np.ndarray | None = None  # g(q) of (3.29): left-hand-side gravity term
     M: np.ndarray | None = None
-    bias: np.ndarray | None = None  # C(q, v) v at the velocity given to the cache (if any)
     _J: np.ndarray | None = field(default=None, repr=False, compare=False)
 
     @property
@@ -83,46 +82,3 @@ class ControlModel:
             kin.g = -plant.CalcGravityGeneralizedForces(context)  # method.md section 7
             kin.M = plant.CalcMassMatrix(context)
         return kin
-
-
-class _KinematicsScratch:
-    """Per-context scratch: a plant context of the control model and the
-    kinematics last computed in it."""
-
-    def __init__(self, plant_context):
-        self.plant_context = plant_context
-        self.kinematics = None
-
-
-def DeclareArmKinematicsCache(system, model: ControlModel, get_q, prerequisites, with_dynamics=True, get_v=None):
-    """Declares on `system` a cache entry holding the ArmKinematics at
-    q = get_q(context) (and, if `get_v` is given, the bias term C(q, v) v at
-    v = get_v(context)); each system context gets its own plant context, so no
-    mutable context is shared between simulations.  Returns a getter whose
-    `Eval(context)` gives the ArmKinematics."""
-    from pydrake.common.value import AbstractValue
-    from pydrake.systems.framework import ValueProducer
-
-    def allocate():
-        return AbstractValue.Make(_KinematicsScratch(model.CreateDefaultContext()))
-
-    def calc(context, value):
-        scratch = value.get_mutable_value()
-        model.plant.SetPositions(scratch.plant_context, get_q(context))
-        scratch.kinematics = model.calc(scratch.plant_context, with_dynamics=with_dynamics)
-        if get_v is not None:
-            model.plant.SetVelocities(scratch.plant_context, get_v(context))
-            scratch.kinematics.bias = model.plant.CalcBiasTerm(scratch.plant_context)
-
-    entry = system.DeclareCacheEntry(
-        description="arm kinematics", value_producer=ValueProducer(allocate=allocate, calc=calc),
-        prerequisites_of_calc=set(prerequisites),
-    )
-
-    class _Getter:
-        def Eval(self, context):
-            return entry.Eval(context).kinematics
-
-        cache_entry = entry
-
-    return _Getter()

@@ -49,6 +49,12 @@ limits; the limited torque is "actuation", the unlimited one "tau_commanded",
 and "saturated" flags the limited joints (the energy argument of (3.48) holds
 only without saturation).
 
+Implementation.  One cache entry per context holds a plant context of the
+control model and everything one tick computes; the law itself is the
+compiled kernels.controller_torque ((J^T)# per arm by Cholesky solves, no
+pseudo-inverse formed).  A grasp Jacobian that loses rank at the measured q
+makes (J^T)# undefined: the evaluation raises RuntimeError saying so.
+
 Ports:
   input  "state"          [q; v] (28) of the plant
   input  "q_d", "qdot_d"  desired joint positions / velocities (14 each)
@@ -69,9 +75,11 @@ from dataclasses import dataclass, field
 
 import numpy as np
 from pydrake.common.value import AbstractValue
+from pydrake.multibody.tree import JacobianWrtVariable
 from pydrake.systems.framework import BasicVector, LeafSystem, ValueProducer
 
-from dualarm_drake.control_model import ControlModel, DeclareArmKinematicsCache
+from dualarm_drake import kernels
+from dualarm_drake.control_model import ControlModel
 
 MODES = ("pd", "filtered")
 NULL_SPACE = ("dynamic", "euclidean", "none")
@@ -173,27 +181,6 @@ def _cross_l(a, b):
 # (no 12x12 inverse, no matrix built per tick), on Python floats (a tick's
 # handful of 3-vectors costs less so than as numpy arrays).  r_i = p_i - p_o.
 
-def _task_wrench(r1, r2, g_o, y=None):
-    """W# (W y + g_o) (3.34), (3.31) as a 12-list; W# g_o when y is None.
-    r1, r2, g_o (6) and y (12) are lists of floats."""
-    a0, a1, a2 = r1
-    b0, b1, b2 = r2
-    f0, f1, f2, m0, m1, m2 = g_o
-    if y is not None:
-        # + W y (3.31): the resultant wrench about p_o.
-        u0, u1, u2, n0, n1, n2, v0, v1, v2, o0, o1, o2 = y
-        f0, f1, f2 = u0 + v0 + f0, u1 + v1 + f1, u2 + v2 + f2
-        m0 = n0 + o0 + (a1 * u2 - a2 * u1) + (b1 * v2 - b2 * v1) + m0
-        m1 = n1 + o1 + (a2 * u0 - a0 * u2) + (b2 * v0 - b0 * v2) + m1
-        m2 = n2 + o2 + (a0 * u1 - a1 * u0) + (b0 * v1 - b1 * v0) + m2
-    # W# h_ext (3.34): each hand takes half of h_ext, referred to p_o.
-    f0, f1, f2, m0, m1, m2 = 0.5 * f0, 0.5 * f1, 0.5 * f2, 0.5 * m0, 0.5 * m1, 0.5 * m2
-    return [f0, f1, f2,
-            m0 - (a1 * f2 - a2 * f1), m1 - (a2 * f0 - a0 * f2), m2 - (a0 * f1 - a1 * f0),
-            f0, f1, f2,
-            m0 - (b1 * f2 - b2 * f1), m1 - (b2 * f0 - b0 * f2), m2 - (b0 * f1 - b1 * f0)]
-
-
 def _V_times(p21, x):
     """V x with V = [I O; O I; -I O; S(p2 - p1) -I] as a 12-list (p21 = p2 - p1, x: 6 floats)."""
     f, mu = x[:3], x[3:]
@@ -229,11 +216,9 @@ class KinetostaticFilterController(LeafSystem):
         self._g_o_hat = np.r_[-config.object_mass_factor * object_estimate.mass * g_vec, np.zeros(3)]
         self._h_int_d = np.asarray(config.h_int_d, dtype=float)
         self._limits = np.asarray(control_model.effort_limits, dtype=float)
-        self._neg_limits = -self._limits
-        self._g_o_hat_list = self._g_o_hat.tolist()
         self._dynamic = config.mode == "filtered" and config.null_space == "dynamic"
         if self._dynamic:
-            # The per-arm solves (see _transpose_pinv_times) need M block-diagonal:
+            # The per-arm solves (kernels._transpose_pinv_arm) need M block-diagonal:
             # the arms share no body (structural, so one configuration tells).
             M = control_model.plant.CalcMassMatrix(control_model.CreateDefaultContext())
             if np.any(M[:7, 7:]) or np.any(M[7:, :7]):
@@ -242,22 +227,19 @@ class KinetostaticFilterController(LeafSystem):
         self._q_d = self.DeclareVectorInputPort("q_d", 14)
         self._qdot_d = self.DeclareVectorInputPort("qdot_d", 14)
         self._h = self.DeclareVectorInputPort("h", 12)
-        if config.inertia_feedforward:
-            self._kin = DeclareArmKinematicsCache(
-                self, control_model, lambda c: self._state.Eval(c)[:14], [self._state.ticket(), self._qdot_d.ticket()],
-                get_v=self._qdot_d.Eval,
-            )
-        else:
-            self._kin = DeclareArmKinematicsCache(
-                self, control_model, lambda c: self._state.Eval(c)[:14], [self._state.ticket()]
-            )
-        prerequisites = {self.all_input_ports_ticket()}
+        self._plant = control_model.plant
+        self._W = self._plant.world_frame()
+        self._G1, self._G2 = control_model.G1, control_model.G2
+        self._need_M = self._dynamic or config.inertia_feedforward
+        self._params = kernels.controller_parameters(
+            self._kp, self._kd, self._p_G1Ocm, self._g_o_hat, self._limits, config.period,
+            config.mode == "filtered", config.filter_damping, config.null_space, config.inertia_feedforward,
+        )
         self._qdot_prev = None
         if config.inertia_feedforward:
             # [qdot_d at the previous tick (14); valid (1)]
             self._qdot_prev = self.DeclareDiscreteState(15)
             self.DeclarePeriodicDiscreteUpdateEvent(config.period, 0.0, self._update_qdot_prev)
-            prerequisites.add(self.xd_ticket())
         self._force_state = None
         if config.force_loop:
             h0 = self._h_int_d if config.initial_h_int is None else np.asarray(config.initial_h_int, dtype=float)
@@ -266,30 +248,24 @@ class KinetostaticFilterController(LeafSystem):
             self._force_state = self.DeclareDiscreteState(BasicVector(x0))
             # Unrestricted, like the plant's own step with sampled output ports (method.md section 7).
             self.DeclarePeriodicUnrestrictedUpdateEvent(config.period, 0.0, self._update_force_state)
-            prerequisites.add(self.xd_ticket())
-        # h_f and tau are computed once per context change and shared by the outputs and the update.
-        self._h_f = self.DeclareCacheEntry(
-            description="h_f (force-loop measurement)",
+        # One tick: the control model at q (J_WG1, J_WG2, poses, g, M, C(q, qdot_d) qdot_d),
+        # h_f and [tau_commanded; actuation], computed once per context change and
+        # shared by the outputs and the updates; a plant context per system context.
+        self._tick = self.DeclareCacheEntry(
+            description="controller tick",
             value_producer=ValueProducer(
-                allocate=lambda: AbstractValue.Make(np.zeros(6)),
-                calc=lambda c, value: value.set_value(self._calc_h_f(c)),
+                allocate=lambda: AbstractValue.Make(_ControllerScratch(control_model.CreateDefaultContext())),
+                calc=self._calc_tick,
             ),
-            prerequisites_of_calc=prerequisites,
+            prerequisites_of_calc={self.all_input_ports_ticket(), self.xd_ticket()},
         )
-        # [tau_commanded; actuation] (2x14): the limited torque is kept with the unlimited one.
-        self._tau = self.DeclareCacheEntry(
-            description="tau_commanded and actuation",
-            value_producer=ValueProducer(
-                allocate=lambda: AbstractValue.Make(np.zeros((2, 14))),
-                calc=lambda c, value: value.set_value(self._calc_tau_and_actuation(c)),
-            ),
-            prerequisites_of_calc=prerequisites,
+        self.DeclareVectorOutputPort("actuation", 14, lambda c, out: out.SetFromVector(self._tick.Eval(c).out[1]))
+        self.DeclareVectorOutputPort(
+            "tau_commanded", 14, lambda c, out: out.SetFromVector(self._tick.Eval(c).out[0])
         )
-        self.DeclareVectorOutputPort("actuation", 14, lambda c, out: out.SetFromVector(self._tau.Eval(c)[1]))
-        self.DeclareVectorOutputPort("tau_commanded", 14, lambda c, out: out.SetFromVector(self._tau.Eval(c)[0]))
         self.DeclareVectorOutputPort(
             "saturated", 14,
-            lambda c, out: out.SetFromVector((np.abs(self._tau.Eval(c)[0]) > self._limits).astype(float)),
+            lambda c, out: out.SetFromVector((np.abs(self._tick.Eval(c).out[0]) > self._limits).astype(float)),
         )
 
     @property
@@ -307,21 +283,9 @@ class KinetostaticFilterController(LeafSystem):
         x[_PRIMED] = 1.0 if primed else 0.0
         context.SetDiscreteState(self._force_state, x)
 
-    def _calc_h_f(self, context):
-        """h_f: a h_f[k-1] + (1 - a) V# h once primed, else the stored initial value."""
-        if self._force_state is None:
-            return np.zeros(6)
-        xd = context.get_discrete_state(self._force_state).get_value()
-        if xd[_PRIMED] == 0.0:
-            return xd[_HF].copy()
-        kin = self._kin.Eval(context)
-        h_int = _V_dual_times(kin.X_WG1.translation(), kin.X_WG2.translation(), self._h.Eval(context))  # (3.60)
-        a = self._config.force_filter_a
-        return a * xd[_HF] + (1.0 - a) * h_int
-
     def _update_force_state(self, context, state):
         xd = context.get_discrete_state(self._force_state).get_value()
-        h_f = self._h_f.Eval(context)
+        h_f = self._tick.Eval(context).h_f
         x = np.empty(FORCE_LOOP_STATE_SIZE)
         x[_HF] = h_f
         x[_Z] = xd[_Z] + self._config.period * (self._h_int_d - h_f)
@@ -334,86 +298,76 @@ class KinetostaticFilterController(LeafSystem):
         x[14] = 1.0
         discrete_state.get_mutable_vector(self._qdot_prev).SetFromVector(x)
 
-    def _feedforward(self, context, kin, qdot_d):
-        """M(q) qddot_d + C(q, qdot_d) qdot_d, qddot_d by backward difference."""
-        prev = context.get_discrete_state(self._qdot_prev).get_value()
-        if not prev[14]:
-            return kin.bias  # M 0 + C(q, qdot_d) qdot_d
-        return kin.M @ ((qdot_d - prev[:14]) / self._config.period) + kin.bias
-
-    def _transpose_pinv_times(self, kin, Jb, Jb_T, tau_joint):
-        """y = (J^T)# tau_joint, Euclidean or dynamically consistent (method.md
-        section 5), per arm: J = blockdiag(J_WG1, J_WG2) and the arms-only M are
-        block-diagonal (the arms share no body), so J J^T, M and J M^-1 J^T are
-        too and the solves split into a batch of two (Jb: 2x6x7, Jb_T: 2x7x6).
-        Euclidean: y_i = (J_i J_i^T)^-1 J_i tau_i.  Dynamic: y_i = (J_i M_i^-1
-        J_i^T)^-1 J_i M_i^-1 tau_i, as the multiplier of the saddle-point system
-        [M_i J_i^T; J_i 0] [a_i; y_i] = [tau_i; 0] (eliminating a_i = M_i^-1
-        (tau_i - J_i^T y_i) gives it), one 13x13 solve per arm."""
-        t = tau_joint.reshape(2, 7, 1)
-        if self._dynamic:
-            M = kin.M
-            K = np.zeros((2, 13, 13))
-            K[0, :7, :7] = M[:7, :7]
-            K[1, :7, :7] = M[7:, 7:]
-            K[:, :7, 7:] = Jb_T
-            K[:, 7:, :7] = Jb
-            rhs = np.zeros((2, 13, 1))
-            rhs[:, :7] = t
-            y = np.linalg.solve(K, rhs)[:, 7:]
-        else:
-            y = np.linalg.solve(Jb @ Jb_T, Jb @ t)
-        return y.reshape(12)
-
-    def _calc_tau_and_actuation(self, context):
-        """[tau_commanded; actuation]: tau and tau limited to the effort limits."""
-        out = np.empty((2, 14))
-        tau = out[0]
-        tau[:] = self._calc_tau(context)
-        np.minimum(np.maximum(tau, self._neg_limits, out=out[1]), self._limits, out=out[1])  # = np.clip
-        return out
-
-    def _calc_tau(self, context):
-        cfg = self._config
+    def _calc_tick(self, context, value):
+        """The control model at q (J_WG1, J_WG2 as Drake returns them, the grasp
+        poses, g, M and, with the feed-forward, C(q, qdot_d) qdot_d), h_f, and
+        [tau_commanded; actuation] (2x14) from kernels.controller_torque (the
+        laws of the module docstring), in this context's scratch."""
+        k = value.get_mutable_value()
+        plant, pc, W, cfg = self._plant, k.plant_context, self._W, self._config
         x = self._state.Eval(context)
         qdot_d = self._qdot_d.Eval(context)
-        kin = self._kin.Eval(context)
-        kp_q = self._kp * (self._q_d.Eval(context) - x[:14])
-        kd_v = self._kd * (qdot_d - x[14:])
-        X_WG1 = kin.X_WG1
-        p1 = X_WG1.translation()
-        p2 = kin.X_WG2.translation()
-        p_o = p1 + X_WG1.rotation().matrix() @ self._p_G1Ocm
-        r1, r2 = (p1 - p_o).tolist(), (p2 - p_o).tolist()
-        Jb = np.empty((2, 6, 7))
-        Jb[0] = kin.J_WG1
-        Jb[1] = kin.J_WG2
-        Jb_T = Jb.transpose(0, 2, 1)
-        # tau = tau_j + J^T w, w summing every task-space term (J^T distributes over them).
-        if cfg.mode == "pd":
-            tau = kp_q + kd_v  # (3.38)
-            w = _task_wrench(r1, r2, self._g_o_hat_list)  # J^T W# g^_o
-        else:
-            # (3.40) kinetostatic filtering: J^T W# W (J^T)# tau_joint (+ N tau_joint,
-            # N tau_joint = tau_joint - J^T y, the redundant-arm extension), plus J^T W# g^_o.
-            tau_joint = kp_q + kd_v if cfg.filter_damping else kp_q  # damping filtered too [extension]
-            y = self._transpose_pinv_times(kin, Jb, Jb_T, tau_joint)
-            w = np.array(_task_wrench(r1, r2, self._g_o_hat_list, y.tolist()))
-            if cfg.null_space != "none":
-                w -= y
-                tau = tau_joint if cfg.filter_damping else tau_joint + kd_v
-            else:
-                tau = np.zeros(14) if cfg.filter_damping else kd_v
-        if self._force_state is not None:
-            h_f = self._h_f.Eval(context)
-            z = context.get_discrete_state(self._force_state).get_value()[_Z]
-            x_int = self._h_int_d + cfg.k_f * (self._h_int_d - h_f) + cfg.integral_gain * z
-            w = w + np.array(_V_times((p2 - p1).tolist(), x_int.tolist()))  # (3.61)
-        g_hat = kin.g if cfg.arm_gravity_factor == 1.0 else cfg.arm_gravity_factor * kin.g  # g^
-        tau = tau + g_hat + (Jb_T @ np.reshape(w, (2, 6, 1))).reshape(14)  # + J^T w
+        plant.SetPositions(pc, x[:14])
         if self._qdot_prev is not None:
-            tau = tau + self._feedforward(context, kin, qdot_d)
-        return tau
+            plant.SetVelocities(pc, qdot_d)
+            k.bias = plant.CalcBiasTerm(pc)
+        kV = JacobianWrtVariable.kV
+        k.Jd1 = plant.CalcJacobianSpatialVelocity(pc, kV, self._G1, _ORIGIN, W, W)
+        k.Jd2 = plant.CalcJacobianSpatialVelocity(pc, kV, self._G2, _ORIGIN, W, W)
+        k.X_WG1 = self._G1.CalcPoseInWorld(pc).GetAsMatrix34()
+        k.X_WG2 = self._G2.CalcPoseInWorld(pc).GetAsMatrix34()
+        k.g = plant.CalcGravityGeneralizedForces(pc)
+        k.g *= -cfg.arm_gravity_factor  # g^ = factor * g, g = -tau_g (method.md section 7)
+        if self._need_M:
+            k.M = plant.CalcMassMatrix(pc)
+        w_extra = _ZERO12
+        if self._force_state is not None:
+            xd = context.get_discrete_state(self._force_state).get_value()
+            if xd[_PRIMED] == 0.0:
+                k.h_f = xd[_HF].copy()  # no measurement yet: the stored initial value
+            else:
+                # h_f = a h_f[k-1] + (1 - a) V# h  (3.60)
+                h_int = _V_dual_times(k.X_WG1[:, 3], k.X_WG2[:, 3], self._h.Eval(context))
+                a = cfg.force_filter_a
+                k.h_f = a * xd[_HF] + (1.0 - a) * h_int
+            x_int = self._h_int_d + cfg.k_f * (self._h_int_d - k.h_f) + cfg.integral_gain * xd[_Z]
+            w_extra = np.array(_V_times((k.X_WG2[:, 3] - k.X_WG1[:, 3]).tolist(), x_int.tolist()))  # (3.61)
+        qdot_prev = _NO_PREV if self._qdot_prev is None else context.get_discrete_state(self._qdot_prev).get_value()
+        ok = kernels.controller_torque(
+            x, self._q_d.Eval(context), qdot_d, k.Jd1, k.Jd2, k.X_WG1, k.X_WG2, k.M, k.g, qdot_prev, k.bias,
+            w_extra, self._params, k.out,
+        )
+        if not ok:
+            raise RuntimeError(
+                f"controller at t = {context.get_time():.6g} s: "
+                + ("J_i M_i^-1 J_i^T" if self._dynamic else "J_i J_i^T")
+                + " is singular at the measured q (a grasp Jacobian lost rank); (J^T)# of (3.40) is undefined there"
+            )
+
+
+class _ControllerScratch:
+    """Per-context scratch of the controller (the value of its "controller
+    tick" cache entry): a control-model plant context and what one tick
+    computes (see `_calc_tick`)."""
+
+    __slots__ = ("plant_context", "Jd1", "Jd2", "X_WG1", "X_WG2", "g", "M", "bias", "h_f", "out")
+
+    def __init__(self, plant_context):
+        self.plant_context = plant_context
+        self.Jd1 = self.Jd2 = self.X_WG1 = self.X_WG2 = self.g = None
+        self.M = _EMPTY_M
+        self.bias = _ZERO14
+        self.h_f = np.zeros(6)
+        self.out = np.zeros((2, 14))
+
+
+_ORIGIN = np.zeros(3)
+_ZERO12 = np.zeros(12)
+_ZERO14 = np.zeros(14)
+_NO_PREV = np.zeros(15)
+_EMPTY_M = np.zeros((14, 14))
+for _a in (_ORIGIN, _ZERO12, _ZERO14, _NO_PREV, _EMPTY_M):
+    _a.flags.writeable = False
 
 
 def AddKinetostaticFilterController(

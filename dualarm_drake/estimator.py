@@ -17,28 +17,21 @@ InternalForceEstimator ports:
 """
 
 import numpy as np
-from pydrake.systems.framework import LeafSystem
+from pydrake.common.value import AbstractValue
+from pydrake.systems.framework import LeafSystem, ValueProducer
 
-from dualarm_drake.control_model import ControlModel, DeclareArmKinematicsCache
-
-
-def _cross(a, b):
-    """a x b for 3-vectors (np.cross costs ~40 us per call; this ~2 us)."""
-    a0, a1, a2 = a.tolist()
-    b0, b1, b2 = b.tolist()
-    return np.array([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0])
+from dualarm_drake import kernels
+from dualarm_drake.control_model import ControlModel
 
 
-def _W_times(p1, p2, p_o, h):
-    """W h (3.31), r_i = p_i - p_o."""
-    f1, mu1, f2, mu2 = h[0:3], h[3:6], h[6:9], h[9:12]
-    return np.concatenate([f1 + f2, mu1 + mu2 + _cross(p1 - p_o, f1) + _cross(p2 - p_o, f2)])
+class _Scratch:
+    """Per-context scratch: a control-model plant context and [h_ext; h_int] (12)."""
 
+    __slots__ = ("plant_context", "values")
 
-def _V_dual_times(p1, p2, h):
-    """V# h (3.60) = [ (f1 - f2)/2; (mu1 + S(p1 - p2) f2 - mu2)/2 ] (closed form of method.md section 4)."""
-    f1, mu1, f2, mu2 = h[0:3], h[3:6], h[6:9], h[9:12]
-    return 0.5 * np.concatenate([f1 - f2, mu1 + _cross(p1 - p2, f2) - mu2])
+    def __init__(self, plant_context):
+        self.plant_context = plant_context
+        self.values = np.zeros(12)
 
 
 class InternalForceEstimator(LeafSystem):
@@ -50,27 +43,36 @@ class InternalForceEstimator(LeafSystem):
         if p.shape != (3,) or not np.all(np.isfinite(p)):
             raise ValueError(f"object_estimate.p_G1Ocm_G1 must be 3 finite numbers, got {object_estimate.p_G1Ocm_G1}")
         self._p_G1Ocm_G1 = p
+        self._plant = control_model.plant
+        self._G1, self._G2 = control_model.G1, control_model.G2
         self._h = self.DeclareVectorInputPort("h", 12)
         self._state = self.DeclareVectorInputPort("state", 28)
-        self._kin = DeclareArmKinematicsCache(
-            self, control_model, lambda c: self._state.Eval(c)[:14], [self._state.ticket()], with_dynamics=False
+        # Both outputs from one evaluation: the grasp poses at q and kernels.split_wrench.
+        self._values = self.DeclareCacheEntry(
+            description="h_ext and h_int",
+            value_producer=ValueProducer(
+                allocate=lambda: AbstractValue.Make(_Scratch(control_model.CreateDefaultContext())),
+                calc=self._calc,
+            ),
+            prerequisites_of_calc={self._h.ticket(), self._state.ticket()},
         )
         self.DeclareVectorOutputPort(
-            "h_ext", 6, self._calc_h_ext, prerequisites_of_calc={self._h.ticket(), self._state.ticket()}
+            "h_ext", 6, lambda c, out: out.SetFromVector(self._values.Eval(c).values[:6]),
+            prerequisites_of_calc={self._values.ticket()},
         )
         self.DeclareVectorOutputPort(
-            "h_int", 6, self._calc_h_int, prerequisites_of_calc={self._h.ticket(), self._state.ticket()}
+            "h_int", 6, lambda c, out: out.SetFromVector(self._values.Eval(c).values[6:]),
+            prerequisites_of_calc={self._values.ticket()},
         )
 
-    def _calc_h_ext(self, context, output):
-        kin = self._kin.Eval(context)
-        p1, p2 = kin.X_WG1.translation(), kin.X_WG2.translation()
-        p_o = p1 + kin.X_WG1.rotation().matrix() @ self._p_G1Ocm_G1
-        output.SetFromVector(_W_times(p1, p2, p_o, self._h.Eval(context)))  # (3.31)
-
-    def _calc_h_int(self, context, output):
-        kin = self._kin.Eval(context)
-        output.SetFromVector(_V_dual_times(kin.X_WG1.translation(), kin.X_WG2.translation(), self._h.Eval(context)))
+    def _calc(self, context, value):
+        k = value.get_mutable_value()
+        pc = k.plant_context
+        self._plant.SetPositions(pc, self._state.Eval(context)[:14])
+        kernels.split_wrench(  # (3.31), (3.60)
+            self._G1.CalcPoseInWorld(pc).GetAsMatrix34(), self._G2.CalcPoseInWorld(pc).GetAsMatrix34(),
+            self._p_G1Ocm_G1, self._h.Eval(context), k.values,
+        )
 
 
 def AddInternalForceEstimator(

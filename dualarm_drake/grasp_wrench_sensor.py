@@ -28,18 +28,14 @@ from pydrake.math import RigidTransform
 from pydrake.multibody.math import SpatialAcceleration, SpatialForce, SpatialVelocity
 from pydrake.systems.framework import LeafSystem
 
-
-def _cross(a, b):
-    """a x b for 3-vectors (np.cross costs ~15 us per call; this < 1 us)."""
-    a0, a1, a2 = a.tolist()
-    b0, b1, b2 = b.tolist()
-    return np.array([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0])
+from dualarm_drake import kernels
 
 
 class GraspWrenchSensor(LeafSystem):
     """h = [h1; h2] from the plant's wrist reactions (see the module docstring
     for the ports).  Per hand, the constant body-frame quantities are folded
-    at construction, so a sample costs a handful of 3x3 products."""
+    at construction (kernels.hand_parameters), and a sample is one compiled
+    kernel per hand (kernels.hand_wrench)."""
 
     def __init__(self, plant, link7_bodies, wrist_joints, grasp_frames):
         super().__init__()
@@ -56,18 +52,12 @@ class GraspWrenchSensor(LeafSystem):
             I_BBcm_B = M_BBo_B.Shift(p_BoBcm_B).CalcRotationalInertia().CopyToFullMatrix3()
             X_BJc = joint.frame_on_child().GetFixedPoseInBodyFrame()
             p_BoG_B = frame.GetFixedPoseInBodyFrame().translation()
-            self._hands.append(
-                dict(
-                    body=int(body.index()),
-                    joint=int(joint.index()),
-                    R_BJc=X_BJc.rotation().matrix(),
-                    # Columns: p_GJc, p_GBcm, p_BoBcm (all in B); R_WB times them gives them in W.
-                    offsets_B=np.column_stack([X_BJc.translation() - p_BoG_B, p_BoBcm_B - p_BoG_B, p_BoBcm_B]),
-                    mass=mass,
-                    f_g=mass * self._gravity,
-                    I_BBcm_B=I_BBcm_B,
-                )
-            )
+            # Columns: p_GJc, p_GBcm, p_BoBcm (all in B); R_WB times them gives them in W.
+            offsets_B = np.column_stack([X_BJc.translation() - p_BoG_B, p_BoBcm_B - p_BoG_B, p_BoBcm_B])
+            self._hands.append((
+                int(body.index()), int(joint.index()),
+                kernels.hand_parameters(X_BJc.rotation().matrix(), offsets_B, mass, mass * self._gravity, I_BBcm_B),
+            ))
         self.DeclareAbstractInputPort("reaction_forces", AbstractValue.Make([SpatialForce()]))
         self.DeclareAbstractInputPort("body_poses", AbstractValue.Make([RigidTransform()]))
         self.DeclareAbstractInputPort("body_spatial_velocities", AbstractValue.Make([SpatialVelocity()]))
@@ -80,29 +70,10 @@ class GraspWrenchSensor(LeafSystem):
         V_all = self.get_input_port(2).Eval(context)
         A_all = self.get_input_port(3).Eval(context)
         h = np.empty(12)
-        for i, hand in enumerate(self._hands):
-            b = hand["body"]
-            R_WB = X_all[b].rotation().matrix()
-            # p_GJc, r = p_GBcm and r_cm = p_BoBcm, expressed in W.
-            offsets_W = R_WB @ hand["offsets_B"]
-            p_GJc, r, r_cm = offsets_W[:, 0], offsets_W[:, 1], offsets_W[:, 2]
-            # Joint reaction on the link, at Jc, expressed in Jc -> in W, about p_G.
-            F_Jc = F_all[hand["joint"]]
-            R_WJc = R_WB @ hand["R_BJc"]
-            f_J = R_WJc @ F_Jc.translational()
-            mu_J = R_WJc @ F_Jc.rotational() + _cross(p_GJc, f_J)
-            # Gravity on the link, at its centre of mass: mu_g = r x f_g.
-            f_g = hand["f_g"]
-            mu_g = _cross(r, f_g)
-            # Rate of change of the link's momentum, about p_G.
-            w = V_all[b].rotational()
-            A_WB = A_all[b]
-            alpha = A_WB.rotational()
-            a_cm = A_WB.translational() + _cross(alpha, r_cm) + _cross(w, _cross(w, r_cm))
-            # I_W x = R_WB I_B R_WB^T x for x = alpha, w.
-            I_alpha, I_w = (R_WB @ (hand["I_BBcm_B"] @ (R_WB.T @ np.column_stack([alpha, w])))).T
-            f_dot = hand["mass"] * a_cm
-            mu_dot = I_alpha + _cross(w, I_w) + _cross(r, f_dot)
-            h[6 * i : 6 * i + 3] = f_J + f_g - f_dot
-            h[6 * i + 3 : 6 * i + 6] = mu_J + mu_g - mu_dot
+        for i, (b, j, params) in enumerate(self._hands):
+            F_Jc, A_WB = F_all[j], A_all[b]
+            kernels.hand_wrench(
+                X_all[b].rotation().matrix(), F_Jc.translational(), F_Jc.rotational(), V_all[b].rotational(),
+                A_WB.rotational(), A_WB.translational(), params, h, 6 * i,
+            )
         output.SetFromVector(h)

@@ -23,18 +23,17 @@ For the relative orientation R_r^1 the "base" is frame 1, so omega_rd1 is
 expressed in frame 1, matching `dualarm_drake.cooperative.CooperativeReference`.
 """
 
-import bisect
 import math
 from dataclasses import dataclass
 from typing import Optional
 
 import numpy as np
-from pydrake.common.value import AbstractValue
 from pydrake.math import RollPitchYaw, RotationMatrix
-from pydrake.systems.framework import LeafSystem, ValueProducer
+from pydrake.systems.framework import LeafSystem
 
+from dualarm_drake import kernels
 from dualarm_drake.cooperative import CooperativeReference, CooperativeState
-from dualarm_drake.reference_ports import REFERENCE_PORTS
+from dualarm_drake.reference_ports import REFERENCE_SIZE, REFERENCE_SLICES, DeclareReferenceOutputPorts
 from dualarm_drake.spatial import skew
 
 #: A desired relative orientation R_r^1 whose angle comes closer than this (rad)
@@ -144,7 +143,7 @@ class _Rotation:
     """R(s) = R_0 Rot(k, s phi) = R_0 + sin(s phi) R_0 K + (1 - cos(s phi)) R_0 K^2,
     with angular velocity (per unit sdot) phi R_0 k in R_0's base frame."""
 
-    __slots__ = ("R_0", "R_0K", "R_0K2", "k", "phi", "w", "flat")
+    __slots__ = ("R_0", "R_0K", "R_0K2", "k", "phi", "w")
 
     def __init__(self, R_0, R_1):
         aa = RotationMatrix(R_0.T @ R_1).ToAngleAxis()
@@ -156,20 +155,10 @@ class _Rotation:
         self.R_0K = R_0 @ K
         self.R_0K2 = self.R_0K @ K
         self.w = self.phi * (R_0 @ k)
-        # (R_0, R_0 K, R_0 K^2) row-major and w, as floats for `values_at`.
-        self.flat = (tuple(R_0.ravel().tolist()), tuple(self.R_0K.ravel().tolist()),
-                     tuple(self.R_0K2.ravel().tolist()), tuple(self.w.tolist()))
-
-    def values_at(self, s, sdot):
-        """R(s) (row-major, 9 floats) followed by its angular velocity sdot phi R_0 k (3), as a list."""
-        a = s * self.phi
-        sn, cs = math.sin(a), 1.0 - math.cos(a)
-        R_0, R_0K, R_0K2, w = self.flat
-        return [R_0[i] + sn * R_0K[i] + cs * R_0K2[i] for i in range(9)] + [sdot * w[0], sdot * w[1], sdot * w[2]]
 
 
 class _Segment:
-    __slots__ = ("p_a0", "dp_a", "rot_a", "p_r0", "dp_r", "rot_r", "flat")
+    __slots__ = ("p_a0", "dp_a", "rot_a", "p_r0", "dp_r", "rot_r")
 
     def __init__(self, start, end):
         self.p_a0, self.p_r0 = start[0], start[2]
@@ -177,26 +166,6 @@ class _Segment:
         self.dp_r = end[2] - start[2]
         self.rot_a = _Rotation(start[1], end[1])
         self.rot_r = _Rotation(start[3], end[3])
-        self.flat = tuple(tuple(x.tolist()) for x in (self.p_a0, self.dp_a, self.p_r0, self.dp_r))
-
-
-def _quintic(T, u):
-    """(s, ds/dt) of s(tau) = 10 tau^3 - 15 tau^4 + 6 tau^5, tau = u / T, at the
-    segment-local time u = t - t_i."""
-    tau = u / T
-    s = tau * tau * tau * (10.0 + tau * (-15.0 + 6.0 * tau))
-    sdot = 30.0 * tau * tau * (1.0 - tau) * (1.0 - tau) / T
-    return s, sdot
-
-
-# Offsets of the REFERENCE_PORTS in the stacked 36-vector that the cache holds.
-_OFFSETS = {}
-_n = 0
-for _name, _size in REFERENCE_PORTS:
-    _OFFSETS[_name] = (_n, _n + _size)
-    _n += _size
-_STACK_SIZE = _n
-del _n, _name, _size
 
 
 def _stack(p_ad, R_ad, pdot_ad, omega_ad, p_rd_a, R_rd1, pdot_rd_a, omega_rd1):
@@ -207,7 +176,7 @@ def _stack(p_ad, R_ad, pdot_ad, omega_ad, p_rd_a, R_rd1, pdot_rd_a, omega_rd1):
 
 
 def _unstack(x):
-    v = {name: x[a:b] for name, (a, b) in _OFFSETS.items()}
+    v = {name: x[sl] for name, sl in REFERENCE_SLICES.items()}
     return CooperativeReference(
         p_ad=v["p_ad"],
         R_ad=v["R_ad"].reshape(3, 3),
@@ -240,6 +209,8 @@ class TaskSpaceReference(LeafSystem):
       - pdot_rd_a (3): d p_rd_a / dt, absolute-frame components       (3.28)
       - omega_rd1 (3): angular velocity of R_rd1 in frame 1,
         dR_rd1/dt = S(omega_rd1) R_rd1                                (3.28)
+      - reference (36): the seven above stacked in that order
+        (`reference_ports.REFERENCE_SLICES`), the port the CLIK reads.
     """
 
     def __init__(self, initial: CooperativeState, waypoints: list, start_time: float = 0.0):
@@ -294,47 +265,25 @@ class TaskSpaceReference(LeafSystem):
             pose = target
         self._breaks = np.array(breaks)
         self._hold_final = _stack(pose[0], pose[1], zero, zero, pose[2], pose[3], zero, zero)
-        # s(t) per segment (`_quintic` of the segment's duration), discontinuous (1 -> 0) at the interior breaks.
-        self._breaks_list = breaks
         for x in (self._hold_initial, self._hold_final, self._breaks):
             x.flags.writeable = False
 
-        # One evaluation per time change, shared by the seven outputs.
-        self._cache = self.DeclareCacheEntry(
-            description="reference sample",
-            value_producer=ValueProducer(
-                allocate=lambda: AbstractValue.Make(np.zeros(_STACK_SIZE)),
-                calc=lambda context, value: value.set_value(self._eval(context.get_time())),
-            ),
-            prerequisites_of_calc={self.time_ticket()},
-        )
-        for name, size in REFERENCE_PORTS:
-            a, b = _OFFSETS[name]
-            self.DeclareVectorOutputPort(
-                name,
-                size,
-                lambda context, out, a=a, b=b: out.SetFromVector(self._cache.Eval(context)[a:b]),
-                prerequisites_of_calc={self.time_ticket()},
+        # The segments as one table for the compiled sampler (kernels.reference_sample).
+        self._table = np.array([
+            kernels.reference_table_row(
+                T, seg.p_a0, seg.dp_a, seg.p_r0, seg.dp_r,
+                *((rot.R_0, rot.R_0K, rot.R_0K2, rot.phi, rot.w) for rot in (seg.rot_a, seg.rot_r)),
             )
+            for T, seg in zip(self._durations, self._segments)
+        ]).reshape(-1, kernels.REFERENCE_TABLE_WIDTH)
+        self._table.flags.writeable = False
+        DeclareReferenceOutputPorts(self, lambda context: self._eval(context.get_time()))
 
     def _eval(self, t):
         """The stacked REFERENCE_PORTS vector (36) at time t."""
-        if not self._segments or t < self._start_time:
-            return self._hold_initial
-        breaks = self._breaks_list
-        if t >= breaks[-1]:
-            return self._hold_final
-        i = bisect.bisect_right(breaks, t) - 1  # breaks[i] <= t < breaks[i + 1]
-        s, sdot = _quintic(self._durations[i], t - breaks[i])
-        seg = self._segments[i]
-        p_a0, dp_a, p_r0, dp_r = seg.flat
-        rot_a = seg.rot_a.values_at(s, sdot)
-        rot_r = seg.rot_r.values_at(s, sdot)
-        # The order of REFERENCE_PORTS (see `_stack`), on floats: one array per sample.
-        return np.array(
-            [p_a0[j] + s * dp_a[j] for j in range(3)] + rot_a[:9] + [sdot * dp_a[j] for j in range(3)] + rot_a[9:]
-            + [p_r0[j] + s * dp_r[j] for j in range(3)] + rot_r[:9] + [sdot * dp_r[j] for j in range(3)] + rot_r[9:]
-        )
+        out = np.empty(REFERENCE_SIZE)
+        kernels.reference_sample(t, self._breaks, self._table, self._hold_initial, self._hold_final, out)
+        return out
 
     def reference_at(self, t: float) -> CooperativeReference:
         """The desired cooperative reference at time t (a pure function of t)."""

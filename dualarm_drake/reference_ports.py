@@ -1,13 +1,18 @@
 """The vector ports that carry a cooperative reference (method.md section 3)
 from the TaskSpaceReference to the ClikIntegrator.
 
+A reference source has one port "reference" (REFERENCE_SIZE = 36) with all
+the quantities stacked in the order of REFERENCE_PORTS (REFERENCE_SLICES),
+and one output port per quantity (for users; each a slice of the stacked
+one): the ClikIntegrator reads only the stacked port, so a 1 kHz tick
+evaluates one port, not seven.
+
 Rotation matrices travel as 9-vectors, row-major (`R.reshape(9)`, back with
 `x.reshape(3, 3)`).
 """
 
 import numpy as np
-from pydrake.common.value import AbstractValue
-from pydrake.systems.framework import LeafSystem, ValueProducer
+from pydrake.systems.framework import LeafSystem
 
 from dualarm_drake.cooperative import CooperativeReference
 
@@ -22,6 +27,17 @@ REFERENCE_PORTS = (
     ("omega_rd1", 3),  # angular velocity of R_rd1, frame 1
 )
 
+#: Name and size of the stacked port.
+REFERENCE_PORT = "reference"
+REFERENCE_SIZE = sum(size for _, size in REFERENCE_PORTS)
+#: Where each REFERENCE_PORTS quantity sits in the stacked vector.
+REFERENCE_SLICES = {}
+_start = 0
+for _name, _size in REFERENCE_PORTS:
+    REFERENCE_SLICES[_name] = slice(_start, _start + _size)
+    _start += _size
+del _start, _name, _size
+
 
 def reference_to_vectors(ref: CooperativeReference) -> dict:
     return {
@@ -33,6 +49,45 @@ def reference_to_vectors(ref: CooperativeReference) -> dict:
         "pdot_rd_a": np.asarray(ref.pdot_rd_a),
         "omega_rd1": np.asarray(ref.omega_rd1),
     }
+
+
+def stack_reference(ref) -> np.ndarray:
+    """The stacked "reference" vector (36) of a CooperativeReference or of a
+    dict of REFERENCE_PORTS vectors."""
+    vectors = reference_to_vectors(ref) if isinstance(ref, CooperativeReference) else ref
+    out = np.empty(REFERENCE_SIZE)
+    for name, size in REFERENCE_PORTS:
+        value = np.asarray(vectors[name], dtype=float).reshape(-1)
+        if value.shape != (size,):
+            raise ValueError(f"reference.{name} must have {size} entries, got shape {value.shape}")
+        out[REFERENCE_SLICES[name]] = value
+    return out
+
+
+def unstack_reference(x) -> dict:
+    """The dict of REFERENCE_PORTS vectors of a stacked "reference" vector (36)."""
+    x = np.asarray(x, dtype=float)
+    if x.shape != (REFERENCE_SIZE,):
+        raise ValueError(f"a stacked reference has {REFERENCE_SIZE} entries, got shape {x.shape}")
+    return {name: x[REFERENCE_SLICES[name]].copy() for name, _ in REFERENCE_PORTS}
+
+
+def DeclareReferenceOutputPorts(system, calc_stacked):
+    """Declares on the source `system` the stacked "reference" port, computed
+    by `calc_stacked(context) -> (36)` (a function of time only; Drake caches
+    the port's value), and the REFERENCE_PORTS, each a slice of it."""
+    stacked = system.DeclareVectorOutputPort(
+        REFERENCE_PORT, REFERENCE_SIZE, lambda context, out: out.SetFromVector(calc_stacked(context)),
+        prerequisites_of_calc={system.time_ticket()},
+    )
+    for name, _ in REFERENCE_PORTS:
+        s = REFERENCE_SLICES[name]
+        system.DeclareVectorOutputPort(
+            name, s.stop - s.start,
+            lambda context, out, s=s: out.SetFromVector(stacked.Eval(context)[s]),
+            prerequisites_of_calc={system.time_ticket()},
+        )
+    return stacked
 
 
 def reference_from_vectors(v: dict) -> CooperativeReference:
@@ -47,39 +102,20 @@ def reference_from_vectors(v: dict) -> CooperativeReference:
     )
 
 
-def DeclareReferenceInputPorts(system) -> dict:
-    """Declares the REFERENCE_PORTS as vector inputs of `system`; returns them by name."""
-    return {name: system.DeclareVectorInputPort(name, size) for name, size in REFERENCE_PORTS}
-
-
 def ConnectReference(builder, source, sink) -> None:
-    """Connects every reference port of `source` to the same-named input of `sink`."""
-    for name, _ in REFERENCE_PORTS:
-        builder.Connect(source.GetOutputPort(name), sink.GetInputPort(name))
-
+    """Connects the stacked "reference" output of `source` to the "reference" input of `sink`."""
+    builder.Connect(source.GetOutputPort(REFERENCE_PORT), sink.GetInputPort(REFERENCE_PORT))
 
 
 class FunctionReferenceSource(LeafSystem):
-    """The REFERENCE_PORTS of a CooperativeReference given as a function of
-    time, `ref_of_t(t) -> CooperativeReference` (for driving a ClikIntegrator
-    with an analytic reference in tests and studies).  The vectors are
-    computed once per time, in a cache entry.
+    """The reference ports (REFERENCE_PORTS and the stacked "reference") of a
+    CooperativeReference given as a function of time,
+    `ref_of_t(t) -> CooperativeReference` (for driving a ClikIntegrator with
+    an analytic reference in tests and studies).
 
-    Ports: output p_ad, R_ad, v_ad, p_rd_a, R_rd1, pdot_rd_a, omega_rd1."""
+    Ports: output reference (36), p_ad, R_ad, v_ad, p_rd_a, R_rd1, pdot_rd_a, omega_rd1."""
 
     def __init__(self, ref_of_t):
         super().__init__()
         self._ref_of_t = ref_of_t
-        self._vectors = self.DeclareCacheEntry(
-            description="reference vectors",
-            value_producer=ValueProducer(
-                allocate=lambda: AbstractValue.Make(None),
-                calc=lambda c, v: v.set_value(reference_to_vectors(self._ref_of_t(c.get_time()))),
-            ),
-            prerequisites_of_calc={self.time_ticket()},
-        )
-        for name, size in REFERENCE_PORTS:
-            self.DeclareVectorOutputPort(
-                name, size, lambda c, out, name=name: out.SetFromVector(self._vectors.Eval(c)[name]),
-                prerequisites_of_calc={self.time_ticket()},
-            )
+        DeclareReferenceOutputPorts(self, lambda context: stack_reference(self._ref_of_t(context.get_time())))

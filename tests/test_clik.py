@@ -25,7 +25,7 @@ from pydrake.systems.primitives import LogVectorOutput
 from dualarm_drake.clik import AddClikIntegrator, ClikConfig, ClikIntegrator, damping_lambda2
 from dualarm_drake.control_model import ControlModel
 from dualarm_drake.cooperative import CooperativeReference, CooperativeState, task_jacobian
-from dualarm_drake.reference_ports import REFERENCE_PORTS, FunctionReferenceSource, reference_to_vectors
+from dualarm_drake.reference_ports import ConnectReference, FunctionReferenceSource, stack_reference
 from dualarm_drake.station import MakeDualArmStation
 
 DT = 0.001
@@ -103,8 +103,7 @@ def run_clik(model, cfg, q_init, ref_of_t, T):
     builder = DiagramBuilder()
     clik = AddClikIntegrator(builder, model, cfg, q_init)
     source = builder.AddSystem(FunctionReferenceSource(ref_of_t))
-    for name, _ in REFERENCE_PORTS:
-        builder.Connect(source.GetOutputPort(name), clik.GetInputPort(name))
+    ConnectReference(builder, source, clik)
     loggers = {
         name: LogVectorOutput(clik.GetOutputPort(name), builder, publish_period=cfg.period)
         for name in ("q_d", "qdot_d", "e", "sigma_min")
@@ -202,8 +201,7 @@ def test_outputs_match_formula_and_update(model, q0):
     cfg = config(k, null_space="posture", k_null=2.0, q_posture=list(q0))
     clik = ClikIntegrator(model, cfg, q)
     context = clik.CreateDefaultContext()
-    for name, value in reference_to_vectors(ref).items():
-        clik.GetInputPort(name).FixValue(context, value)
+    clik.GetInputPort("reference").FixValue(context, stack_reference(ref))
 
     # independent evaluation of (3.20), (3.24)-(3.28)
     kin = grasp_poses(model, q)
@@ -245,8 +243,7 @@ def test_previous_omega_a_is_last_steps_absolute_angular_velocity(model, q0):
     )
     clik = ClikIntegrator(model, config(30.0, null_space="none", omega_a="previous"), q0)
     context = clik.CreateDefaultContext()
-    for name, value in reference_to_vectors(ref).items():
-        clik.GetInputPort(name).FixValue(context, value)
+    clik.GetInputPort("reference").FixValue(context, stack_reference(ref))
     step0 = clik.EvalStep(context)
     np.testing.assert_array_equal(step0.omega_a, Z3)  # no previous step yet
     qdot0 = clik.GetOutputPort("qdot_d").Eval(context).copy()
@@ -430,7 +427,10 @@ def test_damping_keeps_qdot_bounded_near_singularity(model, q0):
         x = ref(out["t"][n]).v_ad.tolist() + [0.0] * 6 + 50.0 * out["e"][n]
         x = np.asarray(x)
         qdot_dls = J.T @ np.linalg.solve(J @ J.T + lam2 * np.eye(12), x)
-        np.testing.assert_allclose(out["qdot_d"][n], qdot_dls, rtol=1e-6, atol=1e-9 * np.linalg.norm(qdot_dls))
+        # forward-error bound of a backward-stable solve (cond(A) eps) on |J# x| <= |x| / (2 lambda)
+        A = J @ J.T + lam2 * np.eye(12)
+        atol = 100 * np.finfo(float).eps * np.linalg.cond(A) * np.linalg.norm(x) / (2 * np.sqrt(lam2))
+        np.testing.assert_allclose(out["qdot_d"][n], qdot_dls, rtol=1e-6, atol=atol)
         # |J# x| <= |x| / (2 lambda) for the damped inverse
         assert qdot_norm[n] <= np.linalg.norm(x) / (2 * np.sqrt(lam2)) * (1 + 1e-9)
         max_qdot_near = max(max_qdot_near, qdot_norm[n])
@@ -509,8 +509,8 @@ def test_joint_limit_criterion_gradient_and_increase(model, q0):
     cfg = config(50.0, null_space="joint_limits", k_null=k_null)
     clik = ClikIntegrator(model, cfg, q_start)
     context = clik.CreateDefaultContext()
-    for name, value in reference_to_vectors(CooperativeReference.from_state(state_at(model, q_start))).items():
-        clik.GetInputPort(name).FixValue(context, value)
+    ref = CooperativeReference.from_state(state_at(model, q_start))
+    clik.GetInputPort("reference").FixValue(context, stack_reference(ref))
     grad_fd = np.array([(w(q_start + 1e-6 * ei) - w(q_start - 1e-6 * ei)) / 2e-6 for ei in np.eye(14)])
     np.testing.assert_allclose(clik.EvalStep(context).qdot_0, k_null * grad_fd, rtol=1e-7, atol=1e-12)
 
@@ -533,8 +533,8 @@ def test_joint_limit_criterion_gradient_and_increase(model, q0):
 def test_non_finite_state_raises(model, q0):
     clik = ClikIntegrator(model, ClikConfig(), q0)
     context = clik.CreateDefaultContext()
-    for name, value in reference_to_vectors(CooperativeReference.from_state(state_at(model, q0))).items():
-        clik.GetInputPort(name).FixValue(context, value)
+    ref = CooperativeReference.from_state(state_at(model, q0))
+    clik.GetInputPort("reference").FixValue(context, stack_reference(ref))
     with pytest.raises(ValueError, match="q_d"):
         clik.set_q_d(context, np.full(14, np.nan))
     q = q0.copy()

@@ -9,7 +9,7 @@ import math
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import given, reject, settings
 from hypothesis import strategies as st
 from pydrake.common.yaml import yaml_load_typed
 from pydrake.systems.analysis import Simulator
@@ -185,7 +185,13 @@ _waypoint = st.builds(
 @settings(max_examples=60, deadline=None)
 @given(waypoints=st.lists(_waypoint, min_size=1, max_size=4), u=st.floats(0.0, 1.0))
 def test_velocities_match_finite_differences_random(waypoints, u):
-    ref = TaskSpaceReference(initial_state(), waypoints, start_time=0.1)
+    try:
+        ref = TaskSpaceReference(initial_state(), waypoints, start_time=0.1)
+    except ValueError as e:
+        # Segments within a margin of a half turn are rejected by design (tested below); draw again.
+        if "half turn" not in str(e):
+            raise
+        reject()
     t = 0.05 + u * (ref.end_time() + 0.1)
     assert_velocities_match_fd(ref, t, atol=1e-7)
 
@@ -403,7 +409,7 @@ def test_absolute_twist_of_grasp_frames_when_relative_axis_is_fixed(reference, t
 def test_ports_match_reference_ports_and_system_is_stateless(reference):
     assert reference.num_input_ports() == 0
     assert [(reference.get_output_port(i).get_name(), reference.get_output_port(i).size())
-            for i in range(reference.num_output_ports())] == list(REFERENCE_PORTS)
+            for i in range(reference.num_output_ports())] == [("reference", 36)] + list(REFERENCE_PORTS)
     ctx = reference.CreateDefaultContext()
     assert ctx.num_continuous_states() == 0
     assert ctx.num_discrete_state_groups() == 0
@@ -416,6 +422,7 @@ def test_simulator_outputs_match_reference_at():
     assert ref_sys.get_name() == "ref"
     for name, _ in REFERENCE_PORTS:
         builder.ExportOutput(ref_sys.GetOutputPort(name), name)
+    builder.ExportOutput(ref_sys.GetOutputPort("reference"), "reference")
     diagram = builder.Build()
     simulator = Simulator(diagram)
     simulator.Initialize()
@@ -425,6 +432,10 @@ def test_simulator_outputs_match_reference_at():
         assert ctx.get_time() == pytest.approx(t)
         expected = ref_sys.reference_at(ctx.get_time())
         vec = {name: diagram.GetOutputPort(name).Eval(ctx) for name, _ in REFERENCE_PORTS}
+        # The stacked port is the seven in the order of REFERENCE_PORTS.
+        np.testing.assert_array_equal(
+            diagram.GetOutputPort("reference").Eval(ctx), np.concatenate([vec[name] for name, _ in REFERENCE_PORTS])
+        )
         # Row-major rotations.
         assert vec["R_ad"][1] == expected.R_ad[0, 1] and vec["R_rd1"][3] == expected.R_rd1[1, 0]
         got = reference_from_vectors(vec)
