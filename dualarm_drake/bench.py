@@ -196,14 +196,18 @@ def build_bare_plant(scenario, actuation=None):
     return builder.Build()
 
 
-def time_diagram(diagram, duration) -> float:
-    """Wall time (s) of Simulator.AdvanceTo(duration) after Initialize."""
+def time_diagram(diagram, duration, warmup=0.0) -> float:
+    """Wall time (s) of simulating `duration` s after Initialize and an untimed
+    `warmup` s (the first ticks of a fresh loop cost more: first calls, log
+    buffers growing)."""
     from pydrake.systems.analysis import Simulator
 
     simulator = Simulator(diagram)
     simulator.Initialize()
+    if warmup > 0.0:
+        simulator.AdvanceTo(warmup)
     t0 = time.perf_counter()
-    simulator.AdvanceTo(duration)
+    simulator.AdvanceTo(warmup + duration)
     return time.perf_counter() - t0
 
 
@@ -301,16 +305,23 @@ FULL_NO_LOG = "+ reference (full loop, no logging)"
 SHIPPED = "+ logging (shipped loop)"
 
 
+BUILD_UP_WARMUP = 0.25  # s simulated before the timed part of each build-up run
+
+
 def bench_build_up(duration, repeats, progress) -> dict:
     """Per-tick wall time of the loop built up one system at a time, in the
     running simulation (so each increment is that system's in-situ cost), and
     of the Python-LeafSystem skeletons of `bench_skeleton` (the floor of this
-    structure); every stage's ratio to the bare plant of the same repetition."""
+    structure); every stage's ratio to the bare plant of the same repetition.
+    Steady state: `duration` s timed after BUILD_UP_WARMUP s untimed."""
+    import gc
+
     from dualarm_drake.bench_skeleton import build_skeleton_loop
     from dualarm_drake.simulation import build_closed_loop
 
-    scenario = transport_scenario(duration)
-    no_logging = transport_scenario(duration, log_period=duration)
+    total = BUILD_UP_WARMUP + duration
+    scenario = transport_scenario(total)
+    no_logging = transport_scenario(total, log_period=total)
     stages = {
         "plant": lambda: build_bare_plant(scenario),
         SKELETON: lambda: build_skeleton_loop(scenario, queries=False),
@@ -325,13 +336,15 @@ def bench_build_up(duration, repeats, progress) -> dict:
     for r in range(repeats):
         names = list(stages) if r % 2 == 0 else list(reversed(stages))
         for name in names:
-            walls[name].append(time_diagram(stages[name](), duration))
+            walls[name].append(time_diagram(stages[name](), duration, warmup=BUILD_UP_WARMUP))
+            gc.collect()  # the previous diagram's memory, outside the timed part
     per_tick = {name: 1e6 * float(np.median(w)) / ticks for name, w in walls.items()}
     ratios = {name: summary([a / b for a, b in zip(w, walls["plant"])]) for name, w in walls.items()}
     chain = ["plant", "+ controller", "+ clik", FULL_NO_LOG, SHIPPED]
     increments = {chain[i]: per_tick[chain[i]] - per_tick[chain[i - 1]] for i in range(1, len(chain))}
     progress("  " + ", ".join(f"{n} {per_tick[n]:.0f} us ({ratios[n]['median']:.2f})" for n in stages))
-    return {"duration_s": duration, "us_per_tick": per_tick, "increment_us": increments, "ratio_to_plant": ratios,
+    return {"duration_s": duration, "warmup_s": BUILD_UP_WARMUP, "us_per_tick": per_tick, "increment_us": increments,
+            "ratio_to_plant": ratios,
             "spread_us_per_tick": {n: [1e6 * min(w) / ticks, 1e6 * max(w) / ticks] for n, w in walls.items()}}
 
 
@@ -864,7 +877,7 @@ def run_benchmarks(quick=False, progress=print) -> dict:
                  pause_at=0.05, clik_n=10, clik_repeats=2, config_duration=0.3, horizons=[0.05, 0.1],
                  horizon_repeats=1, memory=[(0.1, 0.005)], steps=[0.001, 0.005], step_duration=0.05)
     else:
-        p = dict(loop_duration=None, loop_repeats=7, build_duration=1.0, build_repeats=7, iso_n=500, iso_repeats=7,
+        p = dict(loop_duration=None, loop_repeats=7, build_duration=1.5, build_repeats=7, iso_n=500, iso_repeats=7,
                  pause_at=1.5, clik_n=400, clik_repeats=9, config_duration=3.0, horizons=[0.5, 1.0, 2.0, 4.0],
                  horizon_repeats=5, memory=[(6.0, 0.005), (60.0, 0.005), (6.0, 0.1), (60.0, 0.1)],
                  steps=[0.001, 0.002, 0.005], step_duration=None)
@@ -926,8 +939,9 @@ def render_markdown(results, before=None) -> str:
     bu = results["build_up"]
     python_us = cl["loop_us_per_tick"] - cl["bare_us_per_tick"]
     rp = bu.get("ratio_to_plant", {})
-    L.append(f"Where the time goes: the loop spends {python_us:.0f} us per 1 ms tick beyond the plant's "
-             f"{cl['bare_us_per_tick']:.0f} us; built up one system at a time in the running loop, that is "
+    L.append(f"Where the time goes: over the whole run the loop spends {python_us:.0f} us per 1 ms tick beyond the "
+             f"plant's {cl['bare_us_per_tick']:.0f} us; in steady state, built up one system at a time in the running "
+             "loop, that is "
              + ", ".join(f"{name.lstrip('+ ')} {inc:.0f} us" for name, inc in bu["increment_us"].items())
              + f". The ratio target leaves {(TARGET_LOOP - 1) * cl['bare_us_per_tick']:.0f} us per tick for all "
              "of it.")
@@ -1002,8 +1016,11 @@ def render_markdown(results, before=None) -> str:
     L.append(f"| bare plant, us per tick | {cl['bare_us_per_tick']:.0f} |")
     L.append("")
     bu = results["build_up"]
-    L.append(f"Per-tick cost in the running loop, built up one system at a time ({bu['duration_s']} s each, "
-             "median; the increment is the in-situ cost of what was added):")
+    L.append(f"Per-tick cost in the running loop, steady state ({bu['duration_s']} s timed after "
+             f"{bu.get('warmup_s', 0.0)} s untimed, median of interleaved repetitions). The chain plant, + controller "
+             "(q_d, qdot_d from C++ sources), + clik (reference from a C++ source), + reference, + logging builds the "
+             "loop up one system at a time: the increment is the in-situ cost of what was added. The skeleton rows "
+             "are the floor of the structure (see above). Each ratio is to the bare plant of the same repetition.")
     L.append("")
     L.append("| diagram | us per tick | increment, us per tick | / bare plant |")
     L.append("| --- | ---: | ---: | ---: |")
