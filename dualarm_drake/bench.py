@@ -96,9 +96,15 @@ def environment() -> dict:
     info["pinocchio"] = pin.__version__ if pin is not None else None
     try:
         root = Path(__file__).resolve().parent.parent
-        info["git"] = subprocess.run(
-            ["git", "-C", str(root), "describe", "--always", "--dirty"], capture_output=True, text=True, timeout=10
+        commit = subprocess.run(
+            ["git", "-C", str(root), "describe", "--always"], capture_output=True, text=True, timeout=10
         ).stdout.strip() or None
+        # "-dirty" if anything but the benchmark's own outputs differs from the commit.
+        changed = subprocess.run(
+            ["git", "-C", str(root), "status", "--porcelain", "--untracked-files=no", "--", ".",
+             ":!BENCHMARKS.md", ":!benchmarks/latest.json"], capture_output=True, text=True, timeout=10
+        ).stdout.strip()
+        info["git"] = None if commit is None else commit + ("-dirty" if changed else "")
     except Exception:
         info["git"] = None
     return info
