@@ -74,10 +74,9 @@ from pydrake.systems.framework import BasicVector, LeafSystem, ValueProducer
 from dualarm_drake import kernels
 from dualarm_drake.control_model import ControlModel
 from dualarm_drake.cooperative import PI_MARGIN, _axis_angle
-from dualarm_drake.reference_ports import REFERENCE_PORT, REFERENCE_SIZE, REFERENCE_SLICES
+from dualarm_drake.reference_ports import REFERENCE_PORT, REFERENCE_SIZE
 
 NULL_SPACE_OPTIONS = ("joint_limits", "posture", "none")
-_OMEGA_AD = slice(REFERENCE_SLICES["v_ad"].start + 3, REFERENCE_SLICES["v_ad"].stop)  # v_ad[3:]
 OMEGA_A_OPTIONS = ("desired", "previous")
 
 

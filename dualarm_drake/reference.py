@@ -33,7 +33,13 @@ from pydrake.systems.framework import LeafSystem
 
 from dualarm_drake import kernels
 from dualarm_drake.cooperative import CooperativeReference, CooperativeState
-from dualarm_drake.reference_ports import REFERENCE_SIZE, REFERENCE_SLICES, DeclareReferenceOutputPorts
+from dualarm_drake.reference_ports import (
+    REFERENCE_SIZE,
+    DeclareReferenceOutputPorts,
+    reference_from_vectors,
+    stack_reference,
+    unstack_reference,
+)
 from dualarm_drake.spatial import skew
 
 #: A desired relative orientation R_r^1 whose angle comes closer than this (rad)
@@ -168,24 +174,10 @@ class _Segment:
         self.rot_r = _Rotation(start[3], end[3])
 
 
-def _stack(p_ad, R_ad, pdot_ad, omega_ad, p_rd_a, R_rd1, pdot_rd_a, omega_rd1):
-    # Order of REFERENCE_PORTS: p_ad, R_ad (row-major), v_ad, p_rd_a, R_rd1, pdot_rd_a, omega_rd1.
-    return np.concatenate(
-        (p_ad, R_ad.reshape(9), pdot_ad, omega_ad, p_rd_a, R_rd1.reshape(9), pdot_rd_a, omega_rd1)
-    )
-
-
-def _unstack(x):
-    v = {name: x[sl] for name, sl in REFERENCE_SLICES.items()}
-    return CooperativeReference(
-        p_ad=v["p_ad"],
-        R_ad=v["R_ad"].reshape(3, 3),
-        v_ad=v["v_ad"],
-        p_rd_a=v["p_rd_a"],
-        R_rd1=v["R_rd1"].reshape(3, 3),
-        pdot_rd_a=v["pdot_rd_a"],
-        omega_rd1=v["omega_rd1"],
-    )
+def _hold(p_a, R_a, p_r_a, R_r1):
+    """The stacked reference (36) of a pose held still (all rates zero)."""
+    return stack_reference(CooperativeReference(p_ad=p_a, R_ad=R_a, v_ad=np.zeros(6), p_rd_a=p_r_a, R_rd1=R_r1,
+                                                pdot_rd_a=np.zeros(3), omega_rd1=np.zeros(3)))
 
 
 class TaskSpaceReference(LeafSystem):
@@ -229,8 +221,7 @@ class TaskSpaceReference(LeafSystem):
         pose = (
             np.array(initial.p_a), np.array(initial.R_a), np.array(initial.p_r_a), np.array(initial.R_r1)
         )
-        zero = np.zeros(3)
-        self._hold_initial = _stack(pose[0], pose[1], zero, zero, pose[2], pose[3], zero, zero)
+        self._hold_initial = _hold(*pose)
         self._segments = []
         breaks = [self._start_time]
         self._durations = []
@@ -264,7 +255,7 @@ class TaskSpaceReference(LeafSystem):
             breaks.append(breaks[-1] + float(wp.duration))
             pose = target
         self._breaks = np.array(breaks)
-        self._hold_final = _stack(pose[0], pose[1], zero, zero, pose[2], pose[3], zero, zero)
+        self._hold_final = _hold(*pose)
         for x in (self._hold_initial, self._hold_final, self._breaks):
             x.flags.writeable = False
 
@@ -289,7 +280,7 @@ class TaskSpaceReference(LeafSystem):
         """The desired cooperative reference at time t (a pure function of t)."""
         if isinstance(t, bool) or not isinstance(t, (int, float, np.integer, np.floating)) or not math.isfinite(t):
             raise ValueError(f"t must be a finite number, got {t!r}")
-        return _unstack(self._eval(float(t)))
+        return reference_from_vectors(unstack_reference(self._eval(float(t))))
 
     def start_time(self) -> float:
         """Time at which the first segment starts (the initial state is held until then)."""
