@@ -307,6 +307,8 @@ def _build_partial_loop(scenario, stage):
 
 SKELETON = "skeleton (same ports and events, no work)"
 SKELETON_QUERIES = "skeleton + the Drake queries"
+MERGED = "merged skeleton (one system for all three, no work)"
+MERGED_QUERIES = "merged skeleton + the Drake queries"
 FULL_NO_LOG = "+ reference (full loop, no logging)"
 SHIPPED = "+ logging (shipped loop)"
 
@@ -322,7 +324,7 @@ def bench_build_up(duration, repeats, progress) -> dict:
     Steady state: `duration` s timed after BUILD_UP_WARMUP s untimed."""
     import gc
 
-    from dualarm_drake.bench_skeleton import build_skeleton_loop
+    from dualarm_drake.bench_skeleton import build_merged_skeleton_loop, build_skeleton_loop
     from dualarm_drake.simulation import build_closed_loop
 
     total = BUILD_UP_WARMUP + duration
@@ -332,6 +334,8 @@ def bench_build_up(duration, repeats, progress) -> dict:
         "plant": lambda: build_bare_plant(scenario),
         SKELETON: lambda: build_skeleton_loop(scenario, queries=False),
         SKELETON_QUERIES: lambda: build_skeleton_loop(scenario, queries=True),
+        MERGED: lambda: build_merged_skeleton_loop(scenario, queries=False),
+        MERGED_QUERIES: lambda: build_merged_skeleton_loop(scenario, queries=True),
         "+ controller": lambda: _build_partial_loop(scenario, "controller"),
         "+ clik": lambda: _build_partial_loop(scenario, "clik"),
         FULL_NO_LOG: lambda: build_closed_loop(no_logging).diagram,
@@ -962,6 +966,12 @@ def render_markdown(results, before=None) -> str:
                  f"{TARGET_LOOP} target is out of reach while these systems are Python LeafSystems called every "
                  "tick: the callbacks and port evaluations alone (pybind11, cold caches after each plant step) use "
                  "about the whole budget, before any control law is computed.")
+        if MERGED in rp and MERGED_QUERIES in rp:
+            L.append(f"Merging the three into one Python LeafSystem (which the design does not do; the fewest "
+                     f"callbacks a Python controller at 1 kHz can have) would leave {rp[MERGED]['median']:.2f} x "
+                     f"without work and {rp[MERGED_QUERIES]['median']:.2f} x with the same Drake queries: the "
+                     "control model's Jacobians, poses, g, M and C v, asked of Drake through its Python bindings "
+                     "every tick, alone exceed the target's margin.")
     L.append("")
     if before is not None:
         b_heads = headline_values(before)

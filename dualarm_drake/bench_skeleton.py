@@ -17,6 +17,11 @@ skeleton / bare plant is then the framework's share of the closed loop's
 ratio (pybind11 callbacks, port and cache evaluation, event dispatch), and
 skeleton with queries / bare plant adds the Drake queries: what remains of
 the real loop's cost is the systems' own arithmetic.
+
+`build_merged_skeleton_loop` is the same with ONE stand-in for all three
+(one cache entry, one output, one update per tick: the fewest Python
+callbacks a 1 kHz Python controller can have), to show what merging the
+systems, which the design does not do, could at most save.
 """
 
 import numpy as np
@@ -156,4 +161,63 @@ def build_skeleton_loop(scenario, queries: bool):
     builder.Connect(st.GetOutputPort("state"), ctrl.GetInputPort("state"))
     builder.Connect(st.GetOutputPort("h"), ctrl.GetInputPort("h"))
     builder.Connect(ctrl.GetOutputPort("actuation"), st.GetInputPort("actuation"))
+    return builder.Build()
+
+
+class MergedSkeleton(LeafSystem):
+    """The three stand-ins in one system: inputs "state", "h"; state [q_d; qdot_d history] (29);
+    one cache entry, one periodic update; output "actuation" = the constant `tau`."""
+
+    def __init__(self, model, q_d0, tau, period, queries):
+        super().__init__()
+        self._model, self._queries, self._tau = model, queries, np.asarray(tau, dtype=float)
+        self._state = self.DeclareVectorInputPort("state", 28)
+        self.DeclareVectorInputPort("h", 12)
+        self._x = self.DeclareDiscreteState(BasicVector(np.r_[np.asarray(q_d0, dtype=float), np.zeros(15)]))
+        self.DeclarePeriodicDiscreteUpdateEvent(period, 0.0, self._update)
+        self._tick = self.DeclareCacheEntry(
+            description="tick",
+            value_producer=ValueProducer(
+                allocate=lambda: AbstractValue.Make(
+                    (_Scratch(model.CreateDefaultContext(), 14), _Scratch(model.CreateDefaultContext(), 14))),
+                calc=self._calc,
+            ),
+            prerequisites_of_calc={self.xd_ticket(), self.all_input_ports_ticket()},
+        )
+        self.DeclareVectorOutputPort("actuation", 14, lambda c, out: out.SetFromVector(self._tick.Eval(c)[0].out))
+
+    def _calc(self, context, value):
+        control, clik = value.get_mutable_value()
+        xd = context.get_discrete_state(self._x).get_value()
+        x = self._state.Eval(context)
+        if self._queries:
+            _clik_queries(self._model, clik.plant_context, xd[:14])
+            plant, pc = self._model.plant, control.plant_context
+            _clik_queries(self._model, pc, x[:14])
+            plant.SetVelocities(pc, xd[14:28])
+            plant.CalcBiasTerm(pc)
+            plant.CalcGravityGeneralizedForces(pc)
+            plant.CalcMassMatrix(pc)
+        control.out[:] = self._tau
+
+    def _update(self, context, discrete_state):
+        self._tick.Eval(context)
+        discrete_state.get_mutable_vector(self._x).SetFromVector(context.get_discrete_state(self._x).get_value())
+
+
+def build_merged_skeleton_loop(scenario, queries: bool):
+    """The transport station closed by one MergedSkeleton (see the module docstring)."""
+    from dualarm_drake.station import MakeDualArmStation
+
+    station = MakeDualArmStation(scenario.station)
+    context = station.plant.CreateDefaultContext()
+    station.plant.SetPositions(context, station.q0)
+    tau_gravity = -station.plant.CalcGravityGeneralizedForces(context)
+    builder = DiagramBuilder()
+    st = builder.AddSystem(station.diagram)
+    merged = builder.AddSystem(MergedSkeleton(station.control_model, station.q0, tau_gravity,
+                                              scenario.station.time_step, queries))
+    builder.Connect(st.GetOutputPort("state"), merged.GetInputPort("state"))
+    builder.Connect(st.GetOutputPort("h"), merged.GetInputPort("h"))
+    builder.Connect(merged.GetOutputPort("actuation"), st.GetInputPort("actuation"))
     return builder.Build()
