@@ -311,6 +311,7 @@ MERGED = "merged skeleton (one system for all three, no work)"
 MERGED_QUERIES = "merged skeleton + the Drake queries"
 FULL_NO_LOG = "+ reference (full loop, no logging)"
 SHIPPED = "+ logging (shipped loop)"
+SQUEEZE = "squeeze scenario (force loop: the wrist sensor every tick)"
 
 
 BUILD_UP_WARMUP = 0.25  # s simulated before the timed part of each build-up run
@@ -325,11 +326,14 @@ def bench_build_up(duration, repeats, progress) -> dict:
     import gc
 
     from dualarm_drake.bench_skeleton import build_merged_skeleton_loop, build_skeleton_loop
+    from dualarm_drake.scenario import load_scenario
     from dualarm_drake.simulation import build_closed_loop
 
     total = BUILD_UP_WARMUP + duration
     scenario = transport_scenario(total)
     no_logging = transport_scenario(total, log_period=total)
+    squeeze = load_scenario("squeeze")
+    squeeze.duration = total
     stages = {
         "plant": lambda: build_bare_plant(scenario),
         SKELETON: lambda: build_skeleton_loop(scenario, queries=False),
@@ -340,6 +344,7 @@ def bench_build_up(duration, repeats, progress) -> dict:
         "+ clik": lambda: _build_partial_loop(scenario, "clik"),
         FULL_NO_LOG: lambda: build_closed_loop(no_logging).diagram,
         SHIPPED: lambda: build_closed_loop(scenario).diagram,
+        SQUEEZE: lambda: build_closed_loop(squeeze).diagram,
     }
     ticks = round(duration / scenario.station.time_step)
     walls = {name: [] for name in stages}
@@ -972,6 +977,12 @@ def render_markdown(results, before=None) -> str:
                      f"without work and {rp[MERGED_QUERIES]['median']:.2f} x with the same Drake queries: the "
                      "control model's Jacobians, poses, g, M and C v, asked of Drake through its Python bindings "
                      "every tick, alone exceed the target's margin.")
+    if SQUEEZE in rp:
+        L.append("")
+        L.append(f"With F/T feedback every tick (the squeeze scenario's force loop (3.61)), the loop runs at "
+                 f"{rp[SQUEEZE]['median']:.2f} x the bare plant: the wrist sensor (GraspWrenchSensor) then runs "
+                 "every tick, and most of its cost is converting the plant's list-valued ports (every body's pose, "
+                 "velocity and acceleration, every joint's reaction) to Python objects.")
     L.append("")
     if before is not None:
         b_heads = headline_values(before)
