@@ -6,6 +6,15 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 
 
+def _save(fig, title, path):
+    """Titles, lays out, writes and closes `fig`; returns `path`."""
+    fig.suptitle(title)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return path
+
+
 def plot_hold(result, path):
     fig, axes = plt.subplots(3, 1, figsize=(8, 8), sharex=True)
     t = result.t
@@ -23,10 +32,7 @@ def plot_hold(result, path):
     axes[2].plot(t, result.x[:, :14] - result.q0)
     axes[2].set_ylabel("q - q0 [rad]")
     axes[2].set_xlabel("t [s]")
-    fig.suptitle("static hold: measured grasp wrenches")
-    fig.tight_layout()
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
+    _save(fig, "static hold: measured grasp wrenches", path)
 
 
 def _measured(logs):
@@ -59,11 +65,7 @@ def plot_run(logs: dict, out_dir, title: str = "") -> list:
     axes[2].set_ylabel("CLIK error |e| (3.24)-(3.25)")
     axes[2].set_xlabel("t [s]")
     axes[2].legend(fontsize=8, ncol=4)
-    fig.suptitle(f"{title}: task-space tracking")
-    fig.tight_layout()
-    paths.append(out_dir / "task_errors.png")
-    fig.savefig(paths[-1], dpi=100)
-    plt.close(fig)
+    paths.append(_save(fig, f"{title}: task-space tracking", out_dir / "task_errors.png"))
 
     fig, axes = plt.subplots(2, 1, figsize=(9, 7), sharex=True)
     for arm in range(2):
@@ -76,11 +78,7 @@ def plot_run(logs: dict, out_dir, title: str = "") -> list:
         axes[arm].set_ylabel(f"iiwa_{arm + 1} torque [N m]")
         axes[arm].legend(fontsize=7, ncol=4)
     axes[1].set_xlabel("t [s]")
-    fig.suptitle(f"{title}: joint torques (applied)")
-    fig.tight_layout()
-    paths.append(out_dir / "joint_torques.png")
-    fig.savefig(paths[-1], dpi=100)
-    plt.close(fig)
+    paths.append(_save(fig, f"{title}: joint torques (applied)", out_dir / "joint_torques.png"))
 
     m = _measured(logs)
     fig, axes = plt.subplots(3, 1, figsize=(9, 9), sharex=True)
@@ -98,11 +96,7 @@ def plot_run(logs: dict, out_dir, title: str = "") -> list:
     axes[2].set_ylabel("internal moment [N m]")
     axes[2].set_xlabel("t [s]")
     axes[2].legend(fontsize=7, ncol=3)
-    fig.suptitle(f"{title}: measured wrenches h and h_int = V# h")
-    fig.tight_layout()
-    paths.append(out_dir / "wrenches.png")
-    fig.savefig(paths[-1], dpi=100)
-    plt.close(fig)
+    paths.append(_save(fig, f"{title}: measured wrenches h and h_int = V# h", out_dir / "wrenches.png"))
 
     fig, axes = plt.subplots(2, 1, figsize=(9, 6), sharex=True)
     V = logs["V"][:, 0]
@@ -116,10 +110,7 @@ def plot_run(logs: dict, out_dir, title: str = "") -> list:
     axes[1].set_ylabel("power [W]")
     axes[1].set_xlabel("t [s]")
     axes[1].legend(fontsize=8)
-    fig.suptitle(f"{title}: Lyapunov function V (3.44)\n"
-                 "(dV/dt = -qdot^T Kd qdot (3.48) holds while q_d is constant; a moving q_d feeds energy in)")
-    fig.tight_layout()
-    paths.append(out_dir / "lyapunov.png")
-    fig.savefig(paths[-1], dpi=100)
-    plt.close(fig)
+    title_V = (f"{title}: Lyapunov function V (3.44)\n(dV/dt = -qdot^T Kd qdot (3.48) holds while q_d is "
+               "constant; a moving q_d feeds energy in)")
+    paths.append(_save(fig, title_V, out_dir / "lyapunov.png"))
     return paths

@@ -30,7 +30,7 @@ from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import LogVectorOutput
 
 from dualarm_drake.analysis import RegulationLoop, grasp_algebra, lyapunov_certificate
-from dualarm_drake.clik import ClikConfig, ClikIntegrator
+from dualarm_drake.clik import AddClikIntegrator, ClikConfig
 from dualarm_drake.closed_chain_ik import solve_grasp_configuration
 from dualarm_drake.control_model import ControlModel
 from dualarm_drake.controller import ControllerConfig
@@ -102,7 +102,7 @@ def run_clik(model, cfg: ClikConfig, q_init, ref_of_t, T) -> dict:
     """Simulates the ClikIntegrator alone for T s; logs every step (sample n:
     q_d[n] and the outputs at t_n, before the update at t_n)."""
     builder = DiagramBuilder()
-    clik = builder.AddSystem(ClikIntegrator(model, cfg, q_init))
+    clik = AddClikIntegrator(builder, model, cfg, q_init)
     source = builder.AddSystem(FunctionReferenceSource(ref_of_t))
     ConnectReference(builder, source, clik)
     loggers = {name: LogVectorOutput(clik.GetOutputPort(name), builder, publish_period=cfg.period)

@@ -18,14 +18,12 @@ finite differences), never the integrator's own output:
 import numpy as np
 import pytest
 from pydrake.common.yaml import yaml_load_typed
-from pydrake.systems.analysis import Simulator
-from pydrake.systems.framework import DiagramBuilder
-from pydrake.systems.primitives import LogVectorOutput
 
-from dualarm_drake.clik import AddClikIntegrator, ClikConfig, ClikIntegrator, damping_lambda2
+from dualarm_drake.clik import ClikConfig, ClikIntegrator, damping_lambda2
 from dualarm_drake.control_model import ControlModel
 from dualarm_drake.cooperative import CooperativeReference, CooperativeState, task_jacobian
-from dualarm_drake.reference_ports import ConnectReference, FunctionReferenceSource, stack_reference
+from dualarm_drake.reference_ports import stack_reference
+from dualarm_drake.reproduce import run_clik  # the simulation harness (ClikIntegrator + a reference source)
 from dualarm_drake.station import MakeDualArmStation
 
 DT = 0.001
@@ -95,27 +93,6 @@ def config(k=50.0, **kwargs):
     return ClikConfig(
         k_abs_position=ks[0], k_abs_orientation=ks[1], k_rel_position=ks[2], k_rel_orientation=ks[3], **kwargs
     )
-
-
-def run_clik(model, cfg, q_init, ref_of_t, T):
-    """Simulates the CLIK for T s; returns the logs sampled at every step
-    (sample n: state q_d[n] and the outputs at t_n, before the update at t_n)."""
-    builder = DiagramBuilder()
-    clik = AddClikIntegrator(builder, model, cfg, q_init)
-    source = builder.AddSystem(FunctionReferenceSource(ref_of_t))
-    ConnectReference(builder, source, clik)
-    loggers = {
-        name: LogVectorOutput(clik.GetOutputPort(name), builder, publish_period=cfg.period)
-        for name in ("q_d", "qdot_d", "e", "sigma_min")
-    }
-    diagram = builder.Build()
-    simulator = Simulator(diagram)
-    simulator.AdvanceTo(T)
-    context = simulator.get_context()
-    out = {name: log.FindLog(context).data().T for name, log in loggers.items()}
-    out["t"] = loggers["e"].FindLog(context).sample_times()
-    out["sigma_min"] = out["sigma_min"][:, 0]
-    return out
 
 
 def hold_reference(state):

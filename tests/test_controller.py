@@ -6,7 +6,7 @@ import dataclasses
 
 import numpy as np
 import pytest
-from pydrake.multibody.tree import JacobianWrtVariable
+from independent_algebra import grasp_algebra
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import ConstantVectorSource, VectorLogSink
@@ -32,37 +32,9 @@ def parts():
 # Independent numpy reference (nothing from dualarm_drake.grasp / controller).
 
 
-def S(x):
-    return np.array([[0.0, -x[2], x[1]], [x[2], 0.0, -x[0]], [-x[1], x[0], 0.0]])
-
-
-I3, O3 = np.eye(3), np.zeros((3, 3))
-
-
 def grasp_quantities(model, q, p_G1Ocm_G1):
     """J (12x14), M, g, and W, W#, V, V# (numpy, method.md section 4) at q."""
-    plant = model.plant
-    ctx = plant.CreateDefaultContext()
-    plant.SetPositions(ctx, q)
-    Wf = plant.world_frame()
-    J = np.zeros((12, 14))
-    for i, (frame, cols) in enumerate(((model.G1, slice(0, 7)), (model.G2, slice(7, 14)))):
-        Jw_v = plant.CalcJacobianSpatialVelocity(ctx, JacobianWrtVariable.kV, frame, np.zeros(3), Wf, Wf)
-        J[6 * i : 6 * i + 3, cols] = Jw_v[3:6, cols]  # linear rows first
-        J[6 * i + 3 : 6 * i + 6, cols] = Jw_v[0:3, cols]
-    X_WG1 = plant.CalcRelativeTransform(ctx, Wf, model.G1)
-    X_WG2 = plant.CalcRelativeTransform(ctx, Wf, model.G2)
-    p1, p2 = X_WG1.translation(), X_WG2.translation()
-    p_o = p1 + X_WG1.rotation().matrix() @ np.asarray(p_G1Ocm_G1)
-    r1, r2 = p1 - p_o, p2 - p_o
-    Wm = np.block([[I3, O3, I3, O3], [S(r1), I3, S(r2), I3]])
-    Wp = np.block([[I3 / 2, O3], [-S(r1) / 2, I3 / 2], [I3 / 2, O3], [-S(r2) / 2, I3 / 2]])
-    V = np.block([[I3, O3], [O3, I3], [-I3, O3], [S(p2 - p1), -I3]])
-    Vd = np.linalg.inv(np.hstack([Wp, V]))[6:]
-    return dict(
-        J=J, M=plant.CalcMassMatrix(ctx), g=-plant.CalcGravityGeneralizedForces(ctx),
-        W=Wm, Wp=Wp, V=V, Vd=Vd, p1=p1, p2=p2, p_o=p_o,
-    )
+    return grasp_algebra(model, q, p_G1Ocm_G1)
 
 
 def jt_pinv(J, M=None):

@@ -1,0 +1,44 @@
+"""Independent numpy reference for the tests: J, M, g and the grasp matrices
+W, W#, V, V# of method.md sections 4-5, built from the arms' plant with
+explicit matrices (nothing from dualarm_drake.grasp, controller or kernels)."""
+
+import numpy as np
+from pydrake.multibody.tree import JacobianWrtVariable
+
+
+def S(x):
+    return np.array([[0.0, -x[2], x[1]], [x[2], 0.0, -x[0]], [-x[1], x[0], 0.0]])
+
+
+I3, O3 = np.eye(3), np.zeros((3, 3))
+
+
+def grasp_algebra(model, q, p_G1Ocm_G1):
+    """J = blockdiag(J_WG1, J_WG2) (12x14, linear rows first), M, g, W, W# ("Wp"),
+    V, V# ("Vd"), both (J^T)# and null-space projectors, p1, p2, p_o and a basis Z
+    of the null space of J, at q."""
+    plant = model.plant
+    ctx = plant.CreateDefaultContext()
+    plant.SetPositions(ctx, q)
+    Wf = plant.world_frame()
+    J = np.zeros((12, 14))
+    for i, (frame, cols) in enumerate(((model.G1, slice(0, 7)), (model.G2, slice(7, 14)))):
+        Jw_v = plant.CalcJacobianSpatialVelocity(ctx, JacobianWrtVariable.kV, frame, np.zeros(3), Wf, Wf)
+        J[6 * i:6 * i + 3, cols] = Jw_v[3:6, cols]  # linear rows first
+        J[6 * i + 3:6 * i + 6, cols] = Jw_v[0:3, cols]
+    X1 = plant.CalcRelativeTransform(ctx, Wf, model.G1)
+    X2 = plant.CalcRelativeTransform(ctx, Wf, model.G2)
+    p1, p2 = X1.translation(), X2.translation()
+    p_o = p1 + X1.rotation().matrix() @ np.asarray(p_G1Ocm_G1)
+    r1, r2 = p1 - p_o, p2 - p_o
+    W = np.block([[I3, O3, I3, O3], [S(r1), I3, S(r2), I3]])
+    Wp = np.block([[I3 / 2, O3], [-S(r1) / 2, I3 / 2], [I3 / 2, O3], [-S(r2) / 2, I3 / 2]])
+    V = np.block([[I3, O3], [O3, I3], [-I3, O3], [S(p2 - p1), -I3]])
+    Vd = np.linalg.inv(np.hstack([Wp, V]))[6:]
+    M = plant.CalcMassMatrix(ctx)
+    Minv = np.linalg.inv(M)
+    JtT_E = np.linalg.inv(J @ J.T) @ J
+    JtT_M = np.linalg.inv(J @ Minv @ J.T) @ J @ Minv
+    return dict(J=J, M=M, Minv=Minv, g=-plant.CalcGravityGeneralizedForces(ctx), W=W, Wp=Wp, V=V, Vd=Vd,
+                JtT_E=JtT_E, JtT_M=JtT_M, N_E=np.eye(14) - J.T @ JtT_E, N_M=np.eye(14) - J.T @ JtT_M,
+                p1=p1, p2=p2, p_o=p_o, Z=np.linalg.svd(J)[2][12:].T)
