@@ -22,7 +22,7 @@ import math
 import numpy as np
 from numba import njit
 
-from dualarm_drake.cooperative import PI_MARGIN  # (3.2) is undefined within it of a half turn
+from dualarm_drake.math.cooperative import PI_MARGIN  # (3.2) is undefined within it of a half turn
 
 # Row offsets of the stacked cooperative reference (36), the order of
 # reference_ports.REFERENCE_PORTS: p_ad, R_ad, v_ad, p_rd_a, R_rd1, pdot_rd_a, omega_rd1.

@@ -1,6 +1,6 @@
 """Independent numpy reference for the tests: J, M, g and the grasp matrices
 W, W#, V, V# of method.md sections 4-5, built from the arms' plant with
-explicit matrices (nothing from dualarm_drake.grasp, controller or kernels)."""
+explicit matrices (nothing from dualarm_drake.math.grasp, controller or kernels)."""
 
 import numpy as np
 from pydrake.multibody.tree import JacobianWrtVariable

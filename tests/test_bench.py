@@ -12,7 +12,7 @@ import math
 import numpy as np
 import pytest
 
-from dualarm_drake import bench
+from dualarm_drake.tools import bench
 
 
 @pytest.fixture(scope="module")

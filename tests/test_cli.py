@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from dualarm_drake.cli import main
+from dualarm_drake.app.cli import main
 
 REPO = Path(__file__).resolve().parents[1]
 PNG = b"\x89PNG\r\n\x1a\n"
@@ -64,7 +64,7 @@ def test_bad_scenario_exits_with_a_message(tmp_path, capsys):
 
 
 def test_committed_diagrams_are_current(tmp_path):
-    from dualarm_drake.run import export_diagrams
+    from dualarm_drake.app.run import export_diagrams
 
     files = export_diagrams(tmp_path)
     dots = sorted(f.name for f in files if f.suffix == ".dot")

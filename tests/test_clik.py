@@ -1,4 +1,4 @@
-"""Tests of dualarm_drake.clik: the CLIK integrator (3.20)-(3.28).
+"""Tests of dualarm_drake.systems.clik: the CLIK integrator (3.20)-(3.28).
 
 The integrator runs in a Drake Simulator fed by a small reference source
 written here.  Expected values are closed-form predictions of the discrete
@@ -19,12 +19,12 @@ import numpy as np
 import pytest
 from pydrake.common.yaml import yaml_load_typed
 
-from dualarm_drake.clik import ClikConfig, ClikIntegrator, damping_lambda2
-from dualarm_drake.control_model import ControlModel
-from dualarm_drake.cooperative import CooperativeReference, CooperativeState, task_jacobian
-from dualarm_drake.reference_ports import stack_reference
-from dualarm_drake.reproduce import run_clik  # the simulation harness (ClikIntegrator + a reference source)
-from dualarm_drake.station import MakeDualArmStation
+from dualarm_drake.analysis.reproduce import run_clik  # the simulation harness (ClikIntegrator + a reference source)
+from dualarm_drake.math.cooperative import CooperativeReference, CooperativeState, task_jacobian
+from dualarm_drake.station.control_model import ControlModel
+from dualarm_drake.station.station import MakeDualArmStation
+from dualarm_drake.systems.clik import ClikConfig, ClikIntegrator, damping_lambda2
+from dualarm_drake.systems.reference_ports import stack_reference
 
 DT = 0.001
 Z3 = np.zeros(3)

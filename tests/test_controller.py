@@ -11,13 +11,13 @@ from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import ConstantVectorSource, VectorLogSink
 
-from dualarm_drake.controller import (
+from dualarm_drake.station.station import MakeDualArmStation
+from dualarm_drake.systems.controller import (
     AddKinetostaticFilterController,
     ControllerConfig,
     KinetostaticFilterController,
     ObjectEstimate,
 )
-from dualarm_drake.station import MakeDualArmStation
 
 G = 9.81
 RNG_SEEDS = [0, 1, 2]
@@ -29,7 +29,7 @@ def parts():
 
 
 # ---------------------------------------------------------------------------
-# Independent numpy reference (nothing from dualarm_drake.grasp / controller).
+# Independent numpy reference (nothing from dualarm_drake.math.grasp / controller).
 
 
 def grasp_quantities(model, q, p_G1Ocm_G1):

@@ -1,4 +1,4 @@
-"""Tests of dualarm_drake.cooperative (method.md sections 1-3, eqs (3.1)-(3.28)).
+"""Tests of dualarm_drake.math.cooperative (method.md sections 1-3, eqs (3.1)-(3.28)).
 
 Every expected value is computed independently of the module: rotations are
 built from quaternions or an exponential map written here, the "halfway"
@@ -13,7 +13,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from dualarm_drake.cooperative import (
+from dualarm_drake.math.cooperative import (
     CooperativeReference,
     CooperativeState,
     absolute_jacobian,
@@ -601,7 +601,7 @@ def test_bad_inputs_raise_value_error_naming_the_argument(call, name):
 
 def test_grasp_poses_from_task_inverts_the_task_variables():
     """From random grasp poses to task variables (3.1)-(3.5) and back."""
-    from dualarm_drake.cooperative import grasp_poses_from_task
+    from dualarm_drake.math.cooperative import grasp_poses_from_task
 
     rng = np.random.default_rng(3)
     for _ in range(50):

@@ -5,8 +5,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from dualarm_drake.control_model import ControlModel
-from dualarm_drake.cooperative import CooperativeState, absolute_jacobian, relative_jacobian
+from dualarm_drake.math.cooperative import CooperativeState, absolute_jacobian, relative_jacobian
+from dualarm_drake.station.control_model import ControlModel
 
 MODEL = {}
 

@@ -7,9 +7,9 @@ from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import ConstantVectorSource, VectorLogSink
 
-from dualarm_drake.controller import AddKinetostaticFilterController, ControllerConfig, ObjectEstimate
-from dualarm_drake.estimator import AddInternalForceEstimator, InternalForceEstimator
-from dualarm_drake.station import MakeDualArmStation, ObjectConfig, StationConfig
+from dualarm_drake.station.station import MakeDualArmStation, ObjectConfig, ObjectEstimate, StationConfig
+from dualarm_drake.systems.controller import AddKinetostaticFilterController, ControllerConfig
+from dualarm_drake.systems.estimator import AddInternalForceEstimator, InternalForceEstimator
 
 ROTATED_SCENE = "package://dualarm_drake/dual_iiwa_rotated.dmd.yaml"
 OFF_CENTRE = [0.06, 0.05, -0.04]

@@ -6,7 +6,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
-from dualarm_drake.grasp import (
+from dualarm_drake.math.grasp import (
     GraspGeometry,
     external_wrench,
     grasp_matrix,

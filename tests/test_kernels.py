@@ -17,18 +17,19 @@ from pydrake.common.eigen_geometry import AngleAxis
 from pydrake.math import RotationMatrix
 from pydrake.multibody.tree import JacobianWrtVariable
 
-from dualarm_drake import grasp, kernels
-from dualarm_drake.clik import damping_lambda2
-from dualarm_drake.control_model import ControlModel
-from dualarm_drake.cooperative import (
+from dualarm_drake import kernels
+from dualarm_drake.math import grasp
+from dualarm_drake.math.cooperative import (
     CooperativeReference,
     CooperativeState,
     desired_task_velocity,
     task_error,
     task_jacobian,
 )
-from dualarm_drake.reference_ports import stack_reference, unstack_reference
-from dualarm_drake.station import MakeDualArmStation, StationConfig
+from dualarm_drake.station.control_model import ControlModel
+from dualarm_drake.station.station import MakeDualArmStation, StationConfig
+from dualarm_drake.systems.clik import damping_lambda2
+from dualarm_drake.systems.reference_ports import stack_reference, unstack_reference
 
 SEED = 20250611
 LIN_FIRST = np.r_[3:6, 0:3]  # Drake [w; v] rows -> [v; w]

@@ -8,14 +8,14 @@ from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import ConstantVectorSource, VectorLogSink
 
-from dualarm_drake.controller import AddKinetostaticFilterController, ControllerConfig, ObjectEstimate
-from dualarm_drake.lyapunov import (
+from dualarm_drake.station.station import MakeDualArmStation, ObjectConfig, ObjectEstimate, StationConfig
+from dualarm_drake.systems.controller import AddKinetostaticFilterController, ControllerConfig
+from dualarm_drake.systems.lyapunov import (
     AddLyapunovMonitor,
     LyapunovMonitor,
     lyapunov_from_log,
     power_balance,
 )
-from dualarm_drake.station import MakeDualArmStation, ObjectConfig, StationConfig
 
 G = 9.81
 OFF_CENTRE = [0.05, 0.03, -0.02]

@@ -7,14 +7,14 @@ import pytest
 from pydrake.multibody.parsing import Parser
 from pydrake.multibody.plant import MultibodyPlant
 
-from dualarm_drake.model_generation import (
+from dualarm_drake.station.resources import model_path, models_dir, register_package
+from dualarm_drake.tools.model_generation import (
     ARM_JOINTS,
     ARM_LINKS,
     FLANGE_FRAME,
     iiwa14_sdf_text,
     load_parameters,
 )
-from dualarm_drake.resources import model_path, models_dir, register_package
 
 PARAMS = load_parameters()
 
@@ -61,7 +61,7 @@ def arm():
 
 def test_committed_model_is_generated_from_table():
     assert model_path("iiwa14.sdf").read_text() == iiwa14_sdf_text(PARAMS), (
-        "models/iiwa14.sdf is stale: run python -m dualarm_drake.model_generation"
+        "models/iiwa14.sdf is stale: run python -m dualarm_drake.tools.model_generation"
     )
 
 

@@ -1,6 +1,6 @@
 """Tests of the task-space reference generator (method.md section 3, (3.24)-(3.28)).
 
-Every expected value is computed independently of dualarm_drake.reference:
+Every expected value is computed independently of dualarm_drake.systems.reference:
 finite differences of the poses, the closed-form quintic, numpy rotation
 matrices built from elementary rotations, and hand-written waypoint targets.
 """
@@ -15,12 +15,12 @@ from pydrake.common.yaml import yaml_load_typed
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
 
-from dualarm_drake.cooperative import (
+from dualarm_drake.math.cooperative import (
     CooperativeState,
     desired_task_velocity,
     relative_rotation_axis_angle,
 )
-from dualarm_drake.reference import (
+from dualarm_drake.systems.reference import (
     RELATIVE_ANGLE_MARGIN,
     SEGMENT_ANGLE_MARGIN,
     AddTaskSpaceReference,
@@ -28,7 +28,7 @@ from dualarm_drake.reference import (
     Waypoint,
     validate_waypoints,
 )
-from dualarm_drake.reference_ports import REFERENCE_PORTS, reference_from_vectors
+from dualarm_drake.systems.reference_ports import REFERENCE_PORTS, reference_from_vectors
 
 # --------------------------------------------------------------------------
 # independent numpy rotation helpers

@@ -1,8 +1,8 @@
-"""The chapter's claims, measured (dualarm_drake.reproduce), one test per row.
+"""The chapter's claims, measured (dualarm_drake.analysis.reproduce), one test per row.
 
 Each test takes the raw measurement of its row (the simulated state, the
 wrist reading, the logs) and re-derives the prediction here, with numpy and
-the plants' own Jacobians (nothing from dualarm_drake.grasp / analysis /
+the plants' own Jacobians (nothing from dualarm_drake.math.grasp / analysis /
 controller), then asserts measured against predicted with the row's stated
 tolerance.  Rows that document a disagreement with the chapter (or with
 method.md) assert that the disagreement is reproduced, and the explanation
@@ -10,7 +10,7 @@ found for it.
 
 The runs are shared through one module-scoped `Measurements`; every
 simulation is short (at most 3 s of a 1 ms plant).  The Lyapunov tooling of
-dualarm_drake.analysis is tested at the end on analytic cases and one
+dualarm_drake.analysis.analysis is tested at the end on analytic cases and one
 scenario.
 """
 
@@ -18,16 +18,17 @@ import numpy as np
 import pytest
 from independent_algebra import I3, grasp_algebra
 
-from dualarm_drake import reproduce as R
-from dualarm_drake.analysis import (
+from dualarm_drake.analysis import reproduce as R
+from dualarm_drake.analysis.analysis import (
     RegulationLoop,
     analyze_scenario,
     balance,
     lyapunov_certificate,
     rest_conditions,
 )
-from dualarm_drake.controller import ControllerConfig, ObjectEstimate
-from dualarm_drake.scenario import load_scenario
+from dualarm_drake.app.scenario import load_scenario
+from dualarm_drake.station.station import ObjectEstimate
+from dualarm_drake.systems.controller import ControllerConfig
 
 G = 9.81
 DT = 0.001
@@ -520,7 +521,7 @@ def test_every_claim_has_a_row_and_the_report_links_its_plots(tmp_path):
 
 
 # ---------------------------------------------------------------------------
-# dualarm_drake.analysis on analytic cases and a scenario
+# dualarm_drake.analysis.analysis on analytic cases and a scenario
 
 
 def test_certificate_of_a_diagonal_system():

@@ -5,8 +5,8 @@ import json
 import numpy as np
 import pytest
 
-from dualarm_drake.scenario import ScenarioError, load_scenario, shipped_scenarios
-from dualarm_drake.simulation import SimulationFailed, build_closed_loop, run_closed_loop
+from dualarm_drake.app.scenario import ScenarioError, load_scenario, shipped_scenarios
+from dualarm_drake.app.simulation import SimulationFailed, build_closed_loop, run_closed_loop
 
 GOOD = """
 name: test

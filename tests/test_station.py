@@ -5,9 +5,9 @@ import pytest
 from pydrake.common.schema import Rotation, Transform
 from pydrake.systems.analysis import Simulator
 
-from dualarm_drake.closed_chain_ik import UnreachableError
-from dualarm_drake.static_hold import closed_chain_gap, run_static_hold
-from dualarm_drake.station import MakeDualArmStation, ObjectConfig, StationConfig
+from dualarm_drake.app.hold import run_static_hold
+from dualarm_drake.station.closed_chain_ik import UnreachableError
+from dualarm_drake.station.station import MakeDualArmStation, ObjectConfig, StationConfig, closed_chain_gap
 
 ROTATED_SCENE = "package://dualarm_drake/dual_iiwa_rotated.dmd.yaml"
 OFF_CENTRE = [0.06, 0.05, -0.04]
@@ -172,7 +172,7 @@ def test_scene_with_missing_model_file(tmp_path):
 
 
 def test_scene_without_grasp_frame(tmp_path):
-    from dualarm_drake.resources import model_path
+    from dualarm_drake.station.resources import model_path
 
     text = model_path("dual_iiwa.dmd.yaml").read_text()
     scene = tmp_path / "scene.dmd.yaml"

@@ -5,8 +5,8 @@ import numpy as np
 import pytest
 from pydrake.math import RotationMatrix
 
-from dualarm_drake.scenario import load_scenario
-from dualarm_drake.simulation import build_closed_loop, run_closed_loop
+from dualarm_drake.app.scenario import load_scenario
+from dualarm_drake.app.simulation import build_closed_loop, run_closed_loop
 
 
 @pytest.fixture(scope="module")

@@ -41,7 +41,7 @@ import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import LeafSystem, ValueProducer
 
-from dualarm_drake.scene import ARM_NAMES, GRASP_FRAME
+from dualarm_drake.station.scene import ARM_NAMES, GRASP_FRAME
 
 
 def _gains(kp, kd):

@@ -79,7 +79,8 @@ from pydrake.multibody.tree import JacobianWrtVariable
 from pydrake.systems.framework import BasicVector, LeafSystem, ValueProducer
 
 from dualarm_drake import kernels
-from dualarm_drake.control_model import ControlModel
+from dualarm_drake.station.control_model import ControlModel
+from dualarm_drake.station.station import ObjectEstimate
 
 MODES = ("pd", "filtered")
 NULL_SPACE = ("dynamic", "euclidean", "none")
@@ -154,15 +155,6 @@ class ControllerConfig:
             if h0.shape != (6,) or not np.all(np.isfinite(h0)):
                 raise ValueError(f"controller.initial_h_int must be 6 finite numbers or None, got {self.initial_h_int}")
         return self
-
-
-@dataclass
-class ObjectEstimate:
-    """What the controller knows of the object: its mass and where its centre
-    of mass is in grasp frame 1 (p_G1Ocm_G1)."""
-
-    mass: float
-    p_G1Ocm_G1: np.ndarray
 
 
 def _cross(a, b):

@@ -24,7 +24,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from dualarm_drake.spatial import skew
+from dualarm_drake.math.spatial import skew
 
 _I3 = np.eye(3)
 _O3 = np.zeros((3, 3))

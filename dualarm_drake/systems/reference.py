@@ -20,7 +20,7 @@ exact derivatives of the poses:
     pdot = sdot (p_1 - p_0),   omega = sdot phi R_0 k   (dR/dt = S(omega) R).
 
 For the relative orientation R_r^1 the "base" is frame 1, so omega_rd1 is
-expressed in frame 1, matching `dualarm_drake.cooperative.CooperativeReference`.
+expressed in frame 1, matching `dualarm_drake.math.cooperative.CooperativeReference`.
 """
 
 import math
@@ -32,15 +32,15 @@ from pydrake.math import RollPitchYaw, RotationMatrix
 from pydrake.systems.framework import LeafSystem
 
 from dualarm_drake import kernels
-from dualarm_drake.cooperative import CooperativeReference, CooperativeState
-from dualarm_drake.reference_ports import (
+from dualarm_drake.math.cooperative import CooperativeReference, CooperativeState
+from dualarm_drake.math.spatial import skew
+from dualarm_drake.systems.reference_ports import (
     REFERENCE_SIZE,
     DeclareReferenceOutputPorts,
     reference_from_vectors,
     stack_reference,
     unstack_reference,
 )
-from dualarm_drake.spatial import skew
 
 #: A desired relative orientation R_r^1 whose angle comes closer than this (rad)
 #: to a half turn anywhere along a segment is rejected: the absolute frame of
@@ -190,7 +190,7 @@ class TaskSpaceReference(LeafSystem):
     rotations; see the module docstring), then holds the last pose.  The
     system has no state and no inputs: every output is a function of time.
 
-    Output ports (`dualarm_drake.reference_ports.REFERENCE_PORTS`; rotations
+    Output ports (`dualarm_drake.systems.reference_ports.REFERENCE_PORTS`; rotations
     as row-major 9-vectors):
       - p_ad (3): desired absolute position, world.
       - R_ad (9): desired absolute orientation, world.

@@ -29,10 +29,10 @@ from pydrake.multibody.plant import AddMultibodyPlant, MultibodyPlantConfig
 from pydrake.multibody.tree import FixedOffsetFrame, SpatialInertia, UnitInertia, WeldJoint
 from pydrake.systems.framework import DiagramBuilder
 
-from dualarm_drake.closed_chain_ik import grasp_targets, solve_grasp_configuration
-from dualarm_drake.control_model import ControlModel
-from dualarm_drake.grasp_wrench_sensor import GraspWrenchSensor
-from dualarm_drake.scene import DEFAULT_SCENE, add_arms, check_joint_order
+from dualarm_drake.station.closed_chain_ik import grasp_targets, solve_grasp_configuration
+from dualarm_drake.station.control_model import ControlModel
+from dualarm_drake.station.scene import DEFAULT_SCENE, add_arms, check_joint_order
+from dualarm_drake.station.wrench_sensor import GraspWrenchSensor
 
 GRAVITY = 9.81  # m/s^2, Drake's default
 
@@ -199,3 +199,26 @@ def _seeds(q_seed):
     seeds.append(np.zeros(14) + 0.1)
     return seeds
 
+
+@dataclass
+class ObjectEstimate:
+    """What the controller knows of the object: its mass and where its centre
+    of mass is in grasp frame 1 (p_G1Ocm_G1)."""
+
+    mass: float
+    p_G1Ocm_G1: np.ndarray
+
+
+def object_estimate_from_station(parts: StationParts) -> ObjectEstimate:
+    """The exact object model, as the controller sees it (mass, and the centre
+    of mass in grasp frame 1)."""
+    obj = parts.config.object
+    return ObjectEstimate(obj.mass, parts.X_OG1.inverse() @ np.asarray(obj.p_OoOcm_O, dtype=float))
+
+
+def closed_chain_gap(parts: StationParts, plant_context) -> float:
+    """Distance between hand 2's grasp frame and the object's grasp-2 point (m)."""
+    plant = parts.plant
+    X_WO = plant.EvalBodyPoseInWorld(plant_context, parts.object_body)
+    X_WG2 = plant.CalcRelativeTransform(plant_context, plant.world_frame(), parts.arms.grasp_frames[1])
+    return float(np.linalg.norm((X_WO @ parts.X_OG2).translation() - X_WG2.translation()))

@@ -21,7 +21,7 @@ from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import LeafSystem, ValueProducer
 
 from dualarm_drake import kernels
-from dualarm_drake.control_model import ControlModel
+from dualarm_drake.station.control_model import ControlModel
 
 
 class _Scratch:

@@ -12,8 +12,8 @@ import numpy as np
 from pydrake.multibody.plant import MultibodyPlant
 from pydrake.multibody.tree import JacobianWrtVariable
 
-from dualarm_drake.scene import DEFAULT_SCENE, add_arms, check_joint_order
-from dualarm_drake.spatial import LINEAR_FIRST_ROWS
+from dualarm_drake.math.spatial import LINEAR_FIRST_ROWS
+from dualarm_drake.station.scene import DEFAULT_SCENE, add_arms, check_joint_order
 
 
 @dataclass

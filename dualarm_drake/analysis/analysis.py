@@ -6,7 +6,7 @@ plant, wrist wrench sensor):
 
 * V of (3.44) and V_o of (3.56) along a log, and the power balance
   dV/dt = -qdot^T Kd qdot of (3.48) (`lyapunov_series`, which reuses
-  `dualarm_drake.lyapunov`);
+  `dualarm_drake.systems.lyapunov`);
 * the rest-state conditions (3.39), (3.43), (3.53), (3.59), (3.63) at a state
   (`rest_conditions`): the measured side (W (J^T)# Kp q~, N Kp q~, h_int = V# h,
   h_ext = W h) against the side the chapter predicts for the controller's
@@ -65,11 +65,15 @@ from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import Adder, ConstantVectorSource, VectorLogSink
 
-from dualarm_drake.controller import ControllerConfig, KinetostaticFilterController, ObjectEstimate
-from dualarm_drake.grasp import grasp_matrix, grasp_matrix_pinv, internal_force_basis, internal_force_basis_dual
-from dualarm_drake.lyapunov import PowerBalance, lyapunov_from_log, power_balance
-from dualarm_drake.static_hold import object_estimate_from_station
-from dualarm_drake.station import MakeDualArmStation, StationConfig
+from dualarm_drake.math.grasp import grasp_matrix, grasp_matrix_pinv, internal_force_basis, internal_force_basis_dual
+from dualarm_drake.station.station import (
+    MakeDualArmStation,
+    ObjectEstimate,
+    StationConfig,
+    object_estimate_from_station,
+)
+from dualarm_drake.systems.controller import ControllerConfig, KinetostaticFilterController
+from dualarm_drake.systems.lyapunov import PowerBalance, lyapunov_from_log, power_balance
 
 # ---------------------------------------------------------------------------
 # Grasp algebra at a configuration
@@ -308,7 +312,7 @@ def lyapunov_series(station_plant, config: ControllerConfig, object_estimate: Ob
                     ) -> LyapunovSeries:
     """V (3.44), V_o (3.56) and their power balances (3.48) along a log
     (t (N,), x (N, 28), q_d (14,) or (N, 14)), through
-    `dualarm_drake.lyapunov.lyapunov_from_log` and `power_balance`."""
+    `dualarm_drake.systems.lyapunov.lyapunov_from_log` and `power_balance`."""
     log = lyapunov_from_log(station_plant, config.kp, config.kd, x, q_d, object_estimate,
                             config.object_mass_factor, config.arm_gravity_factor)
     t = np.asarray(t, dtype=float)
@@ -767,7 +771,7 @@ def analyze_scenario(scenario, out_dir=None, settle: float = 1.0, progress: bool
     * the regulation loop (station + controller, q_d frozen at the CLIK's last
       value) started from the run's final state and settled for `settle` s:
       the rest conditions there, the linearisation and the certificate."""
-    from dualarm_drake.simulation import SimulationFailed, build_closed_loop, run_closed_loop
+    from dualarm_drake.app.simulation import SimulationFailed, build_closed_loop, run_closed_loop
 
     scenario = copy.deepcopy(scenario)
     scenario.replay = False
@@ -849,7 +853,7 @@ def analyze_main(scenario_path_or_name, out_dir=None) -> int:
     """`dualarm analyze SCENARIO`: runs the analysis, prints its table, and
     (with out_dir) writes analysis.json and analysis.png.  Returns the exit
     code (0; 1 if the scenario's run failed)."""
-    from dualarm_drake.scenario import load_scenario
+    from dualarm_drake.app.scenario import load_scenario
 
     scenario = load_scenario(scenario_path_or_name)
     print(f"analyze '{scenario.name}': {scenario.description}".rstrip(": "), flush=True)

@@ -11,7 +11,7 @@ checked, not clamped: a solution outside them is reported as unreachable.
 import numpy as np
 from pydrake.math import RigidTransform
 
-from dualarm_drake.spatial import drake_to_linear_first
+from dualarm_drake.math.spatial import drake_to_linear_first
 
 
 class UnreachableError(ValueError):

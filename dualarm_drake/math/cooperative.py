@@ -18,7 +18,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from dualarm_drake.spatial import skew
+from dualarm_drake.math.spatial import skew
 
 #: Relative rotations closer than this (rad) to pi are rejected: the half
 #: rotation Rot(k, theta/2) of (3.2) jumps there (k and -k both fit).

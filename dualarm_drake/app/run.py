@@ -6,9 +6,9 @@ from pathlib import Path
 
 import numpy as np
 
-from dualarm_drake.block_diagram import write_block_diagram
-from dualarm_drake.plotting import plot_run
-from dualarm_drake.simulation import SimulationFailed, build_closed_loop, run_closed_loop
+from dualarm_drake.app.export import write_block_diagram
+from dualarm_drake.app.plotting import plot_run
+from dualarm_drake.app.simulation import SimulationFailed, build_closed_loop, run_closed_loop
 
 
 def run_scenario_to_dir(scenario, out_dir, progress: bool = False):
@@ -41,7 +41,7 @@ def run_scenario_to_dir(scenario, out_dir, progress: bool = False):
 
 def export_diagrams(out_dir, scenario="transport"):
     """The block diagrams of the full closed loop and of each of its systems."""
-    from dualarm_drake.scenario import load_scenario
+    from dualarm_drake.app.scenario import load_scenario
 
     loop = build_closed_loop(load_scenario(scenario) if isinstance(scenario, str) else scenario)
     out_dir = Path(out_dir)

@@ -14,7 +14,7 @@ Rotation matrices travel as 9-vectors, row-major (`R.reshape(9)`, back with
 import numpy as np
 from pydrake.systems.framework import LeafSystem
 
-from dualarm_drake.cooperative import CooperativeReference
+from dualarm_drake.math.cooperative import CooperativeReference
 
 # (port name, size); the names are the symbols of method.md.
 REFERENCE_PORTS = (

@@ -13,9 +13,10 @@ from pydrake.multibody.parsing import (
     ProcessModelDirectives,
 )
 
-from dualarm_drake.model_generation import ARM_JOINTS
-from dualarm_drake.resources import register_package
+from dualarm_drake.station.resources import register_package
 
+# The joints of the project's iiwa 14 model (models/iiwa14.sdf), base to wrist.
+ARM_JOINTS = tuple(f"iiwa_joint_{i}" for i in range(1, 8))
 ARM_NAMES = ("iiwa_1", "iiwa_2")
 GRASP_FRAME = "grasp"
 DEFAULT_SCENE = "package://dualarm_drake/dual_iiwa.dmd.yaml"

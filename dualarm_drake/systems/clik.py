@@ -42,7 +42,7 @@ value becomes non-finite, the update raises RuntimeError naming the joint.
 Ports:
   input  "reference" (36) the cooperative reference p_ad (3), R_ad (9,
          row-major), v_ad (6), p_rd_a (3), R_rd1 (9, row-major), pdot_rd_a (3),
-         omega_rd1 (3), stacked (dualarm_drake.reference_ports.REFERENCE_SLICES)
+         omega_rd1 (3), stacked (dualarm_drake.systems.reference_ports.REFERENCE_SLICES)
   output "q_d"        (14) the state q_d
   output "qdot_d"     (14) the qdot of (3.20) at the current q_d and inputs:
                       exactly the one the next update applies
@@ -72,9 +72,9 @@ from pydrake.multibody.tree import JacobianWrtVariable
 from pydrake.systems.framework import BasicVector, LeafSystem, ValueProducer
 
 from dualarm_drake import kernels
-from dualarm_drake.control_model import ControlModel
-from dualarm_drake.cooperative import PI_MARGIN, _axis_angle
-from dualarm_drake.reference_ports import REFERENCE_PORT, REFERENCE_SIZE
+from dualarm_drake.math.cooperative import PI_MARGIN, _axis_angle
+from dualarm_drake.station.control_model import ControlModel
+from dualarm_drake.systems.reference_ports import REFERENCE_PORT, REFERENCE_SIZE
 
 NULL_SPACE_OPTIONS = ("joint_limits", "posture", "none")
 OMEGA_A_OPTIONS = ("desired", "previous")

@@ -9,7 +9,7 @@ from pathlib import Path
 def _load_station_config(path):
     from pydrake.common.yaml import yaml_load_typed
 
-    from dualarm_drake.station import StationConfig
+    from dualarm_drake.station.station import StationConfig
 
     if path is None:
         return StationConfig()
@@ -25,8 +25,8 @@ def _load_station_config(path):
 def cmd_hold(args):
     import numpy as np
 
-    from dualarm_drake.plotting import plot_hold
-    from dualarm_drake.static_hold import run_static_hold
+    from dualarm_drake.app.hold import run_static_hold
+    from dualarm_drake.app.plotting import plot_hold
 
     config = _load_station_config(args.config)
     out = Path(args.out)
@@ -47,8 +47,8 @@ def cmd_hold(args):
 
 
 def cmd_simulate(args):
-    from dualarm_drake.run import run_scenario_to_dir
-    from dualarm_drake.scenario import load_scenario
+    from dualarm_drake.app.run import run_scenario_to_dir
+    from dualarm_drake.app.scenario import load_scenario
 
     scenario = load_scenario(args.scenario)
     if args.duration is not None:
@@ -70,26 +70,26 @@ def cmd_simulate(args):
 
 
 def cmd_diagram(args):
-    from dualarm_drake.run import export_diagrams
+    from dualarm_drake.app.run import export_diagrams
 
     files = export_diagrams(Path(args.out), scenario=args.scenario)
     print("wrote " + ", ".join(str(f) for f in files))
 
 
 def cmd_reproduce(args):
-    from dualarm_drake.reproduce import reproduce_main
+    from dualarm_drake.analysis.reproduce import reproduce_main
 
     return reproduce_main(args.out)
 
 
 def cmd_analyze(args):
-    from dualarm_drake.analysis import analyze_main
+    from dualarm_drake.analysis.analysis import analyze_main
 
     return analyze_main(args.scenario, args.out)
 
 
 def cmd_bench(args):
-    from dualarm_drake.bench import bench_main
+    from dualarm_drake.tools.bench import bench_main
 
     return bench_main(args.out, quick=args.quick)
 

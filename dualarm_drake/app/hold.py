@@ -12,16 +12,14 @@ from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import ConstantVectorSource, VectorLogSink
 
-from dualarm_drake.controller import ControllerConfig, KinetostaticFilterController, ObjectEstimate
-from dualarm_drake.grasp import GraspGeometry
-from dualarm_drake.station import MakeDualArmStation, StationConfig, StationParts
-
-
-def object_estimate_from_station(parts: StationParts) -> ObjectEstimate:
-    """The exact object model, as the controller sees it (mass, and the centre
-    of mass in grasp frame 1)."""
-    obj = parts.config.object
-    return ObjectEstimate(obj.mass, parts.X_OG1.inverse() @ np.asarray(obj.p_OoOcm_O, dtype=float))
+from dualarm_drake.math.grasp import GraspGeometry
+from dualarm_drake.station.station import (
+    MakeDualArmStation,
+    StationConfig,
+    closed_chain_gap,
+    object_estimate_from_station,
+)
+from dualarm_drake.systems.controller import ControllerConfig, KinetostaticFilterController
 
 
 @dataclass
@@ -52,14 +50,6 @@ class HoldResult:
             "joint_drift_max_rad": float(np.abs(self.x[:, :14] - self.q0).max()),
             "wall_time_s": self.wall_time,
         }
-
-
-def closed_chain_gap(parts: StationParts, plant_context) -> float:
-    """Distance between hand 2's grasp frame and the object's grasp-2 point (m)."""
-    plant = parts.plant
-    X_WO = plant.EvalBodyPoseInWorld(plant_context, parts.object_body)
-    X_WG2 = plant.CalcRelativeTransform(plant_context, plant.world_frame(), parts.arms.grasp_frames[1])
-    return float(np.linalg.norm((X_WO @ parts.X_OG2).translation() - X_WG2.translation()))
 
 
 def run_static_hold(

@@ -29,7 +29,7 @@ from pydrake.common.value import AbstractValue
 from pydrake.multibody.tree import JacobianWrtVariable
 from pydrake.systems.framework import BasicVector, DiagramBuilder, LeafSystem, ValueProducer
 
-from dualarm_drake.reference_ports import REFERENCE_PORT, REFERENCE_SIZE
+from dualarm_drake.systems.reference_ports import REFERENCE_PORT, REFERENCE_SIZE
 
 _ORIGIN = np.zeros(3)
 
@@ -139,10 +139,10 @@ class SkeletonController(LeafSystem):
 
 def build_skeleton_loop(scenario, queries: bool):
     """The transport station closed by the three stand-ins (see the module docstring)."""
-    from dualarm_drake.cooperative import CooperativeReference
-    from dualarm_drake.reference_ports import stack_reference
-    from dualarm_drake.simulation import initial_task_state
-    from dualarm_drake.station import MakeDualArmStation
+    from dualarm_drake.app.simulation import initial_task_state
+    from dualarm_drake.math.cooperative import CooperativeReference
+    from dualarm_drake.station.station import MakeDualArmStation
+    from dualarm_drake.systems.reference_ports import stack_reference
 
     station = MakeDualArmStation(scenario.station)
     context = station.plant.CreateDefaultContext()
@@ -207,7 +207,7 @@ class MergedSkeleton(LeafSystem):
 
 def build_merged_skeleton_loop(scenario, queries: bool):
     """The transport station closed by one MergedSkeleton (see the module docstring)."""
-    from dualarm_drake.station import MakeDualArmStation
+    from dualarm_drake.station.station import MakeDualArmStation
 
     station = MakeDualArmStation(scenario.station)
     context = station.plant.CreateDefaultContext()

@@ -95,7 +95,7 @@ def environment() -> dict:
     pin = _pinocchio()
     info["pinocchio"] = pin.__version__ if pin is not None else None
     try:
-        root = Path(__file__).resolve().parent.parent
+        root = Path(__file__).resolve().parents[2]
         commit = subprocess.run(
             ["git", "-C", str(root), "describe", "--always"], capture_output=True, text=True, timeout=10
         ).stdout.strip() or None
@@ -161,7 +161,7 @@ def _per_call_us(fn, n, repeats, setup=None):
 
 
 def transport_scenario(duration=None, log_period=None, time_step=None):
-    from dualarm_drake.scenario import load_scenario
+    from dualarm_drake.app.scenario import load_scenario
 
     scenario = load_scenario("transport")
     scenario.replay = False
@@ -188,7 +188,7 @@ def build_bare_plant(scenario, actuation=None):
     from pydrake.systems.primitives import ConstantVectorSource, TrajectorySource
     from pydrake.trajectories import PiecewisePolynomial
 
-    from dualarm_drake.station import MakeDualArmStation
+    from dualarm_drake.station.station import MakeDualArmStation
 
     station = MakeDualArmStation(scenario.station)
     builder = DiagramBuilder()
@@ -219,7 +219,7 @@ def time_diagram(diagram, duration, warmup=0.0) -> float:
 
 def time_closed_loop(scenario):
     """(wall time of run_closed_loop's simulation, its total incl. metrics, build time, RunResult)."""
-    from dualarm_drake.simulation import build_closed_loop, run_closed_loop
+    from dualarm_drake.app.simulation import build_closed_loop, run_closed_loop
 
     t0 = time.perf_counter()
     loop = build_closed_loop(scenario)
@@ -273,13 +273,12 @@ def _build_partial_loop(scenario, stage):
     from pydrake.systems.framework import DiagramBuilder
     from pydrake.systems.primitives import ConstantVectorSource
 
-    from dualarm_drake.clik import ClikIntegrator
-    from dualarm_drake.controller import KinetostaticFilterController
-    from dualarm_drake.cooperative import CooperativeReference
-    from dualarm_drake.reference_ports import REFERENCE_PORT, stack_reference
-    from dualarm_drake.simulation import initial_task_state
-    from dualarm_drake.static_hold import object_estimate_from_station
-    from dualarm_drake.station import MakeDualArmStation
+    from dualarm_drake.app.simulation import initial_task_state
+    from dualarm_drake.math.cooperative import CooperativeReference
+    from dualarm_drake.station.station import MakeDualArmStation, object_estimate_from_station
+    from dualarm_drake.systems.clik import ClikIntegrator
+    from dualarm_drake.systems.controller import KinetostaticFilterController
+    from dualarm_drake.systems.reference_ports import REFERENCE_PORT, stack_reference
 
     station = MakeDualArmStation(scenario.station)
     builder = DiagramBuilder()
@@ -325,9 +324,9 @@ def bench_build_up(duration, repeats, progress) -> dict:
     Steady state: `duration` s timed after BUILD_UP_WARMUP s untimed."""
     import gc
 
-    from dualarm_drake.bench_skeleton import build_merged_skeleton_loop, build_skeleton_loop
-    from dualarm_drake.scenario import load_scenario
-    from dualarm_drake.simulation import build_closed_loop
+    from dualarm_drake.app.scenario import load_scenario
+    from dualarm_drake.app.simulation import build_closed_loop
+    from dualarm_drake.tools.bench_skeleton import build_merged_skeleton_loop, build_skeleton_loop
 
     total = BUILD_UP_WARMUP + duration
     scenario = transport_scenario(total)
@@ -369,8 +368,8 @@ def bench_systems_isolated(pause_at, n, repeats, progress) -> dict:
     "tick": what the 1 kHz step needs of it; "log": what a log sample adds."""
     from pydrake.systems.analysis import Simulator
 
-    from dualarm_drake.reference_ports import REFERENCE_PORT
-    from dualarm_drake.simulation import build_closed_loop
+    from dualarm_drake.app.simulation import build_closed_loop
+    from dualarm_drake.systems.reference_ports import REFERENCE_PORT
 
     scenario = transport_scenario(max(pause_at, 0.01))
     loop = build_closed_loop(scenario)
@@ -451,7 +450,7 @@ def _time_system(system, source, tick, log, n, repeats) -> dict:
 class _TaskKinematics:
     """Grasp poses, Drake Jacobians and the CLIK right-hand side v_d + K e of
     (3.20), (3.24)-(3.28) at one q, written here independently of
-    dualarm_drake.clik (numpy, for the peers that need V)."""
+    dualarm_drake.systems.clik (numpy, for the peers that need V)."""
 
     def __init__(self, model, gains):
         from pydrake.multibody.tree import JacobianWrtVariable
@@ -537,7 +536,7 @@ def _pinocchio_model(model):
 
 def clik_configurations(count, duration, progress):
     """(q_d, reference vectors) pairs sampled along a transport run."""
-    from dualarm_drake.reference_ports import REFERENCE_PORTS
+    from dualarm_drake.systems.reference_ports import REFERENCE_PORTS
 
     scenario = transport_scenario(duration)
     _, _, _, result = time_closed_loop(scenario)
@@ -555,9 +554,9 @@ def bench_clik_peers(n, repeats, config_duration, progress) -> dict:
         DoDifferentialInverseKinematics,
     )
 
-    from dualarm_drake.clik import ClikIntegrator
-    from dualarm_drake.control_model import ControlModel
-    from dualarm_drake.reference_ports import REFERENCE_PORT, stack_reference
+    from dualarm_drake.station.control_model import ControlModel
+    from dualarm_drake.systems.clik import ClikIntegrator
+    from dualarm_drake.systems.reference_ports import REFERENCE_PORT, stack_reference
 
     scenario, q0, configs = clik_configurations(8, config_duration, progress)
     model = ControlModel(scenario.station.scene_file)
@@ -750,7 +749,7 @@ def _diff_ik_system(model, scenario, q_posture):
         from pydrake.planning import CollisionCheckerParams, DofMask, RobotDiagramBuilder, SceneGraphCollisionChecker
         from pydrake.systems.framework import BusValue
 
-        from dualarm_drake.scene import add_arms
+        from dualarm_drake.station.scene import add_arms
 
         builder = RobotDiagramBuilder(time_step=0.0)
         arms = add_arms(builder.plant(), scenario.station.scene_file)
@@ -809,7 +808,7 @@ def bench_horizon(durations, repeats, progress) -> dict:
 def rss_child(duration, log_period) -> dict:
     """Runs the transport scenario for `duration` and reports memory (in this
     process: call it in a subprocess for a clean figure)."""
-    from dualarm_drake.simulation import build_closed_loop, run_closed_loop
+    from dualarm_drake.app.simulation import build_closed_loop, run_closed_loop
 
     def rss_now_kb():
         with open("/proc/self/statm") as f:
@@ -849,7 +848,7 @@ def rss_child(duration, log_period) -> dict:
 def bench_memory(runs, progress) -> dict:
     out = []
     for duration, log_period in runs:
-        cmd = [sys.executable, "-m", "dualarm_drake.bench", "--rss-child", str(duration), str(log_period)]
+        cmd = [sys.executable, "-m", "dualarm_drake.tools.bench", "--rss-child", str(duration), str(log_period)]
         proc = subprocess.run(cmd, capture_output=True, text=True, timeout=3600)
         if proc.returncode != 0:
             out.append({"duration_s": duration, "log_period_s": log_period,
@@ -938,7 +937,7 @@ def render_markdown(results, before=None) -> str:
     L = []
     L.append("# Benchmarks")
     L.append("")
-    L.append("Generated by `dualarm bench` (`python benchmarks/run.py`, `dualarm_drake.bench.bench_main`); "
+    L.append("Generated by `dualarm bench` (`python benchmarks/run.py`, `dualarm_drake.tools.bench.bench_main`); "
              "do not edit by hand." + (" **Quick mode: smoke-run numbers, not for reading.**" if results["quick"]
                                        else ""))
     L.append("")

@@ -18,12 +18,12 @@ import numpy as np
 import yaml
 from pydrake.common.yaml import yaml_load_typed
 
-from dualarm_drake.clik import ClikConfig
-from dualarm_drake.controller import ControllerConfig
-from dualarm_drake.reference import Waypoint, validate_waypoints
-from dualarm_drake.station import StationConfig
+from dualarm_drake.station.station import StationConfig
+from dualarm_drake.systems.clik import ClikConfig
+from dualarm_drake.systems.controller import ControllerConfig
+from dualarm_drake.systems.reference import Waypoint, validate_waypoints
 
-SCENARIO_DIR = Path(__file__).resolve().parent / "scenarios"
+SCENARIO_DIR = Path(__file__).resolve().parents[1] / "scenarios"
 
 
 class ScenarioError(ValueError):

@@ -13,7 +13,7 @@ PACKAGE_NAME = "dualarm_drake"
 def models_dir() -> Path:
     """The `models/` directory: inside the installed package (wheel) or at the
     top of the source tree (editable install)."""
-    here = Path(__file__).resolve().parent
+    here = Path(__file__).resolve().parents[1]  # the package directory
     for candidate in (here / "models", here.parent / "models"):
         if (candidate / "package.xml").is_file():
             return candidate

@@ -18,17 +18,16 @@ from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import Multiplexer, VectorLogSink
 
-from dualarm_drake.clik import ClikIntegrator
-from dualarm_drake.closed_chain_ik import UnreachableError, solve_grasp_configuration
-from dualarm_drake.controller import KinetostaticFilterController
-from dualarm_drake.cooperative import CooperativeState, grasp_poses_from_task
-from dualarm_drake.estimator import InternalForceEstimator
-from dualarm_drake.lyapunov import LyapunovMonitor
-from dualarm_drake.reference import TaskSpaceReference
-from dualarm_drake.reference_ports import REFERENCE_PORTS, ConnectReference
-from dualarm_drake.scenario import Scenario, ScenarioError, validate_scenario
-from dualarm_drake.static_hold import closed_chain_gap, object_estimate_from_station
-from dualarm_drake.station import MakeDualArmStation
+from dualarm_drake.app.scenario import Scenario, ScenarioError, validate_scenario
+from dualarm_drake.math.cooperative import CooperativeState, grasp_poses_from_task
+from dualarm_drake.station.closed_chain_ik import UnreachableError, solve_grasp_configuration
+from dualarm_drake.station.station import MakeDualArmStation, closed_chain_gap, object_estimate_from_station
+from dualarm_drake.systems.clik import ClikIntegrator
+from dualarm_drake.systems.controller import KinetostaticFilterController
+from dualarm_drake.systems.estimator import InternalForceEstimator
+from dualarm_drake.systems.lyapunov import LyapunovMonitor
+from dualarm_drake.systems.reference import TaskSpaceReference
+from dualarm_drake.systems.reference_ports import REFERENCE_PORTS, ConnectReference
 
 # (log name, system name, output port name)
 LOGGED = (
