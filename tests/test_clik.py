@@ -116,7 +116,7 @@ def hold_reference(state):
         ("sigma_threshold", -0.01),
         ("lambda_max", float("nan")),
         ("k_null", -1.0),
-        ("null_space", "dynamic"),
+        ("null_space_criterion", "dynamic"),
         ("omega_a", "actual"),
         ("q_posture", [0.0] * 13),
         ("q_posture", [0.0] * 13 + [float("nan")]),
@@ -133,9 +133,9 @@ def test_defaults_validate_and_yaml_loads():
     assert ClikConfig().validate().omega_a == "desired"
     cfg = yaml_load_typed(
         schema=ClikConfig,
-        data="k_rel_position: 12.5\nnull_space: posture\nq_posture: [" + ", ".join(["0.1"] * 14) + "]\n",
+        data="k_rel_position: 12.5\nnull_space_criterion: posture\nq_posture: [" + ", ".join(["0.1"] * 14) + "]\n",
     )
-    assert cfg.k_rel_position == 12.5 and cfg.null_space == "posture"
+    assert cfg.k_rel_position == 12.5 and cfg.null_space_criterion == "posture"
     np.testing.assert_array_equal(cfg.q_posture, [0.1] * 14)
     np.testing.assert_array_equal(cfg.gains(), np.repeat([50.0, 50.0, 12.5, 50.0], 3))
 
@@ -148,7 +148,7 @@ def test_constructor_checks_q(model, q0):
     with pytest.raises(ValueError, match=r"q_d0\[10\].*arm 2 joint 4"):
         ClikIntegrator(model, ClikConfig(), q_bad)
     with pytest.raises(ValueError, match=r"q_posture\[10\]"):
-        ClikIntegrator(model, ClikConfig(null_space="posture", q_posture=list(q_bad)), q0)
+        ClikIntegrator(model, ClikConfig(null_space_criterion="posture", q_posture=list(q_bad)), q0)
 
 
 def test_damping_law():
@@ -175,7 +175,7 @@ def test_outputs_match_formula_and_update(model, q0):
         omega_rd1=[0.0, 0.1, -0.2],
     )
     k = np.array([10.0, 20.0, 30.0, 40.0])
-    cfg = config(k, null_space="posture", k_null=2.0, q_posture=list(q0))
+    cfg = config(k, null_space_criterion="posture", k_null=2.0, q_posture=list(q0))
     clik = ClikIntegrator(model, cfg, q)
     context = clik.CreateDefaultContext()
     clik.GetInputPort("reference").FixValue(context, stack_reference(ref))
@@ -218,7 +218,7 @@ def test_previous_omega_a_is_last_steps_absolute_angular_velocity(model, q0):
         p_ad=s.p_a, R_ad=rot([0, 0, 1], 0.05) @ s.R_a, v_ad=np.zeros(6), p_rd_a=s.p_r_a, R_rd1=s.R_r1,
         pdot_rd_a=Z3, omega_rd1=Z3,
     )
-    clik = ClikIntegrator(model, config(30.0, null_space="none", omega_a="previous"), q0)
+    clik = ClikIntegrator(model, config(30.0, null_space_criterion="none", omega_a="previous"), q0)
     context = clik.CreateDefaultContext()
     clik.GetInputPort("reference").FixValue(context, stack_reference(ref))
     step0 = clik.EvalStep(context)
@@ -238,7 +238,7 @@ def test_previous_omega_a_is_last_steps_absolute_angular_velocity(model, q0):
 
 
 def test_consistent_start_stays_put(model, q0):
-    out = run_clik(model, config(null_space="none"), q0, hold_reference(state_at(model, q0)), 0.5)
+    out = run_clik(model, config(null_space_criterion="none"), q0, hold_reference(state_at(model, q0)), 0.5)
     assert len(out["t"]) == 501
     assert np.abs(out["e"]).max() < 1e-14
     assert np.abs(out["q_d"] - q0).max() < 1e-14
@@ -259,7 +259,7 @@ def test_tracking_constant_velocity_error_is_second_order(model, q0):
             omega_rd1=Z3,
         )
 
-    out = run_clik(model, config(k, null_space="none"), q0, ref, 1.0)
+    out = run_clik(model, config(k, null_space_criterion="none"), q0, ref, 1.0)
     K = np.repeat(k, 3)
     worst = 0.0
     for n in (200, 400, 600, 800, 999):
@@ -288,7 +288,7 @@ def test_error_blocks_decay_independently_at_their_gains(model, q0):
     s = state_at(model, q0)
     ref = _offset_reference(s, [0.003, -0.002, 0.004], rot([1, 2, 3], np.deg2rad(3)), [0.004, 0.002, -0.003],
                             rot([-1, 1, 2], np.deg2rad(2)))
-    out = run_clik(model, config(k, null_space="none", omega_a="previous"), q0, ref, 0.2)
+    out = run_clik(model, config(k, null_space_criterion="none", omega_a="previous"), q0, ref, 0.2)
     norms = blocks(out["e"])
     np.testing.assert_allclose(norms[0], [np.sqrt(29e-6), np.sin(np.deg2rad(3)),
                                           np.sqrt(29e-6), np.sin(np.deg2rad(2))], rtol=1e-6)
@@ -317,7 +317,7 @@ def test_absolute_rotation_leaks_into_relative_position(model, q0, omega_a):
     s = state_at(model, q0)
     phi0 = np.deg2rad(3)
     ref = _offset_reference(s, Z3, rot([0, 0, 1], phi0), Z3, np.eye(3))
-    out = run_clik(model, config([50.0, k_ao, k_rp, 50.0], null_space="none", omega_a=omega_a), q0, ref, 0.2)
+    out = run_clik(model, config([50.0, k_ao, k_rp, 50.0], null_space_criterion="none", omega_a=omega_a), q0, ref, 0.2)
     N = len(out["t"])
     z = np.array([0.0, 0.0, 1.0])
     phi, p_r, omega_prev = phi0, s.p_r.copy(), 0.0
@@ -358,9 +358,9 @@ def test_open_loop_drifts_first_order_closed_loop_does_not(model, q0):
     s = state_at(model, q0)
     ref = _curved_reference(s)
     T = 1.0
-    open_1 = run_clik(model, config(0.0, null_space="none"), q0, ref, T)
-    open_2 = run_clik(model, config(0.0, null_space="none", period=2 * DT), q0, ref, T)
-    closed = run_clik(model, config(50.0, null_space="none"), q0, ref, T)
+    open_1 = run_clik(model, config(0.0, null_space_criterion="none"), q0, ref, T)
+    open_2 = run_clik(model, config(0.0, null_space_criterion="none", period=2 * DT), q0, ref, T)
+    closed = run_clik(model, config(50.0, null_space_criterion="none"), q0, ref, T)
     drift = np.linalg.norm(open_1["e"], axis=1)
     quarters = drift[[250, 500, 750, 1000]]
     print("open-loop |e| at T/4..T", quarters, "dt=2ms:", np.linalg.norm(open_2["e"][-1]),
@@ -387,7 +387,7 @@ def test_damping_keeps_qdot_bounded_near_singularity(model, q0):
             p_rd_a=s.p_r_a, R_rd1=s.R_r1, pdot_rd_a=Z3, omega_rd1=Z3,
         )
 
-    cfg = config(50.0, null_space="none")
+    cfg = config(50.0, null_space_criterion="none")
     out = run_clik(model, cfg, q0, ref, 3.0)
     qdot_norm = np.linalg.norm(out["qdot_d"], axis=1)
     assert out["sigma_min"][0] > cfg.sigma_threshold
@@ -425,7 +425,7 @@ def test_damping_keeps_qdot_bounded_near_singularity(model, q0):
     assert np.linalg.norm(out["e"][-1, :3]) > 0.05
 
     with pytest.raises(RuntimeError, match=r"q_d\[\d+\] \(arm \d joint \d.*left its (upper|lower) joint limit"):
-        run_clik(model, config(50.0, null_space="none", lambda_max=0.0), q0, ref, 3.0)
+        run_clik(model, config(50.0, null_space_criterion="none", lambda_max=0.0), q0, ref, 3.0)
 
 
 def _null_basis(J):
@@ -441,7 +441,7 @@ def test_posture_null_space_moves_q_without_disturbing_task(model, q0):
     Nb = _null_basis(J_task(model, q0))
     rng = np.random.default_rng(7)
     q_posture = q0 + Nb @ [0.3, -0.2] + 0.02 * rng.standard_normal(14)
-    cfg = config(50.0, null_space="posture", k_null=k_null, q_posture=list(q_posture))
+    cfg = config(50.0, null_space_criterion="posture", k_null=k_null, q_posture=list(q_posture))
     out = run_clik(model, cfg, q0, hold_reference(state_at(model, q0)), 1.0)
     t = out["t"]
     null_part = np.empty(len(t))
@@ -483,7 +483,7 @@ def test_joint_limit_criterion_gradient_and_increase(model, q0):
 
     k_null = 300.0
     q_start = q0 + _null_basis(J_task(model, q0)) @ [0.4, 0.3]
-    cfg = config(50.0, null_space="joint_limits", k_null=k_null)
+    cfg = config(50.0, null_space_criterion="joint_limits", k_null=k_null)
     clik = ClikIntegrator(model, cfg, q_start)
     context = clik.CreateDefaultContext()
     ref = CooperativeReference.from_state(state_at(model, q_start))

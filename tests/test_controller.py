@@ -52,9 +52,9 @@ def reference_tau(model, cfg, est, q, v, q_d, qdot_d, h, h_f_state=None, z=None,
     if cfg.mode == "pd":
         tau = x.copy()  # (3.38)
     else:
-        JtT = jt_pinv(J, k["M"] if cfg.null_space == "dynamic" else None)
+        JtT = jt_pinv(J, k["M"] if cfg.null_space_projector == "dynamic" else None)
         tau = J.T @ Wp @ Wm @ JtT @ x  # (3.40)
-        if cfg.null_space != "none":
+        if cfg.null_space_projector != "none":
             tau += (np.eye(14) - J.T @ JtT) @ x
     g_o_hat = np.array([0, 0, cfg.object_mass_factor * est.mass * G, 0, 0, 0])
     tau += np.asarray(cfg.kd) * (qdot_d - v) + cfg.arm_gravity_factor * k["g"] + J.T @ Wp @ g_o_hat
@@ -95,9 +95,9 @@ def eval_controller(parts, cfg, est, q, v, q_d, qdot_d, h, force_state=None):
 CASES = {
     "pd": ControllerConfig(mode="pd"),
     "pd-estimates": ControllerConfig(mode="pd", object_mass_factor=0.7, arm_gravity_factor=0.9),
-    "filtered-dynamic": ControllerConfig(mode="filtered", null_space="dynamic"),
-    "filtered-euclidean": ControllerConfig(mode="filtered", null_space="euclidean"),
-    "filtered-none": ControllerConfig(mode="filtered", null_space="none"),
+    "filtered-dynamic": ControllerConfig(mode="filtered", null_space_projector="dynamic"),
+    "filtered-euclidean": ControllerConfig(mode="filtered", null_space_projector="euclidean"),
+    "filtered-none": ControllerConfig(mode="filtered", null_space_projector="none"),
     "filtered-estimates": ControllerConfig(object_mass_factor=1.3, arm_gravity_factor=1.1),
     "filtered-force-loop": ControllerConfig(
         force_loop=True, k_f=0.7, h_int_d=[3.0, -1.0, 2.0, 0.2, -0.1, 0.3]),
@@ -105,7 +105,7 @@ CASES = {
         mode="pd", force_loop=True, k_f=2.0, force_filter_a=0.6, integral_gain=15.0,
         h_int_d=[-5.0, 1.0, 0.5, 0.1, 0.4, -0.2]),
     "euclidean-force-loop-estimates": ControllerConfig(
-        null_space="euclidean", force_loop=True, k_f=0.3, force_filter_a=0.2, integral_gain=4.0,
+        null_space_projector="euclidean", force_loop=True, k_f=0.3, force_filter_a=0.2, integral_gain=4.0,
         object_mass_factor=0.5, arm_gravity_factor=0.95, h_int_d=[10.0, 0.0, 0.0, 0.5, 0.0, 0.0]),
 }
 
@@ -183,7 +183,7 @@ def test_filter_identities(parts, null_space, seed):
     W (J^T)# s = W (J^T)# Kp q~ (external part kept), V# (J^T)# s = 0 (no
     internal force), N s = N Kp q~ (null-space part kept), (J^T)# N Kp q~ = 0;
     with the dynamically consistent pair also J M^-1 N Kp q~ = 0."""
-    cfg = ControllerConfig(mode="filtered", null_space=null_space)
+    cfg = ControllerConfig(mode="filtered", null_space_projector=null_space)
     q, _, q_d, _, _ = random_inputs(parts, seed, dq=0.1)
     s = _stiffness_part(parts, cfg, q, q_d)
     x = np.asarray(cfg.kp) * (q_d - q)
@@ -208,7 +208,7 @@ def test_filter_identities(parts, null_space, seed):
 
 @pytest.mark.parametrize("seed", RNG_SEEDS)
 def test_filter_without_null_space_lies_in_range_of_Jt(parts, seed):
-    cfg = ControllerConfig(mode="filtered", null_space="none")
+    cfg = ControllerConfig(mode="filtered", null_space_projector="none")
     q, _, q_d, _, _ = random_inputs(parts, seed, dq=0.1)
     s = _stiffness_part(parts, cfg, q, q_d)
     k = grasp_quantities(parts.control_model, q, EST.p_G1Ocm_G1)
@@ -237,7 +237,7 @@ def test_actuation_is_clipped_and_saturation_flagged(parts, mode):
     "change,field",
     [
         (dict(mode="p"), "mode"),
-        (dict(null_space="x"), "null_space"),
+        (dict(null_space_projector="x"), "null_space"),
         (dict(kp=[1.0] * 13), "kp"),
         (dict(kd=[-1.0] * 14), "kd"),
         (dict(k_f=float("nan")), "k_f"),

@@ -113,3 +113,18 @@ def test_readme_example_scenario_loads_and_builds(tmp_path):
     loop = build_closed_loop(scenario)
     assert loop.station.config.object.p_OoOcm_O == [0.03, 0.0, 0.0]
     assert [wp.name for wp in scenario.waypoints] == ["lift", "squeeze"]
+
+
+def test_periods_follow_the_station_time_step(tmp_path):
+    path = tmp_path / "s.yaml"
+    path.write_text("name: s\nduration: 1.0\nstation: {time_step: 0.002}\n")
+    scenario = load_scenario(path)
+    assert scenario.clik.period == 0.002 and scenario.controller.period == 0.002
+
+
+@pytest.mark.parametrize("section", ["clik", "controller"])
+def test_a_period_that_contradicts_the_time_step_is_rejected(tmp_path, section):
+    path = tmp_path / "s.yaml"
+    path.write_text(f"name: s\nduration: 1.0\nstation: {{time_step: 0.001}}\n{section}: {{period: 0.002}}\n")
+    with pytest.raises(ScenarioError, match=rf"{section}\.period \(0\.002 s\) differs from station\.time_step"):
+        load_scenario(path)

@@ -114,7 +114,7 @@ class GraspAlgebra:
 
     def JtT(self, config: ControllerConfig) -> np.ndarray:
         """The (J^T)# the controller uses: dynamically consistent for the
-        filtered law with null_space "dynamic", Euclidean otherwise."""
+        filtered law with null_space_projector "dynamic", Euclidean otherwise."""
         return self.JtT_M if _uses_dynamic(config) else self.JtT_E
 
     def N(self, config: ControllerConfig) -> np.ndarray:
@@ -130,7 +130,7 @@ class GraspAlgebra:
 
 
 def _uses_dynamic(config: ControllerConfig) -> bool:
-    return config.mode == "filtered" and config.null_space == "dynamic"
+    return config.mode == "filtered" and config.null_space_projector == "dynamic"
 
 
 def grasp_algebra(control_model, q, p_G1Ocm_G1) -> GraspAlgebra:
@@ -225,7 +225,7 @@ def rest_conditions(control_model, config: ControllerConfig, object_estimate: Ob
     object W h = g_o - w_ext.  With the controller's (J^T)# (and N = I - J^T (J^T)#):
 
       filtered:  W (J^T)# Kp q~ = g_o - g^_o + W (J^T)# (g - g^) - w_ext     (3.43), (3.53), (3.59)
-                 N Kp q~        = N (g - g^)             (null-space term; none for null_space "none")
+                 N Kp q~        = N (g - g^)             (null-space term; none for null_space_projector "none")
                  b              = V# (J^T)# (g^ - g)                          (3.43): 0, (3.59)
       pd:        the same two with (J^T)# Euclidean, and
                  b              = V# (J^T)# (Kp q~ + g^ - g)                 (3.39)
@@ -267,11 +267,11 @@ def rest_conditions(control_model, config: ControllerConfig, object_estimate: Ob
     report.conditions.append(Condition(
         eq_w, "W (J^T)# Kp q~", A.W @ JtT @ kp_q, g_o - g_o_hat + A.W @ JtT @ dg - w,
         max(scale_kp, float(np.abs(g_o).max()))))
-    if config.mode == "pd" or config.null_space != "none":
+    if config.mode == "pd" or config.null_space_projector != "none":
         report.conditions.append(Condition(
             "(3.59)" if config.arm_gravity_factor != 1.0 else "(3.43)", "N Kp q~", N @ kp_q, N @ dg, scale_kp))
     else:
-        report.notes.append("null_space 'none': no condition on N Kp q~ (the rest set is a continuum)")
+        report.notes.append("null_space_projector 'none': no condition on N Kp q~ (the rest set is a continuum)")
     if config.mode == "pd":
         b = A.V_dual @ JtT @ (kp_q - dg)  # (3.39)
         eq_h = "(3.39)"

@@ -258,7 +258,7 @@ class Measurements:
                                0.0005, station_config=StationConfig(time_step=0.0005))
 
     def none_short(self) -> Run:
-        return self.regulation("none_short", ControllerConfig(mode="filtered", null_space="none"),
+        return self.regulation("none_short", ControllerConfig(mode="filtered", null_space_projector="none"),
                                self.q_d_short, 2.0, 0.01)
 
     def mass_error(self) -> Run:
@@ -266,7 +266,7 @@ class Measurements:
 
     def arm_error(self, null_space="dynamic") -> Run:
         return self.regulation(f"arm_error_{null_space}", ControllerConfig(arm_gravity_factor=0.95,
-                                                                         null_space=null_space), None, 3.0, 0.01)
+                                                                         null_space_projector=null_space), None, 3.0, 0.01)
 
     def disturbance(self, mode) -> Run:
         return self.regulation(f"disturbance_{mode}", ControllerConfig(mode=mode), None, 2.0, 0.01, w_ext=W_EXT)
@@ -357,7 +357,7 @@ class Measurements:
         self-motion.  The step's own effect after one period is the difference
         from the same step without the change (superposition)."""
         def make():
-            cfg = ControllerConfig(null_space=null_space)
+            cfg = ControllerConfig(null_space_projector=null_space)
             loop = RegulationLoop(cfg, log_period=0.001)
             loop.set_state()
             loop.advance_to(1.0)
@@ -457,7 +457,7 @@ def claim_1a(m: Measurements) -> Row:
     ref = CooperativeReference(p_ad=s.p_a + [0.003, -0.002, 0.004], R_ad=rot([1, 2, 3], np.deg2rad(3)) @ s.R_a,
                                v_ad=np.zeros(6), p_rd_a=s.p_r_a + [0.004, 0.002, -0.003],
                                R_rd1=rot([-1, 1, 2], np.deg2rad(2)) @ s.R_r1, pdot_rd_a=Z3, omega_rd1=Z3)
-    out = m.cached("clik_decay", lambda: run_clik(m.model, clik_config(k, null_space="none", omega_a="previous"),
+    out = m.cached("clik_decay", lambda: run_clik(m.model, clik_config(k, null_space_criterion="none", omega_a="previous"),
                                                    m.q0, lambda t: ref, 0.2))
     norms = _block_norms(out["e"])
     rates = np.array([_fitted_rate(out["t"], norms[:, b]) for b in range(4)])
@@ -475,10 +475,10 @@ def claim_1b(m: Measurements) -> Row:
     """Open-loop resolved rate (K = 0) drifts, first order in the step."""
     s = state_at(m.model, m.q0)
     ref = _curved_reference(s)
-    open_1 = m.cached("clik_open_1ms", lambda: run_clik(m.model, clik_config(0.0, null_space="none"), m.q0, ref, 1.0))
-    open_2 = m.cached("clik_open_2ms", lambda: run_clik(m.model, clik_config(0.0, null_space="none", period=2 * DT),
+    open_1 = m.cached("clik_open_1ms", lambda: run_clik(m.model, clik_config(0.0, null_space_criterion="none"), m.q0, ref, 1.0))
+    open_2 = m.cached("clik_open_2ms", lambda: run_clik(m.model, clik_config(0.0, null_space_criterion="none", period=2 * DT),
                                                         m.q0, ref, 1.0))
-    closed = m.cached("clik_closed", lambda: run_clik(m.model, clik_config(50.0, null_space="none"), m.q0, ref, 1.0))
+    closed = m.cached("clik_closed", lambda: run_clik(m.model, clik_config(50.0, null_space_criterion="none"), m.q0, ref, 1.0))
     drift_1 = float(np.linalg.norm(open_1["e"][-1]))
     drift_2 = float(np.linalg.norm(open_2["e"][-1]))
     ratio = drift_2 / drift_1
@@ -509,7 +509,7 @@ def claim_1c(m: Measurements) -> Row:
     e_ss = (T/2) K^-1 (xddot_d - Jdot qdot)."""
     s = state_at(m.model, m.q0)
     ref = _curved_reference(s)
-    closed = m.cached("clik_closed", lambda: run_clik(m.model, clik_config(50.0, null_space="none"), m.q0, ref, 1.0))
+    closed = m.cached("clik_closed", lambda: run_clik(m.model, clik_config(50.0, null_space_criterion="none"), m.q0, ref, 1.0))
     worst, samples = 0.0, []
     for n in (200, 400, 600, 800, 999):
         q, qdot = closed["q_d"][n], closed["qdot_d"][n]
@@ -531,7 +531,7 @@ def claim_1d(m: Measurements) -> Row:
     """The damped least-squares inverse bounds qdot near a singular configuration."""
     s = state_at(m.model, m.q0)
     ref = _rising_reference(s)
-    cfg = clik_config(50.0, null_space="none")
+    cfg = clik_config(50.0, null_space_criterion="none")
     out = m.cached("clik_singular", lambda: run_clik(m.model, cfg, m.q0, ref, 3.0))
     qdot_norm = np.linalg.norm(out["qdot_d"], axis=1)
     damped = np.flatnonzero(out["sigma_min"] < cfg.sigma_threshold)
@@ -546,7 +546,7 @@ def claim_1d(m: Measurements) -> Row:
             undamped = max(undamped, float(np.linalg.norm(np.linalg.pinv(J, rcond=1e-15) @ x)))
     undamped_run = "completed"
     try:
-        run_clik(m.model, clik_config(50.0, null_space="none", lambda_max=0.0), m.q0, ref, 3.0)
+        run_clik(m.model, clik_config(50.0, null_space_criterion="none", lambda_max=0.0), m.q0, ref, 3.0)
     except RuntimeError as e:
         undamped_run = "left the joint limits (" + str(e).split(":")[0] + ")"
     return Row("1d", "damped inverse bounds qdot near a singularity", "(3.20), damped least squares",
@@ -568,7 +568,7 @@ def _posture_run(m):
     Nb = np.linalg.svd(J_task(m.model, m.q0))[2][12:].T
     rng = np.random.default_rng(7)
     q_posture = m.q0 + Nb @ [0.3, -0.2] + 0.02 * rng.standard_normal(14)
-    cfg = clik_config(50.0, null_space="posture", k_null=k_null, q_posture=list(q_posture))
+    cfg = clik_config(50.0, null_space_criterion="posture", k_null=k_null, q_posture=list(q_posture))
     s = state_at(m.model, m.q0)
     ref = CooperativeReference.from_state(s)
     out = run_clik(m.model, cfg, m.q0, lambda t: ref, 1.0)

@@ -126,8 +126,17 @@ def load_scenario(path_or_name) -> Scenario:
         scenario = yaml_load_typed(schema=Scenario, data=text)
     except (RuntimeError, ValueError) as e:
         raise ScenarioError(f"{path}: {e}") from None
+    _derive_periods(scenario, raw)
     validate_scenario(scenario, where=str(path))
     return scenario
+
+
+def _derive_periods(scenario: Scenario, raw: dict) -> None:
+    """One time step for the plant, the CLIK, the controller and the force loop:
+    a period the file does not give is the station's time step."""
+    for section in ("clik", "controller"):
+        if "period" not in (raw.get(section) or {}):
+            getattr(scenario, section).period = scenario.station.time_step
 
 
 def resolve_scenario(path_or_name) -> Path:
@@ -159,3 +168,15 @@ def validate_scenario(scenario: Scenario, where: str = "scenario") -> None:
         scenario.controller.validate()
     except ValueError as e:
         raise ScenarioError(f"{where}: {e}") from None
+    # The force loop's stability bound K_F < (1 + a)/(1 - a) and the feed-forward's
+    # difference quotient assume that the plant, the CLIK and the controller share
+    # one time step (docs/method.md, the force loop).
+    dt = scenario.station.time_step
+    for section in ("clik", "controller"):
+        period = getattr(scenario, section).period
+        if period != dt:
+            raise ScenarioError(
+                f"{where}: {section}.period ({period} s) differs from station.time_step ({dt} s); "
+                "the plant, the CLIK and the controller run at one time step: leave the period out "
+                "(it is then the station's time step) or make them equal"
+            )

@@ -14,5 +14,5 @@ waypoints:
   p_Wa: [0.0, 0.25, 0.95]
   rpy_Wa_deg: [0.0, 0.0, 30.0]
 clik:
-  null_space: posture
+  null_space_criterion: posture
   k_null: 5.0

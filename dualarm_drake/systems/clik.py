@@ -93,10 +93,10 @@ class ClikConfig:
     # Damped least squares: lambda^2 = (1 - (sigma_min/sigma_threshold)^2) lambda_max^2 below the threshold.
     sigma_threshold: float = 0.05
     lambda_max: float = 0.1
-    # Null-space velocity qdot_0: "joint_limits", "posture" or "none".
-    null_space: str = "joint_limits"
+    # The criterion of the null-space velocity qdot_0 of (3.20): "joint_limits", "posture" or "none".
+    null_space_criterion: str = "joint_limits"
     k_null: float = 1.0
-    # Posture for null_space == "posture" (14); None = the initial q_d.
+    # Posture for null_space_criterion == "posture" (14); None = the initial q_d.
     q_posture: Optional[list[float]] = None
     # omega_a of (3.28): "desired" (omega_ad) or "previous" ((J_a qdot)[3:] of the previous step).
     omega_a: str = "desired"
@@ -123,8 +123,8 @@ class ClikConfig:
         number("sigma_threshold")
         number("lambda_max")
         number("k_null")
-        if self.null_space not in NULL_SPACE_OPTIONS:
-            raise ValueError(f"clik.null_space must be one of {NULL_SPACE_OPTIONS}, got {self.null_space!r}")
+        if self.null_space_criterion not in NULL_SPACE_OPTIONS:
+            raise ValueError(f"clik.null_space_criterion must be one of {NULL_SPACE_OPTIONS}, got {self.null_space_criterion!r}")
         if self.omega_a not in OMEGA_A_OPTIONS:
             raise ValueError(f"clik.omega_a must be one of {OMEGA_A_OPTIONS}, got {self.omega_a!r}")
         if self.q_posture is not None:
@@ -231,7 +231,7 @@ class ClikIntegrator(LeafSystem):
         self._use_previous_omega = config.omega_a == "previous"
         self._params = kernels.clik_parameters(
             config.gains(), q_centre, inv_range2_n, self._q_posture, self._q_lower, self._q_upper, self._dt,
-            float(config.k_null), config.null_space, float(config.sigma_threshold), float(config.lambda_max),
+            float(config.k_null), config.null_space_criterion, float(config.sigma_threshold), float(config.lambda_max),
             self._use_previous_omega,
         )
         # Constant handles for the kinematics of one tick.

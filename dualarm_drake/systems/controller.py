@@ -98,7 +98,7 @@ class ControllerConfig:
     kp: list[float] = field(default_factory=lambda: [800.0, 800.0, 600.0, 600.0, 300.0, 200.0, 100.0] * 2)
     kd: list[float] = field(default_factory=lambda: [100.0, 100.0, 60.0, 60.0, 30.0, 20.0, 10.0] * 2)
     # Which (J^T)# and null-space projector the filtered law uses.
-    null_space: str = "dynamic"
+    null_space_projector: str = "dynamic"
     # [extension] Filter the damping torque Kd (qdot_d - qdot) like Kp q~ (filtered mode).
     # Along closed-chain motions qdot^T P = qdot^T for the filter P, so the
     # dissipation qdot^T Kd qdot of (3.48) is unchanged; the damping then builds
@@ -130,8 +130,8 @@ class ControllerConfig:
     def validate(self):
         if self.mode not in MODES:
             raise ValueError(f"controller.mode must be one of {MODES}, got '{self.mode}'")
-        if self.null_space not in NULL_SPACE:
-            raise ValueError(f"controller.null_space must be one of {NULL_SPACE}, got '{self.null_space}'")
+        if self.null_space_projector not in NULL_SPACE:
+            raise ValueError(f"controller.null_space_projector must be one of {NULL_SPACE}, got '{self.null_space_projector}'")
         for name in ("kp", "kd"):
             v = np.asarray(getattr(self, name), dtype=float)
             if v.shape != (14,) or not np.all(np.isfinite(v)) or np.any(v < 0):
@@ -208,7 +208,7 @@ class KinetostaticFilterController(LeafSystem):
         self._g_o_hat = np.r_[-config.object_mass_factor * object_estimate.mass * g_vec, np.zeros(3)]
         self._h_int_d = np.asarray(config.h_int_d, dtype=float)
         self._limits = np.asarray(control_model.effort_limits, dtype=float)
-        self._dynamic = config.mode == "filtered" and config.null_space == "dynamic"
+        self._dynamic = config.mode == "filtered" and config.null_space_projector == "dynamic"
         if self._dynamic:
             # The per-arm solves (kernels._transpose_pinv_arm) need M block-diagonal:
             # the arms share no body (structural, so one configuration tells).
@@ -225,7 +225,7 @@ class KinetostaticFilterController(LeafSystem):
         self._need_M = self._dynamic or config.inertia_feedforward
         self._params = kernels.controller_parameters(
             self._kp, self._kd, self._p_G1Ocm, self._g_o_hat, self._limits, config.period,
-            config.mode == "filtered", config.filter_damping, config.null_space, config.inertia_feedforward,
+            config.mode == "filtered", config.filter_damping, config.null_space_projector, config.inertia_feedforward,
         )
         self._qdot_prev = None
         if config.inertia_feedforward:

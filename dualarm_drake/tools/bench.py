@@ -610,7 +610,7 @@ def bench_clik_peers(n, repeats, config_duration, progress) -> dict:
     params = DifferentialInverseKinematicsParameters(14, 14)
     params.set_time_step(cfg.period)
     params.set_nominal_joint_position(q_posture)
-    params.set_joint_centering_gain(cfg.k_null * np.eye(14) if cfg.null_space == "posture" else np.zeros((14, 14)))
+    params.set_joint_centering_gain(cfg.k_null * np.eye(14) if cfg.null_space_criterion == "posture" else np.zeros((14, 14)))
     params.set_joint_position_limits((model.q_lower, model.q_upper))
     params.set_joint_velocity_limits((-model.v_upper, model.v_upper))
     v0 = np.zeros(14)
@@ -729,7 +729,7 @@ def bench_clik_peers(n, repeats, config_duration, progress) -> dict:
 
 
 def _qdot0(cfg, q_posture, q):
-    if cfg.null_space == "posture":
+    if cfg.null_space_criterion == "posture":
         return cfg.k_null * (q_posture - q)
     return np.zeros(14)  # the floor carries only the posture / no null-space term
 
@@ -759,7 +759,7 @@ def _diff_ik_system(model, scenario, q_posture):
             model=robot, robot_model_instances=list(arms.instances), edge_step_size=0.05))
         recipe = DIKS.Recipe()
         recipe.AddIngredient(DIKS.LeastSquaresCost(DIKS.LeastSquaresCost.Config(cartesian_qp_weight=100.0)))
-        gain = scenario.clik.k_null if scenario.clik.null_space == "posture" else 0.0
+        gain = scenario.clik.k_null if scenario.clik.null_space_criterion == "posture" else 0.0
         recipe.AddIngredient(DIKS.JointCenteringCost(DIKS.JointCenteringCost.Config(posture_gain=gain)))
         big = np.full(3, 1e3)
         system = DIKS(recipe=recipe, task_frame="world", collision_checker=checker, active_dof=DofMask(14, True),
