@@ -114,6 +114,25 @@ class StationParts:
         """The object's gravity wrench g_o = [-m g_vec; 0] = [0, 0, m g, 0, 0, 0] (3.30)."""
         return np.array([0.0, 0.0, self.config.object.mass * GRAVITY, 0.0, 0.0, 0.0])
 
+    # The station diagram's ports (Drake's style), so wiring code names no port by string.
+    def get_actuation_input_port(self):
+        return self.diagram.GetInputPort("actuation")
+
+    def get_state_output_port(self):
+        return self.diagram.GetOutputPort("state")
+
+    def get_h_output_port(self):
+        return self.diagram.GetOutputPort("h")
+
+    def get_reaction_forces_output_port(self):
+        return self.diagram.GetOutputPort("reaction_forces")
+
+    def get_body_poses_output_port(self):
+        return self.diagram.GetOutputPort("body_poses")
+
+    def get_query_object_output_port(self):
+        return self.diagram.GetOutputPort("query_object")
+
 
 
 def MakeDualArmStation(config: StationConfig | None = None, name: str = "station") -> StationParts:

@@ -64,6 +64,9 @@ class GraspWrenchSensor(LeafSystem):
         self.DeclareAbstractInputPort("body_spatial_accelerations", AbstractValue.Make([SpatialAcceleration()]))
         self.DeclareVectorOutputPort("h", 12, self._calc_h)
 
+    def get_h_output_port(self):
+        return self.GetOutputPort("h")
+
     def _calc_h(self, context, output):
         F_all = self.get_input_port(0).Eval(context)
         X_all = self.get_input_port(1).Eval(context)

@@ -275,6 +275,22 @@ class ClikIntegrator(LeafSystem):
     # ------------------------------------------------------------------
     # public helpers
 
+    # Port accessors (Drake's style), so wiring code names no port by string or index.
+    def get_reference_input_port(self):
+        return self.GetInputPort("reference")
+
+    def get_q_d_output_port(self):
+        return self.GetOutputPort("q_d")
+
+    def get_qdot_d_output_port(self):
+        return self.GetOutputPort("qdot_d")
+
+    def get_e_output_port(self):
+        return self.GetOutputPort("e")
+
+    def get_sigma_min_output_port(self):
+        return self.GetOutputPort("sigma_min")
+
     @property
     def config(self) -> ClikConfig:
         return self._config

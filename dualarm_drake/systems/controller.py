@@ -260,6 +260,28 @@ class KinetostaticFilterController(LeafSystem):
             lambda c, out: out.SetFromVector((np.abs(self._tick.Eval(c).out[0]) > self._limits).astype(float)),
         )
 
+    # Port accessors (Drake's style), so wiring code names no port by string or index.
+    def get_state_input_port(self):
+        return self.GetInputPort("state")
+
+    def get_q_d_input_port(self):
+        return self.GetInputPort("q_d")
+
+    def get_qdot_d_input_port(self):
+        return self.GetInputPort("qdot_d")
+
+    def get_h_input_port(self):
+        return self.GetInputPort("h")
+
+    def get_actuation_output_port(self):
+        return self.GetOutputPort("actuation")
+
+    def get_tau_commanded_output_port(self):
+        return self.GetOutputPort("tau_commanded")
+
+    def get_saturated_output_port(self):
+        return self.GetOutputPort("saturated")
+
     @property
     def config(self) -> ControllerConfig:
         return self._config

@@ -65,6 +65,19 @@ class InternalForceEstimator(LeafSystem):
             prerequisites_of_calc={self._values.ticket()},
         )
 
+    # Port accessors (Drake's style), so wiring code names no port by string or index.
+    def get_h_input_port(self):
+        return self.GetInputPort("h")
+
+    def get_state_input_port(self):
+        return self.GetInputPort("state")
+
+    def get_h_ext_output_port(self):
+        return self.GetOutputPort("h_ext")
+
+    def get_h_int_output_port(self):
+        return self.GetOutputPort("h_int")
+
     def _calc(self, context, value):
         k = value.get_mutable_value()
         pc = k.plant_context

@@ -148,6 +148,23 @@ class LyapunovMonitor(LeafSystem):
         return cls(station_plant, config.kp, config.kd, object_estimate, config.object_mass_factor,
                    config.arm_gravity_factor)
 
+    # Port accessors (Drake's style), so wiring code names no port by string or index.
+    def get_state_input_port(self):
+        return self.GetInputPort("state")
+
+    def get_q_d_input_port(self):
+        return self.GetInputPort("q_d")
+
+    def get_V_output_port(self):
+        return self.GetOutputPort("V")
+
+    def get_dissipation_output_port(self):
+        return self.GetOutputPort("dissipation")
+
+    def get_V_o_output_port(self):
+        """V_o of (3.56); only with an object estimate (see the constructor)."""
+        return self.GetOutputPort("V_o")
+
     def _calc(self, context, value):
         scratch = value.get_mutable_value()
         self._plant.SetPositionsAndVelocities(scratch.plant_context, self._state.Eval(context))

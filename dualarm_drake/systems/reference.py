@@ -35,6 +35,7 @@ from dualarm_drake import kernels
 from dualarm_drake.math.cooperative import CooperativeReference, CooperativeState
 from dualarm_drake.math.spatial import skew
 from dualarm_drake.systems.reference_ports import (
+    REFERENCE_PORT,
     REFERENCE_SIZE,
     DeclareReferenceOutputPorts,
     reference_from_vectors,
@@ -269,6 +270,11 @@ class TaskSpaceReference(LeafSystem):
         ]).reshape(-1, kernels.REFERENCE_TABLE_WIDTH)
         self._table.flags.writeable = False
         DeclareReferenceOutputPorts(self, lambda context: self._eval(context.get_time()))
+
+    # Port accessors (Drake's style).
+    def get_reference_output_port(self):
+        """The stacked reference (36, REFERENCE_SLICES)."""
+        return self.GetOutputPort(REFERENCE_PORT)
 
     def _eval(self, t):
         """The stacked REFERENCE_PORTS vector (36) at time t."""

@@ -119,3 +119,8 @@ class FunctionReferenceSource(LeafSystem):
         super().__init__()
         self._ref_of_t = ref_of_t
         DeclareReferenceOutputPorts(self, lambda context: stack_reference(self._ref_of_t(context.get_time())))
+
+    # Port accessors (Drake's style).
+    def get_reference_output_port(self):
+        """The stacked reference (36, REFERENCE_SLICES)."""
+        return self.GetOutputPort(REFERENCE_PORT)
