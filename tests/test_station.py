@@ -108,15 +108,15 @@ def _wrist_vs_weld(time_step):
     parts.control_model.plant.SetPositions(context0, parts.q0)
     tau = parts.control_model.calc(context0).g + np.r_[np.full(7, 2.0), np.full(7, -1.5)]
     u = builder.AddSystem(ConstantVectorSource(tau))
-    builder.Connect(u.get_output_port(), station.GetInputPort("actuation"))
+    builder.Connect(u.get_output_port(), parts.get_actuation_input_port())
     simulator = Simulator(builder.Build())
     simulator.AdvanceTo(0.2)
     context = simulator.get_context()
     station_context = station.GetMyContextFromRoot(context)
     plant_context = parts.plant.GetMyContextFromRoot(context)
     speed = np.abs(parts.plant.GetVelocities(plant_context)).max()
-    h = station.GetOutputPort("h").Eval(station_context)
-    F = station.GetOutputPort("reaction_forces").Eval(station_context)[parts.weld_joint.index()]
+    h = parts.get_h_output_port().Eval(station_context)
+    F = parts.get_reaction_forces_output_port().Eval(station_context)[parts.weld_joint.index()]
     R_WG1 = parts.plant.CalcRelativeTransform(
         plant_context, parts.plant.world_frame(), parts.arms.grasp_frames[0]
     ).rotation().matrix()

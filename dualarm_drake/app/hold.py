@@ -5,21 +5,18 @@ This is the station's acceptance run: the measured hand wrenches must carry
 the object's weight, share it as W# g_o asks, and build no internal force.
 """
 
+import time
 from dataclasses import dataclass
 
 import numpy as np
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
-from pydrake.systems.primitives import ConstantVectorSource, VectorLogSink
+from pydrake.systems.primitives import VectorLogSink
 
+from dualarm_drake.diagram.loop import AddDualArmLoop
 from dualarm_drake.math.grasp import GraspGeometry
-from dualarm_drake.station.station import (
-    MakeDualArmStation,
-    StationConfig,
-    closed_chain_gap,
-    object_estimate_from_station,
-)
-from dualarm_drake.systems.controller import ControllerConfig, KinetostaticFilterController
+from dualarm_drake.station.station import MakeDualArmStation, StationConfig, closed_chain_gap
+from dualarm_drake.systems.controller import ControllerConfig
 
 
 @dataclass
@@ -58,27 +55,17 @@ def run_static_hold(
     controller: ControllerConfig | None = None,
     log_period: float = 0.01,
 ) -> HoldResult:
-    import time
-
+    """Holds the object at the station's q0 (constant q_d = q0, qdot_d = 0) for
+    `duration` s.  controller: default PD at the station's time step; a given
+    one must have period = the station's time_step."""
     parts = MakeDualArmStation(config or StationConfig())
-    controller = controller or ControllerConfig(mode="pd")
+    controller = controller or ControllerConfig(mode="pd", period=parts.config.time_step)
     builder = DiagramBuilder()
-    station = builder.AddSystem(parts.diagram)
-    ctrl = builder.AddSystem(
-        KinetostaticFilterController(parts.control_model, controller, object_estimate_from_station(parts))
-    )
-    ctrl.set_name("controller")
-    q_d = builder.AddSystem(ConstantVectorSource(parts.q0))
-    qdot_d = builder.AddSystem(ConstantVectorSource(np.zeros(14)))
-    builder.Connect(station.GetOutputPort("state"), ctrl.GetInputPort("state"))
-    builder.Connect(station.GetOutputPort("h"), ctrl.GetInputPort("h"))
-    builder.Connect(q_d.get_output_port(), ctrl.GetInputPort("q_d"))
-    builder.Connect(qdot_d.get_output_port(), ctrl.GetInputPort("qdot_d"))
-    builder.Connect(ctrl.GetOutputPort("actuation"), station.GetInputPort("actuation"))
+    AddDualArmLoop(builder, parts, controller, q_d=parts.q0, estimator=False, monitor=False)
     h_log = builder.AddSystem(VectorLogSink(12, log_period))
     x_log = builder.AddSystem(VectorLogSink(28, log_period))
-    builder.Connect(station.GetOutputPort("h"), h_log.get_input_port())
-    builder.Connect(station.GetOutputPort("state"), x_log.get_input_port())
+    builder.Connect(parts.get_h_output_port(), h_log.get_input_port())
+    builder.Connect(parts.get_state_output_port(), x_log.get_input_port())
     diagram = builder.Build()
 
     simulator = Simulator(diagram)

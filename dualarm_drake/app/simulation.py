@@ -4,9 +4,11 @@
   ClikIntegrator --(q_d, qdot_d)--> KinetostaticFilterController --(actuation)--> station
   station --(state, h)--> controller, InternalForceEstimator (h_ext, h_int), LyapunovMonitor (V, dissipation)
 
-The station is one sub-diagram (plant + scene graph + wrist wrench sensor), so
-the exported block diagram stays legible.  Every signal worth a plot is logged
-at the scenario's log period.
+The loop is `dualarm_drake.diagram.loop.AddDualArmLoop` from the scenario's
+waypoints; this module adds the logging and the run.  The station is one
+sub-diagram (plant + scene graph + wrist wrench sensor), so the exported block
+diagram stays legible.  Every signal worth a plot is logged at the scenario's
+log period.
 """
 
 import sys
@@ -19,31 +21,31 @@ from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import Multiplexer, VectorLogSink
 
 from dualarm_drake.app.scenario import Scenario, ScenarioError, validate_scenario
+from dualarm_drake.diagram.loop import AddDualArmLoop, DualArmLoop, initial_task_state
 from dualarm_drake.math.cooperative import CooperativeState, grasp_poses_from_task
 from dualarm_drake.station.closed_chain_ik import UnreachableError, solve_grasp_configuration
-from dualarm_drake.station.station import MakeDualArmStation, closed_chain_gap, object_estimate_from_station
-from dualarm_drake.systems.clik import ClikIntegrator
-from dualarm_drake.systems.controller import KinetostaticFilterController
-from dualarm_drake.systems.estimator import InternalForceEstimator
-from dualarm_drake.systems.lyapunov import LyapunovMonitor
+from dualarm_drake.station.station import MakeDualArmStation, closed_chain_gap
 from dualarm_drake.systems.reference import TaskSpaceReference
-from dualarm_drake.systems.reference_ports import REFERENCE_PORTS, ConnectReference
+from dualarm_drake.systems.reference_ports import REFERENCE_PORTS
 
-# (log name, system name, output port name)
-LOGGED = (
-    ("x", "station", "state"),
-    ("h", "station", "h"),
-    ("q_d", "clik", "q_d"),
-    ("qdot_d", "clik", "qdot_d"),
-    ("e", "clik", "e"),
-    ("sigma_min", "clik", "sigma_min"),
-    ("tau", "controller", "actuation"),
-    ("tau_commanded", "controller", "tau_commanded"),
-    ("h_ext", "estimator", "h_ext"),
-    ("h_int", "estimator", "h_int"),
-    ("V", "lyapunov", "V"),
-    ("dissipation", "lyapunov", "dissipation"),
-) + tuple((name, "reference", name) for name, _ in REFERENCE_PORTS)
+
+def logged_ports(loop: DualArmLoop) -> list:
+    """(log name, output port) of every logged signal of the scenario's loop."""
+    parts, clik, ctrl = loop.parts, loop.clik, loop.controller
+    return [
+        ("x", parts.get_state_output_port()),
+        ("h", parts.get_h_output_port()),
+        ("q_d", clik.get_q_d_output_port()),
+        ("qdot_d", clik.get_qdot_d_output_port()),
+        ("e", clik.get_e_output_port()),
+        ("sigma_min", clik.get_sigma_min_output_port()),
+        ("tau", ctrl.get_actuation_output_port()),
+        ("tau_commanded", ctrl.get_tau_commanded_output_port()),
+        ("h_ext", loop.estimator.get_h_ext_output_port()),
+        ("h_int", loop.estimator.get_h_int_output_port()),
+        ("V", loop.lyapunov.get_V_output_port()),
+        ("dissipation", loop.lyapunov.get_dissipation_output_port()),
+    ] + [(name, loop.reference.GetOutputPort(name)) for name, _ in REFERENCE_PORTS]
 
 
 @dataclass
@@ -57,16 +59,7 @@ class ClosedLoop:
     meshcat: object = None
     visualizer: object = None
     log_slices: dict = None  # log name -> rows of loggers["all"]'s samples
-
-
-def initial_task_state(station) -> CooperativeState:
-    model = station.control_model
-    context = model.CreateDefaultContext()
-    model.plant.SetPositions(context, station.q0)
-    kin = model.calc(context, with_dynamics=False)
-    return CooperativeState.from_grasp_poses(
-        kin.X_WG1.translation(), kin.X_WG1.rotation().matrix(), kin.X_WG2.translation(), kin.X_WG2.rotation().matrix()
-    )
+    loop: DualArmLoop = None  # the systems of the loop (diagram.loop.AddDualArmLoop)
 
 
 def check_waypoints_reachable(reference: TaskSpaceReference, scenario: Scenario, station) -> None:
@@ -88,44 +81,26 @@ def check_waypoints_reachable(reference: TaskSpaceReference, scenario: Scenario,
 
 
 def build_closed_loop(scenario: Scenario, meshcat=None) -> ClosedLoop:
+    """The scenario's closed loop (`AddDualArmLoop` from its waypoints) with one
+    logger for every signal of `logged_ports`, and a Meshcat visualiser if
+    `meshcat` is given."""
     validate_scenario(scenario)
     station = MakeDualArmStation(scenario.station)
-    model = station.control_model
     builder = DiagramBuilder()
-    systems = {}
-    systems["station"] = builder.AddSystem(station.diagram)
     x0 = initial_task_state(station)
-    systems["reference"] = builder.AddSystem(TaskSpaceReference(x0, scenario.waypoints))
-    check_waypoints_reachable(systems["reference"], scenario, station)
-    systems["clik"] = builder.AddSystem(ClikIntegrator(model, scenario.clik, station.q0))
-    estimate = object_estimate_from_station(station)
-    systems["controller"] = builder.AddSystem(KinetostaticFilterController(model, scenario.controller, estimate))
-    systems["estimator"] = builder.AddSystem(InternalForceEstimator(model, estimate))
-    systems["lyapunov"] = builder.AddSystem(
-        LyapunovMonitor(station.plant, scenario.controller.kp, scenario.controller.kd)
-    )
-    for name, system in systems.items():
-        system.set_name(name)
-    st, ctrl = systems["station"], systems["controller"]
-    ConnectReference(builder, systems["reference"], systems["clik"])
-    builder.Connect(systems["clik"].GetOutputPort("q_d"), ctrl.GetInputPort("q_d"))
-    builder.Connect(systems["clik"].GetOutputPort("qdot_d"), ctrl.GetInputPort("qdot_d"))
-    builder.Connect(st.GetOutputPort("state"), ctrl.GetInputPort("state"))
-    builder.Connect(st.GetOutputPort("h"), ctrl.GetInputPort("h"))
-    builder.Connect(ctrl.GetOutputPort("actuation"), st.GetInputPort("actuation"))
-    builder.Connect(st.GetOutputPort("h"), systems["estimator"].GetInputPort("h"))
-    builder.Connect(st.GetOutputPort("state"), systems["estimator"].GetInputPort("state"))
-    builder.Connect(st.GetOutputPort("state"), systems["lyapunov"].GetInputPort("state"))
-    builder.Connect(systems["clik"].GetOutputPort("q_d"), systems["lyapunov"].GetInputPort("q_d"))
+    loop = AddDualArmLoop(builder, station, scenario.controller, clik_config=scenario.clik,
+                          waypoints=scenario.waypoints, initial_state=x0)
+    check_waypoints_reachable(loop.reference, scenario, station)
+    systems = loop.systems()
 
     # One logger for all the logged signals, through a Multiplexer: one publish
     # event per log sample instead of one per signal (the signals evaluated are
     # the same); `log_slices` says where each signal sits in the stacked sample.
-    ports = [systems[system_name].GetOutputPort(port_name) for _, system_name, port_name in LOGGED]
-    mux = builder.AddSystem(Multiplexer([port.size() for port in ports]))
+    logged = logged_ports(loop)
+    mux = builder.AddSystem(Multiplexer([port.size() for _, port in logged]))
     mux.set_name("log_signals")
     log_slices, start = {}, 0
-    for i, ((log_name, _, _), port) in enumerate(zip(LOGGED, ports)):
+    for i, (log_name, port) in enumerate(logged):
         builder.Connect(port, mux.get_input_port(i))
         log_slices[log_name] = slice(start, start + port.size())
         start += port.size()
@@ -139,11 +114,11 @@ def build_closed_loop(scenario: Scenario, meshcat=None) -> ClosedLoop:
         from pydrake.geometry import MeshcatVisualizer, MeshcatVisualizerParams
 
         visualizer = MeshcatVisualizer.AddToBuilder(
-            builder, st.GetOutputPort("query_object"), meshcat, MeshcatVisualizerParams(publish_period=1 / 30)
+            builder, station.get_query_object_output_port(), meshcat, MeshcatVisualizerParams(publish_period=1 / 30)
         )
     diagram = builder.Build()
     diagram.set_name(f"dualarm_{scenario.name}")
-    return ClosedLoop(scenario, diagram, station, systems, loggers, x0, meshcat, visualizer, log_slices)
+    return ClosedLoop(scenario, diagram, station, systems, loggers, x0, meshcat, visualizer, log_slices, loop)
 
 
 @dataclass

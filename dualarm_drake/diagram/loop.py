@@ -1,0 +1,233 @@
+"""One wiring of the chapter's closed loop (method.md sections 3, 5, 6).
+
+  reference --(reference 36)--> ClikIntegrator --(q_d, qdot_d)--> KinetostaticFilterController
+  KinetostaticFilterController --(actuation)--> station --(state, h)--> controller
+  station --(state, h)--> InternalForceEstimator (h_ext, h_int)
+  station state, q_d --> LyapunovMonitor (V, dissipation[, V_o])
+
+`AddDualArmLoop` adds these systems to a DiagramBuilder, connects them through
+the port accessors (`get_<name>_input_port` / `get_<name>_output_port` of each
+system and of StationParts) and returns them in a `DualArmLoop`.  Every user of
+the loop builds it here and adds only what it needs on top (loggers, a
+visualiser, disturbances):
+
+* the scenario's run: the reference from waypoints, the CLIK, the controller,
+  the estimator and the monitor (app.simulation adds the loggers);
+* a constant set point (the static hold, the regulation loop of the stability
+  results): `q_d=` an array (qdot_d = 0), no CLIK;
+* the caller's own sources: `reference=` a reference system or a stacked
+  reference port (36) feeding the CLIK, or `q_d=` / `qdot_d=` output ports;
+* the measurement path: `measurement_offset=True` puts a constant offset
+  (zero at first) between the station's "h" and the controller's, through
+  which a linearisation perturbs the wrist reading.
+
+The plant, the CLIK and the controller run at one time step: the builder
+rejects a clik_config.period or a controller_config.period other than the
+station's time_step.
+"""
+
+from dataclasses import dataclass
+
+import numpy as np
+from pydrake.systems.framework import OutputPort
+from pydrake.systems.primitives import Adder, ConstantVectorSource
+
+from dualarm_drake.math.cooperative import CooperativeState
+from dualarm_drake.station.station import ObjectEstimate, StationParts, object_estimate_from_station
+from dualarm_drake.systems.clik import ClikConfig, ClikIntegrator
+from dualarm_drake.systems.controller import ControllerConfig, KinetostaticFilterController
+from dualarm_drake.systems.estimator import InternalForceEstimator
+from dualarm_drake.systems.lyapunov import LyapunovMonitor
+from dualarm_drake.systems.reference import TaskSpaceReference
+from dualarm_drake.systems.reference_ports import REFERENCE_SIZE
+
+
+@dataclass(kw_only=True)
+class DualArmLoop:
+    """The systems AddDualArmLoop added (None where the loop has none) and the
+    ports the controller reads its set point and its wrist reading from."""
+
+    station: object  # the station diagram as added (its ports: the StationParts accessors)
+    parts: StationParts
+    controller: KinetostaticFilterController
+    q_d: OutputPort  # what the controller's (and the monitor's) "q_d" reads
+    qdot_d: OutputPort  # what the controller's "qdot_d" reads
+    h: OutputPort  # what the controller's "h" reads: the station's, or station + offset
+    object_estimate: ObjectEstimate
+    reference: object = None  # the reference system, when the loop added one
+    clik: ClikIntegrator | None = None
+    q_d_source: ConstantVectorSource | None = None  # a constant set point's sources
+    qdot_d_source: ConstantVectorSource | None = None
+    estimator: InternalForceEstimator | None = None
+    lyapunov: LyapunovMonitor | None = None
+    h_offset: ConstantVectorSource | None = None  # measurement_offset: the offset (12) ...
+    h_reading: Adder | None = None  # ... and station "h" + offset
+
+    def systems(self) -> dict:
+        """name -> system, for the systems of the loop that are present."""
+        names = ("station", "reference", "clik", "q_d_source", "qdot_d_source", "controller", "estimator",
+                 "lyapunov", "h_offset", "h_reading")
+        return {name: getattr(self, name) for name in names if getattr(self, name) is not None}
+
+
+def initial_task_state(station: StationParts) -> CooperativeState:
+    """The cooperative task state (3.2)-(3.5) at the station's initial configuration q0."""
+    model = station.control_model
+    context = model.CreateDefaultContext()
+    model.plant.SetPositions(context, station.q0)
+    kin = model.calc(context, with_dynamics=False)
+    return CooperativeState.from_grasp_poses(
+        kin.X_WG1.translation(), kin.X_WG1.rotation().matrix(), kin.X_WG2.translation(), kin.X_WG2.rotation().matrix()
+    )
+
+
+def _check_period(name, period, time_step):
+    if period != time_step:
+        raise ValueError(
+            f"{name}.period ({period} s) differs from the station's time_step ({time_step} s): the plant, the CLIK "
+            "and the controller run at one time step"
+        )
+
+
+def _check_vector_or_port(name, value, size):
+    """`value` as an OutputPort of `size` or as `size` finite floats; ValueError naming `name` otherwise."""
+    if isinstance(value, OutputPort):
+        if value.size() != size:
+            raise ValueError(f"{name}: the output port '{value.get_name()}' has size {value.size()}, expected {size}")
+        return value
+    a = np.asarray(value, dtype=float)
+    if a.shape != (size,) or not np.all(np.isfinite(a)):
+        raise ValueError(f"{name} must be {size} finite numbers or an output port, got shape {a.shape}")
+    return a
+
+
+def _port_or_source(builder, name, value):
+    """(port, source): an OutputPort as given, or the port of a ConstantVectorSource of `value` added here."""
+    if isinstance(value, OutputPort):
+        return value, None
+    source = builder.AddSystem(ConstantVectorSource(value))
+    source.set_name(name)
+    return source.get_output_port(), source
+
+
+def AddDualArmLoop(
+    builder,
+    station: StationParts,
+    controller_config: ControllerConfig,
+    *,
+    clik_config: ClikConfig | None = None,
+    waypoints=None,
+    reference=None,
+    q_d=None,
+    qdot_d=None,
+    object_estimate: ObjectEstimate | None = None,
+    initial_state: CooperativeState | None = None,
+    q_d0=None,
+    estimator: bool = True,
+    monitor: bool = True,
+    monitor_V_o: bool = False,
+    measurement_offset: bool = False,
+) -> DualArmLoop:
+    """Adds the station and its closed loop to `builder` (module docstring).
+
+    The set point comes from exactly one of
+      waypoints: a list of Waypoint; a TaskSpaceReference from `initial_state`
+        (default: the task state at station.q0) through them feeds the CLIK;
+      reference: a reference system not yet in the builder (added here, with a
+        get_reference_output_port()) or a stacked reference output port (36)
+        already in it; it feeds the CLIK;
+      q_d: a constant set point (14 numbers, a ConstantVectorSource added here)
+        or an output port (14); qdot_d likewise (default zeros).  No CLIK.
+    clik_config: the CLIK's (with waypoints or reference); q_d0 its initial
+      q_d (default station.q0).
+    object_estimate: the controller's (and the estimator's, the monitor's) model
+      of the object; default: the station's exact one.
+    estimator / monitor: add the InternalForceEstimator (fed by the station's
+      "h" and "state") / the LyapunovMonitor (station "state", the loop's q_d);
+      monitor_V_o: the monitor with the controller's gravity estimates and the
+      object estimate, for its output "V_o" (3.56).
+    measurement_offset: the controller reads station "h" + a constant offset
+      (DualArmLoop.h_offset, zero; the estimator still reads the station's).
+
+    Raises ValueError when clik_config.period or controller_config.period is
+    not the station's time_step, or when the set-point arguments conflict."""
+    time_step = station.config.time_step
+    _check_period("controller_config", controller_config.period, time_step)
+    given = [name for name, value in (("waypoints", waypoints), ("reference", reference), ("q_d", q_d))
+             if value is not None]
+    if len(given) != 1:
+        raise ValueError(f"AddDualArmLoop: give exactly one of waypoints, reference or q_d (got {given or 'none'})")
+    with_clik = q_d is None
+    if with_clik:
+        if clik_config is None:
+            raise ValueError(f"AddDualArmLoop: {given[0]} feeds a CLIK, so clik_config is needed")
+        _check_period("clik_config", clik_config.period, time_step)
+        if qdot_d is not None:
+            raise ValueError("AddDualArmLoop: qdot_d goes with q_d (the CLIK gives its own qdot_d)")
+        if isinstance(reference, OutputPort):
+            _check_vector_or_port("reference", reference, REFERENCE_SIZE)
+    else:
+        for name, value in (("clik_config", clik_config), ("initial_state", initial_state), ("q_d0", q_d0)):
+            if value is not None:
+                raise ValueError(f"AddDualArmLoop: {name} is given but q_d is set: the loop has no CLIK")
+        q_d = _check_vector_or_port("q_d", q_d, 14)
+        qdot_d = _check_vector_or_port("qdot_d", np.zeros(14) if qdot_d is None else qdot_d, 14)
+    # The LeafSystems first (their constructors check their own arguments), so a
+    # rejected call leaves the builder and the station untouched.
+    estimate = object_estimate if object_estimate is not None else object_estimate_from_station(station)
+    model = station.control_model
+    if waypoints is not None:
+        reference = TaskSpaceReference(initial_state if initial_state is not None else initial_task_state(station),
+                                       waypoints)
+    clik = ClikIntegrator(model, clik_config, station.q0 if q_d0 is None else q_d0) if with_clik else None
+    controller = KinetostaticFilterController(model, controller_config, estimate)
+    est = InternalForceEstimator(model, estimate) if estimator else None
+    lyapunov = (LyapunovMonitor.ForController(station.plant, controller_config, estimate if monitor_V_o else None)
+                if monitor else None)
+
+    # Then the diagram, in the order station, set point, controller, estimator, monitor.
+    record = dict(station=builder.AddSystem(station.diagram), parts=station, object_estimate=estimate)
+    if with_clik:
+        if isinstance(reference, OutputPort):
+            reference_port = reference
+        else:
+            record["reference"] = builder.AddSystem(reference)
+            record["reference"].set_name("reference")
+            reference_port = record["reference"].get_reference_output_port()
+        record["clik"] = builder.AddSystem(clik)
+        clik.set_name("clik")
+        builder.Connect(reference_port, clik.get_reference_input_port())
+        q_d_port, qdot_d_port = clik.get_q_d_output_port(), clik.get_qdot_d_output_port()
+    else:
+        q_d_port, record["q_d_source"] = _port_or_source(builder, "q_d", q_d)
+        qdot_d_port, record["qdot_d_source"] = _port_or_source(builder, "qdot_d", qdot_d)
+
+    builder.AddSystem(controller)
+    controller.set_name("controller")
+    builder.Connect(q_d_port, controller.get_q_d_input_port())
+    builder.Connect(qdot_d_port, controller.get_qdot_d_input_port())
+    builder.Connect(station.get_state_output_port(), controller.get_state_input_port())
+    h_port = station.get_h_output_port()
+    if measurement_offset:
+        offset = builder.AddSystem(ConstantVectorSource(np.zeros(12)))
+        offset.set_name("h_offset")
+        adder = builder.AddSystem(Adder(2, 12))
+        adder.set_name("h_reading")
+        builder.Connect(h_port, adder.get_input_port(0))
+        builder.Connect(offset.get_output_port(), adder.get_input_port(1))
+        record.update(h_offset=offset, h_reading=adder)
+        h_port = adder.get_output_port()
+    builder.Connect(h_port, controller.get_h_input_port())
+    builder.Connect(controller.get_actuation_output_port(), station.get_actuation_input_port())
+
+    if est is not None:
+        record["estimator"] = builder.AddSystem(est)
+        est.set_name("estimator")
+        builder.Connect(station.get_h_output_port(), est.get_h_input_port())
+        builder.Connect(station.get_state_output_port(), est.get_state_input_port())
+    if lyapunov is not None:
+        record["lyapunov"] = builder.AddSystem(lyapunov)
+        lyapunov.set_name("lyapunov")
+        builder.Connect(station.get_state_output_port(), lyapunov.get_state_input_port())
+        builder.Connect(q_d_port, lyapunov.get_q_d_input_port())
+    return DualArmLoop(controller=controller, q_d=q_d_port, qdot_d=qdot_d_port, h=h_port, **record)
