@@ -1,6 +1,7 @@
-"""LyapunovMonitor: V of (3.44) against independent energies, the object's
-kinetic energy inside the station's mass matrix, and the power balance (3.48)
-(and (3.56) with gravity estimates) in closed-loop simulations."""
+"""LyapunovMonitor and the offline dualarm_drake.analysis.energy: V of (3.44)
+against independent energies, the object's kinetic energy inside the
+station's mass matrix, the power balance (3.48) on data with a closed-form
+answer and (with (3.56) under gravity estimates) in closed-loop simulations."""
 
 import numpy as np
 import pytest
@@ -8,14 +9,10 @@ from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import ConstantVectorSource, VectorLogSink
 
+from dualarm_drake.analysis.energy import lyapunov_from_log, power_balance
 from dualarm_drake.station.station import MakeDualArmStation, ObjectConfig, ObjectEstimate, StationConfig
 from dualarm_drake.systems.controller import AddKinetostaticFilterController, ControllerConfig
-from dualarm_drake.systems.lyapunov import (
-    AddLyapunovMonitor,
-    LyapunovMonitor,
-    lyapunov_from_log,
-    power_balance,
-)
+from dualarm_drake.systems.lyapunov import AddLyapunovMonitor, LyapunovMonitor
 
 G = 9.81
 OFF_CENTRE = [0.05, 0.03, -0.02]
@@ -46,10 +43,41 @@ def random_state(parts, seed):
 
 def monitor_outputs(monitor, q, v, q_d):
     ctx = monitor.CreateDefaultContext()
-    monitor.GetInputPort("state").FixValue(ctx, np.r_[q, v])
-    monitor.GetInputPort("q_d").FixValue(ctx, q_d)
+    monitor.get_state_input_port().FixValue(ctx, np.r_[q, v])
+    monitor.get_q_d_input_port().FixValue(ctx, q_d)
     names = [monitor.get_output_port(i).get_name() for i in range(monitor.num_output_ports())]
     return {n: monitor.GetOutputPort(n).Eval(ctx)[0] for n in names}
+
+
+def expected_V(plant, x, q_d, kp):
+    """V of (3.44) written here: 1/2 v^T M v (the station's mass matrix: arms,
+    rotors and the welded object) + 1/2 q~^T Kp q~."""
+    ctx = plant.CreateDefaultContext()
+    out = np.empty(len(x))
+    for k, xk in enumerate(x):
+        plant.SetPositionsAndVelocities(ctx, xk)
+        v = xk[14:]
+        e = np.asarray(q_d, dtype=float) - xk[:14]
+        out[k] = 0.5 * v @ plant.CalcMassMatrix(ctx) @ v + 0.5 * e @ (np.asarray(kp) * e)
+    return out
+
+
+def expected_correction(parts, q, est, mf, af):
+    """V_o - V of (3.56) written here: U_o = m g z_cm (true box, station plant),
+    U^_o = m^ g z^_o (estimate in G1, pose from the object-free control model),
+    U_arms from the control model."""
+    plant = parts.plant
+    ctx = plant.CreateDefaultContext()
+    plant.SetPositions(ctx, q)
+    com = np.asarray(parts.config.object.p_OoOcm_O, dtype=float)
+    z_cm = (plant.EvalBodyPoseInWorld(ctx, parts.object_body) @ com)[2]
+    arms = parts.control_model.plant
+    actx = arms.CreateDefaultContext()
+    arms.SetPositions(actx, q)
+    X_WG1 = arms.CalcRelativeTransform(actx, arms.world_frame(), parts.control_model.G1)
+    z_hat = (X_WG1 @ est.p_G1Ocm_G1)[2]
+    return (parts.config.object.mass * G * z_cm - mf * est.mass * G * z_hat
+            + (1 - af) * arms.CalcPotentialEnergy(actx))
 
 
 @pytest.mark.parametrize("seed", range(4))
@@ -107,18 +135,13 @@ def test_V_o_gravity_correction(parts, seed):
     est = ObjectEstimate(4.0, np.array([0.15, -0.02, 0.04]))
     mf, af = 0.8, 0.93
     out = monitor_outputs(LyapunovMonitor(parts.plant, CFG.kp, CFG.kd, est, mf, af), q, v, q_d)
-    plant = parts.plant
-    ctx = plant.CreateDefaultContext()
-    plant.SetPositions(ctx, q)
-    z_cm = (plant.EvalBodyPoseInWorld(ctx, parts.object_body) @ np.asarray(OFF_CENTRE))[2]
-    arms = parts.control_model.plant
-    actx = arms.CreateDefaultContext()
-    arms.SetPositions(actx, q)
-    X_WG1 = arms.CalcRelativeTransform(actx, arms.world_frame(), parts.control_model.G1)
-    z_hat = (X_WG1 @ est.p_G1Ocm_G1)[2]
-    correction = (parts.config.object.mass * G * z_cm - mf * est.mass * G * z_hat
-                  + (1 - af) * arms.CalcPotentialEnergy(actx))
+    correction = expected_correction(parts, q, est, mf, af)
     assert out["V_o"] - out["V"] == pytest.approx(correction, rel=1e-10, abs=1e-10)
+    # The offline function's route (centres of mass, CalcKineticEnergy) gives the same.
+    offline = lyapunov_from_log(parts.plant, CFG.kp, CFG.kd, np.r_[q, v][None, :], q_d, est, mf, af)
+    assert offline.V[0] == pytest.approx(expected_V(parts.plant, np.r_[q, v][None, :], q_d, CFG.kp)[0], rel=1e-12)
+    assert offline.V_o[0] - offline.V[0] == pytest.approx(correction, rel=1e-10, abs=1e-10)
+    assert offline.dissipation[0] == pytest.approx(v @ (np.asarray(CFG.kd) * v), rel=1e-14)
 
 
 def test_bad_arguments_raise(parts):
@@ -150,13 +173,13 @@ def run_closed_loop(time_step, duration, com=(0.0, 0.0, 0.0), est_offset=None, *
     station = builder.AddSystem(parts.diagram)
     ctrl = AddKinetostaticFilterController(builder, parts.control_model, cfg, est, station=station)
     q_d_source = builder.AddSystem(ConstantVectorSource(q_d)).get_output_port()
-    builder.Connect(q_d_source, ctrl.GetInputPort("q_d"))
+    builder.Connect(q_d_source, ctrl.get_q_d_input_port())
     builder.Connect(builder.AddSystem(ConstantVectorSource(np.zeros(14))).get_output_port(),
-                    ctrl.GetInputPort("qdot_d"))
+                    ctrl.get_qdot_d_input_port())
     monitor = AddLyapunovMonitor(builder, parts.plant, cfg, est, station=station, q_d_source=q_d_source)
-    ports = {"V": monitor.GetOutputPort("V"), "D": monitor.GetOutputPort("dissipation"),
-             "V_o": monitor.GetOutputPort("V_o"), "sat": ctrl.GetOutputPort("saturated"),
-             "x": station.GetOutputPort("state"), "h": station.GetOutputPort("h")}
+    ports = {"V": monitor.get_V_output_port(), "D": monitor.get_dissipation_output_port(),
+             "V_o": monitor.get_V_o_output_port(), "sat": ctrl.get_saturated_output_port(),
+             "x": parts.get_state_output_port(), "h": parts.get_h_output_port()}
     sinks = {}
     for name, port in ports.items():
         sinks[name] = builder.AddSystem(VectorLogSink(port.size(), time_step))
@@ -192,12 +215,53 @@ def test_V_is_non_increasing_and_balances_power(runs):
     assert worst[5e-4] < 0.6 * worst[1e-3]
 
 
-def test_monitor_agrees_with_the_offline_function(runs):
+def test_monitor_and_offline_function_against_the_formula(runs):
+    """The monitor's logged V, the offline function's V (its own route) and V
+    of (3.44) written here from the mass matrix: all three agree along a run;
+    V_o likewise against the potentials written here."""
     parts, cfg, est, q_d, logs = runs[1e-3]
-    offline = lyapunov_from_log(parts.plant, cfg.kp, cfg.kd, logs["x"][::50], q_d, est)
-    np.testing.assert_allclose(offline.V, logs["V"][::50, 0], rtol=1e-12)
-    np.testing.assert_allclose(offline.dissipation, logs["D"][::50, 0], rtol=1e-12, atol=1e-15)
-    np.testing.assert_allclose(offline.V_o, logs["V_o"][::50, 0], rtol=1e-12)
+    x = logs["x"][::50]
+    expected = expected_V(parts.plant, x, q_d, cfg.kp)
+    assert np.ptp(expected) > 0.5 * expected[0]  # V changes along the run (0.34 J -> 0.12 J)
+    np.testing.assert_allclose(logs["V"][::50, 0], expected, rtol=1e-12)
+    offline = lyapunov_from_log(parts.plant, cfg.kp, cfg.kd, x, q_d, est)
+    np.testing.assert_allclose(offline.V, expected, rtol=1e-12)
+    D = np.einsum("ij,j,ij->i", x[:, 14:], np.asarray(cfg.kd), x[:, 14:])
+    np.testing.assert_allclose(logs["D"][::50, 0], D, rtol=1e-12, atol=1e-15)
+    np.testing.assert_allclose(offline.dissipation, D, rtol=1e-12, atol=1e-15)
+    correction = np.array([expected_correction(parts, xk[:14], est, 1.0, 1.0) for xk in x])
+    np.testing.assert_allclose(logs["V_o"][::50, 0], expected + correction, rtol=1e-12)
+    np.testing.assert_allclose(offline.V_o, expected + correction, rtol=1e-12)
+
+
+def test_power_balance_uses_the_interval_mean_of_the_dissipation():
+    """Synthetic data with a closed form, on an uneven time grid.
+
+    V = -c t^3 / 3, D = c t^2 (so dV/dt = -D exactly): over [t0, t1] the
+    difference quotient is -c (t0^2 + t0 t1 + t1^2) / 3 and the trapezoidal mean
+    (D0 + D1) / 2 = c (t0^2 + t1^2) / 2, so the residual is c (t1 - t0)^2 / 6;
+    a right-end rule D1 would leave c (t1 - t0) (2 t1 + t0) / 3, a left-end
+    one -c (t1 - t0) (t1 + 2 t0) / 3.  With D linear the residual vanishes."""
+    t = np.cumsum(np.r_[0.0, np.linspace(0.01, 0.05, 40)])
+    dt = np.diff(t)
+    c = 2.5
+    pb = power_balance(t, -c * t ** 3 / 3, c * t ** 2)
+    np.testing.assert_allclose(pb.residual, c * dt ** 2 / 6, rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(pb.dissipation_mid, c * (t[1:] ** 2 + t[:-1] ** 2) / 2, rtol=1e-14)
+    np.testing.assert_allclose(pb.dVdt, -c * (t[1:] ** 2 + t[1:] * t[:-1] + t[:-1] ** 2) / 3, rtol=1e-9)
+    assert pb.worst_relative == pytest.approx((c * dt ** 2 / 6).max() / (c * t[-1] ** 2), rel=1e-9)
+    # V falls monotonically: no increase.
+    assert pb.max_increase == 0.0 and pb.max_increase_relative == 0.0
+    # D = a + b t, V = V0 - a t - b t^2 / 2: the trapezoidal mean is exact.
+    a, b, V0 = 1.5, -0.8, 10.0
+    pb = power_balance(t, V0 - a * t - b * t ** 2 / 2, a + b * t)
+    np.testing.assert_allclose(pb.residual, 0.0, atol=1e-12)
+    # One interval where V rises by 0.3: the increase and its ratio to the total drop.
+    V = 10.0 - t
+    V[5:] += 0.3
+    pb = power_balance(t, V, np.ones_like(t))
+    assert pb.max_increase == pytest.approx(0.3 - dt[4], rel=1e-12)
+    assert pb.max_increase_relative == pytest.approx((0.3 - dt[4]) / (t[-1] - 0.3), rel=1e-12)
 
 
 def test_rest_state_satisfies_3_43(runs):

@@ -10,7 +10,8 @@ found for it.
 
 The runs are shared through one module-scoped `Measurements`; every
 simulation is short (at most 3 s of a 1 ms plant).  The Lyapunov tooling of
-dualarm_drake.analysis.analysis is tested at the end on analytic cases and one
+dualarm_drake.analysis (certificate, rest conditions, linearisation) and
+dualarm_drake.app.analyze is tested at the end on analytic cases and one
 scenario.
 """
 
@@ -19,19 +20,18 @@ import pytest
 from independent_algebra import I3, grasp_algebra
 
 from dualarm_drake.analysis import reproduce as R
-from dualarm_drake.analysis.analysis import (
-    RegulationLoop,
-    analyze_scenario,
-    balance,
-    lyapunov_certificate,
-    rest_conditions,
-)
+from dualarm_drake.analysis.certificate import balance, lyapunov_certificate
+from dualarm_drake.analysis.regulation import RegulationLoop
+from dualarm_drake.analysis.reproduce.harness import state_at
+from dualarm_drake.analysis.rest import rest_conditions
+from dualarm_drake.app.analyze import analyze_scenario
 from dualarm_drake.app.scenario import load_scenario
 from dualarm_drake.station.station import ObjectEstimate
 from dualarm_drake.systems.controller import ControllerConfig
 
 G = 9.81
 DT = 0.001
+CLAIM = {f.__name__.removeprefix("claim_"): f for f in R.CLAIMS}  # "1a" -> claim_1a
 
 
 @pytest.fixture(scope="module")
@@ -82,7 +82,7 @@ def report(row):
 
 
 def test_1a_error_decays_at_the_gain(m):
-    row = R.claim_1a(m)
+    row = CLAIM["1a"](m)
     report(row)
     k = np.array([20.0, 30.0, 40.0, 50.0])
     np.testing.assert_allclose(row.data["rates"], -np.log(1 - k * DT) / DT, rtol=0.01)
@@ -90,7 +90,7 @@ def test_1a_error_decays_at_the_gain(m):
 
 
 def test_1b_open_loop_drifts_first_order(m):
-    row = R.claim_1b(m)
+    row = CLAIM["1b"](m)
     report(row)
     d = row.data
     assert d["drift_2"] / d["drift_1"] == pytest.approx(2.0, rel=0.05)
@@ -103,16 +103,16 @@ def test_1b_open_loop_drifts_first_order(m):
 def test_1c_closed_loop_error_is_the_euler_defect(m, model):
     """e_ss = (T/2) K^-1 (xddot_d - Jdot qdot): the arc's acceleration and the
     0.5 rad/s turn's centripetal term written here in closed form."""
-    row = R.claim_1c(m)
+    row = CLAIM["1c"](m)
     report(row)
     d = row.data
-    s0 = R.state_at(model, m.q0)
+    s0 = state_at(model, m.q0)
     w, radius, wz = 0.8, 0.08, 0.5
     for n, e, _, _ in d["samples"]:
         t = d["t"][n]
         q, qdot = d["q_d"][n], d["qdot_d"][n]
         pdd = -radius * w * w * np.array([np.cos(w * t), np.sin(w * t), 0.5 * np.sin(w * t)])
-        R_a = R.state_at(model, q).R_a
+        R_a = state_at(model, q).R_a
         p_r = R_a @ s0.p_r_a
         xdd = np.r_[pdd, 0, 0, 0, -wz * wz * np.array([p_r[0], p_r[1], 0.0]), 0, 0, 0]
         e_ss = 0.5 * DT * (xdd - jdot_qdot(model, q, qdot)) / 50.0
@@ -121,7 +121,7 @@ def test_1c_closed_loop_error_is_the_euler_defect(m, model):
 
 
 def test_1d_damped_inverse_bounds_qdot(m):
-    row = R.claim_1d(m)
+    row = CLAIM["1d"](m)
     report(row)
     d = row.data
     assert d["sigma_min"].min() < 1e-4  # it does reach the singularity
@@ -136,7 +136,7 @@ def test_1d_damped_inverse_bounds_qdot(m):
 
 
 def test_2a_null_space_velocity_leaves_the_task(m, model):
-    row = R.claim_2a(m)
+    row = CLAIM["2a"](m)
     report(row)
     d = row.data
     for n, e, _ in d["samples"]:
@@ -148,7 +148,7 @@ def test_2a_null_space_velocity_leaves_the_task(m, model):
 
 
 def test_2b_posture_converges_at_k_null(m):
-    row = R.claim_2b(m)
+    row = CLAIM["2b"](m)
     report(row)
     assert row.data["rate"] == pytest.approx(-np.log(1 - 5.0 * DT) / DT, rel=0.03)
     assert row.passed
@@ -166,7 +166,7 @@ def test_set_point_is_4mm_short(m, model):
 
 
 def test_3_pd_internal_force_matches_3_39(m, model):
-    row = R.claim_3(m)
+    row = CLAIM["3"](m)
     report(row)
     d = row.data
     q = d["x"][:14]
@@ -180,19 +180,19 @@ def test_3_pd_internal_force_matches_3_39(m, model):
 
 
 def test_4a_filtered_internal_force_vanishes(m, model):
-    row = R.claim_4a(m)
+    row = CLAIM["4a"](m)
     report(row)
     d = row.data
     a = algebra(model, d["x"][:14])
     h_int = a["Vd"] @ d["h"]
-    pd = R.claim_3(m).data
+    pd = CLAIM["3"](m).data
     h_int_pd = algebra(model, pd["x"][:14])["Vd"] @ pd["h"]
     assert np.abs(h_int).max() <= 1e-3 * np.abs(h_int_pd).max()
     assert row.passed
 
 
 def test_4b_rest_state_satisfies_3_43(m, model):
-    row = R.claim_4b(m)
+    row = CLAIM["4b"](m)
     report(row)
     d = row.data
     q = d["x"][:14]
@@ -210,7 +210,7 @@ def test_4b_rest_state_satisfies_3_43(m, model):
 
 
 def test_5a_V_non_increasing(m):
-    row = R.claim_5a(m)
+    row = CLAIM["5a"](m)
     report(row)
     for V in (row.data["V"], row.data["V2"]):
         drop = V[0] - V[-1]
@@ -230,9 +230,9 @@ def test_5a_V_non_increasing(m):
 
 
 def test_5b_power_balance_first_order(m):
-    row = R.claim_5b(m)
+    row = CLAIM["5b"](m)
     report(row)
-    d5 = R.claim_5a(m).data
+    d5 = CLAIM["5a"](m).data
 
     def worst(t, V, D, horizon=0.5):
         k = t <= horizon + 1e-12
@@ -251,7 +251,7 @@ def test_5b_power_balance_first_order(m):
 
 
 def test_6a_object_mass_error_moves_the_equilibrium(m, model):
-    row = R.claim_6a(m)
+    row = CLAIM["6a"](m)
     report(row)
     d = row.data
     q = d["x"][:14]
@@ -263,7 +263,7 @@ def test_6a_object_mass_error_moves_the_equilibrium(m, model):
 
 
 def test_6b_object_mass_error_no_internal_force(m, model):
-    row = R.claim_6b(m)
+    row = CLAIM["6b"](m)
     report(row)
     a = algebra(model, row.data["x"][:14])
     assert np.abs(a["Vd"] @ row.data["h"]).max() <= 1e-3 * 0.5 * 4.0 * G
@@ -271,7 +271,7 @@ def test_6b_object_mass_error_no_internal_force(m, model):
 
 
 def test_6c_V_o_is_the_lyapunov_function(m):
-    row = R.claim_6c(m)
+    row = CLAIM["6c"](m)
     report(row)
     d = row.data
     assert d["inc"] <= 1e-9
@@ -280,7 +280,7 @@ def test_6c_V_o_is_the_lyapunov_function(m):
 
 
 def test_7_arm_gravity_error_internal_force(m, model):
-    row = R.claim_7(m)
+    row = CLAIM["7"](m)
     report(row)
     d = row.data
     a = algebra(model, d["x"][:14])
@@ -297,7 +297,7 @@ def test_7_arm_gravity_error_internal_force(m, model):
 
 
 def test_8a_force_loop_reaches_h_int_d(m, model):
-    row = R.claim_8a(m)
+    row = CLAIM["8a"](m)
     report(row)
     for hd, x, h, saturated in row.data["cases"]:
         a = algebra(model, x[:14])
@@ -308,7 +308,7 @@ def test_8a_force_loop_reaches_h_int_d(m, model):
 
 @pytest.mark.parametrize("claim, a", [("8b", 0.0), ("8c", 0.8)])
 def test_8bc_stability_bound(m, claim, a):
-    row = getattr(R, f"claim_{claim}")(m)
+    row = CLAIM[claim](m)
     report(row)
     bound = (1 + a) / (1 - a)
     d = row.data
@@ -325,7 +325,7 @@ def test_8bc_stability_bound(m, claim, a):
 
 @pytest.mark.parametrize("claim, k_f, a", [("8d", 0.5, 0.0), ("8e", 3.0, 0.8)])
 def test_8de_force_channel_eigenvalue(m, claim, k_f, a):
-    row = getattr(R, f"claim_{claim}")(m)
+    row = CLAIM[claim](m)
     report(row)
     ev = row.data["eigenvalues"]
     predicted = a - (1 - a) * k_f
@@ -341,7 +341,7 @@ def test_8de_force_channel_eigenvalue(m, claim, k_f, a):
 def test_8f_chapter_force_loop_unbounded_gain_disagrees(m):
     """Documented disagreement: the chapter gives no bound on K_F; K_F = 1.5
     diverges to saturation (the bound of 8b)."""
-    row = R.claim_8f(m)
+    row = CLAIM["8f"](m)
     report(row)
     assert not row.passed and "omits the bound" in row.disagreement
     assert row.data["err"] > 10 * np.linalg.norm(row.data["hd"])
@@ -353,7 +353,7 @@ def test_8f_chapter_force_loop_unbounded_gain_disagrees(m):
 
 
 def test_9a_filtered_law_reacts_at_full_strength(m, model):
-    row = R.claim_9a(m)
+    row = CLAIM["9a"](m)
     report(row)
     d = row.data
     q = d["x"][:14]
@@ -364,7 +364,7 @@ def test_9a_filtered_law_reacts_at_full_strength(m, model):
 
 
 def test_9b_steady_error_equals_pd(m):
-    row = R.claim_9b(m)
+    row = CLAIM["9b"](m)
     report(row)
     d = row.data
     assert np.linalg.norm(d["d_pd"][:3]) > 1e-4  # the wrench does move the box
@@ -379,7 +379,7 @@ def test_9b_steady_error_equals_pd(m):
 def test_10_local_asymptotic_stability_certified(m):
     """Spectral radius < 1 (numpy eigenvalues of the step map) and the
     certificate checked here: P~ > 0 and A~^T P~ A~ - P~ < 0 (balanced coordinates)."""
-    row = R.claim_10(m)
+    row = CLAIM["10"](m)
     report(row)
     A = row.data["A"]
     assert A.shape == (40, 40)
@@ -400,7 +400,7 @@ def test_10_local_asymptotic_stability_certified(m):
 def test_11a_pure_law_has_two_eigenvalues_at_one(m):
     """Documented disagreement with the chapter (square-J theorem): method.md's
     prediction of two eigenvalues at 1 holds, everything else is inside."""
-    row = R.claim_11a(m)
+    row = CLAIM["11a"](m)
     report(row)
     ev = row.data["eigenvalues"]
     at_one = np.abs(ev - 1.0) < 1e-6
@@ -412,7 +412,7 @@ def test_11a_pure_law_has_two_eigenvalues_at_one(m):
 def test_11b_pure_law_elbows_slide(m, model):
     """The sliding velocity satisfies the self-motion balance Z^T Kd qdot = Z^T (g^ - g)
     (Z^T J^T = 0 kills every wrench; quasi-static), and keeps going."""
-    row = R.claim_11b(m)
+    row = CLAIM["11b"](m)
     report(row)
     d = row.data
     run = m.arm_error("none")
@@ -429,7 +429,7 @@ def test_11b_pure_law_elbows_slide(m, model):
 
 
 def test_11c_null_space_term_stops_the_elbows(m, model):
-    row = R.claim_11c(m)
+    row = CLAIM["11c"](m)
     report(row)
     d = row.data
     q = d["x"][:14]
@@ -448,7 +448,7 @@ def _rigid_step_internal_force(model, q, tau):
 
 
 def test_11d_euclidean_projector_couples_at_once(m, model):
-    row = R.claim_11d(m)
+    row = CLAIM["11d"](m)
     report(row)
     d = row.data
     a = algebra(model, d["q"])
@@ -468,12 +468,12 @@ def test_11d_euclidean_projector_couples_at_once(m, model):
 
 
 def test_11e_dynamic_projector_does_not(m, model):
-    row = R.claim_11e(m)
+    row = CLAIM["11e"](m)
     report(row)
     d = row.data
     a = algebra(model, d["q"])
     np.testing.assert_allclose(a["J"] @ a["Minv"] @ d["tau_n"], np.zeros(12), atol=1e-12)
-    euclidean = R.claim_11d(m).data["dh_int"]
+    euclidean = CLAIM["11d"](m).data["dh_int"]
     assert np.abs(d["dh_int"]).max() <= 1e-4 * np.abs(euclidean).max()
     assert row.passed
 
@@ -482,7 +482,7 @@ def test_11f_transient_coupling_remains_documented(m):
     """Documented disagreement with method.md: over the following 200 ms the
     dynamically consistent law builds about as much internal force as the
     Euclidean one; the rigid-body split of the law's terms explains it."""
-    row = R.claim_11f(m)
+    row = CLAIM["11f"](m)
     report(row)
     d = row.data
     assert not row.passed and "damping" in row.disagreement
@@ -491,7 +491,7 @@ def test_11f_transient_coupling_remains_documented(m):
 
 
 def test_11g_integral_action_removes_the_bias(m, model):
-    row = R.claim_11g(m)
+    row = CLAIM["11g"](m)
     report(row)
     d = row.data
     a = algebra(model, d["x"][:14])
@@ -521,7 +521,7 @@ def test_every_claim_has_a_row_and_the_report_links_its_plots(tmp_path):
 
 
 # ---------------------------------------------------------------------------
-# dualarm_drake.analysis.analysis on analytic cases and a scenario
+# dualarm_drake.analysis and app.analyze on analytic cases and a scenario
 
 
 def test_certificate_of_a_diagonal_system():

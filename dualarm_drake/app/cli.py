@@ -83,7 +83,7 @@ def cmd_reproduce(args):
 
 
 def cmd_analyze(args):
-    from dualarm_drake.analysis.analysis import analyze_main
+    from dualarm_drake.app.analyze import analyze_main
 
     return analyze_main(args.scenario, args.out)
 

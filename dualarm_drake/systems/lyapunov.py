@@ -24,18 +24,11 @@ and U_arms the arms' gravitational potential (the analogous correction for
 g^ = arm_gravity_factor g, dU_arms/dt = qdot^T g).  With exact estimates
 V_o = V + const.
 
-LyapunovMonitor ports:
-  input  "state"        plant state [q; v] (28)
-  input  "q_d"          desired joint positions (14), held constant for (3.48)
-  output "V"            (1) V of (3.44)
-  output "dissipation"  (1) qdot^T Kd qdot
-  output "V_o"          (1) V_o of (3.56); only when an object estimate is given
-
-Offline: `lyapunov_from_log` evaluates the same quantities on logged states,
-`power_balance` compares the finite-difference dV/dt with the dissipation.
+The LyapunovMonitor evaluates these in the loop, from its own plant context
+(the ports are listed in its class docstring).  Offline, on logs:
+`dualarm_drake.analysis.energy` (`lyapunov_from_log`, `power_balance`), which
+computes the same quantities by another route, so that each checks the other.
 """
-
-from dataclasses import dataclass
 
 import numpy as np
 from pydrake.common.value import AbstractValue
@@ -88,18 +81,6 @@ class GravityCorrection:
         return U_o - U_o_hat + (1.0 - self._arm_factor) * U_arms
 
 
-def lyapunov_terms(plant, plant_context, kp, kd, q_d, correction=None):
-    """(V, dissipation, V_o or None) at the state held in `plant_context`."""
-    q = plant.GetPositions(plant_context)
-    v = plant.GetVelocities(plant_context)
-    q_tilde = np.asarray(q_d, dtype=float) - q
-    M = plant.CalcMassMatrix(plant_context)  # includes the object (weld joint) and the rotors
-    V = 0.5 * v @ M @ v + 0.5 * q_tilde @ (kp * q_tilde)  # (3.44)
-    D = v @ (kd * v)  # (3.48)
-    V_o = None if correction is None else V + correction(plant_context)  # (3.56)
-    return V, D, V_o
-
-
 class _Scratch:
     def __init__(self, plant_context):
         self.plant_context = plant_context
@@ -107,10 +88,29 @@ class _Scratch:
 
 
 class LyapunovMonitor(LeafSystem):
-    """V of (3.44), the dissipation qdot^T Kd qdot, and optionally V_o of (3.56)
-    (see the module docstring for the ports).
+    """V of (3.44), the dissipation qdot^T Kd qdot of (3.48), and optionally
+    V_o of (3.56), at the station's state (see the module docstring).
 
-    station_plant: the station's MultibodyPlant (with the object).
+    .. pydrake_system::
+
+        name: LyapunovMonitor
+        input_ports:
+        - state
+        - q_d
+        output_ports:
+        - V
+        - dissipation
+        - V_o
+
+    Ports (all joint-space; no frame):
+      input  state        (28) plant state [q; v] = [q1; q2; v1; v2], rad and rad/s
+      input  q_d          (14) desired joint positions, rad (held constant for (3.48))
+      output V            (1)  V of (3.44), J
+      output dissipation  (1)  qdot^T Kd qdot, W (= -dV/dt by (3.48))
+      output V_o          (1)  V_o of (3.56), J; only with an object estimate
+
+    station_plant: the station's MultibodyPlant (with the object); its mass
+      matrix gives the kinetic energy of arms, rotors and object.
     object_estimate: the controller's ObjectEstimate (mass, p_G1Ocm_G1); with
       object_mass_factor and arm_gravity_factor as in the ControllerConfig it
       enables the output "V_o".
@@ -167,10 +167,15 @@ class LyapunovMonitor(LeafSystem):
 
     def _calc(self, context, value):
         scratch = value.get_mutable_value()
-        self._plant.SetPositionsAndVelocities(scratch.plant_context, self._state.Eval(context))
-        V, D, V_o = lyapunov_terms(self._plant, scratch.plant_context, self._kp, self._kd,
-                                   self._q_d.Eval(context), self._correction)
-        scratch.values = np.array([V, D, np.nan if V_o is None else V_o])
+        plant, plant_context = self._plant, scratch.plant_context
+        plant.SetPositionsAndVelocities(plant_context, self._state.Eval(context))
+        v = plant.GetVelocities(plant_context)
+        q_tilde = self._q_d.Eval(context) - plant.GetPositions(plant_context)
+        M = plant.CalcMassMatrix(plant_context)  # includes the object (weld joint) and the rotors
+        V = 0.5 * v @ M @ v + 0.5 * q_tilde @ (self._kp * q_tilde)  # (3.44)
+        D = v @ (self._kd * v)  # (3.48)
+        V_o = np.nan if self._correction is None else V + self._correction(plant_context)  # (3.56)
+        scratch.values = np.array([V, D, V_o])
 
     def _eval(self, context):
         return self._values.Eval(context).values
@@ -183,71 +188,7 @@ def AddLyapunovMonitor(builder, station_plant, config, object_estimate=None, sta
     monitor = builder.AddSystem(LyapunovMonitor.ForController(station_plant, config, object_estimate))
     monitor.set_name(name)
     if station is not None:
-        builder.Connect(station.GetOutputPort("state"), monitor.GetInputPort("state"))
+        builder.Connect(station.GetOutputPort("state"), monitor.get_state_input_port())
     if q_d_source is not None:
-        builder.Connect(q_d_source, monitor.GetInputPort("q_d"))
+        builder.Connect(q_d_source, monitor.get_q_d_input_port())
     return monitor
-
-
-@dataclass
-class LyapunovLog:
-    V: np.ndarray  # (N,)
-    dissipation: np.ndarray  # (N,)
-    V_o: np.ndarray | None  # (N,) or None
-
-
-def lyapunov_from_log(station_plant, kp, kd, x, q_d, object_estimate=None, object_mass_factor=1.0,
-                      arm_gravity_factor=1.0) -> LyapunovLog:
-    """V, dissipation (and V_o) along a log.
-
-    x: (N, 28) plant states [q; v]; q_d: (14,) or (N, 14).  The other
-    arguments are those of LyapunovMonitor."""
-    kp, kd = _gains(kp, kd)
-    x = np.asarray(x, dtype=float)
-    if x.ndim != 2 or x.shape[1] != 28:
-        raise ValueError(f"x must have shape (N, 28), got {x.shape}")
-    q_d = np.asarray(q_d, dtype=float)
-    q_d = np.broadcast_to(q_d, (len(x), 14)) if q_d.shape == (14,) else q_d
-    if q_d.shape != (len(x), 14):
-        raise ValueError(f"q_d must have shape (14,) or ({len(x)}, 14), got {q_d.shape}")
-    correction = None
-    if object_estimate is not None:
-        correction = GravityCorrection(station_plant, object_estimate, object_mass_factor, arm_gravity_factor)
-    ctx = station_plant.CreateDefaultContext()
-    out = np.empty((len(x), 3))
-    for k, (xk, qdk) in enumerate(zip(x, q_d)):
-        station_plant.SetPositionsAndVelocities(ctx, xk)
-        V, D, V_o = lyapunov_terms(station_plant, ctx, kp, kd, qdk, correction)
-        out[k] = V, D, np.nan if V_o is None else V_o
-    return LyapunovLog(out[:, 0], out[:, 1], None if correction is None else out[:, 2])
-
-
-@dataclass
-class PowerBalance:
-    dVdt: np.ndarray  # (N-1,) finite differences (V[k+1] - V[k]) / (t[k+1] - t[k])
-    dissipation_mid: np.ndarray  # (N-1,) (D[k] + D[k+1]) / 2
-    residual: np.ndarray  # dVdt + dissipation_mid (0 when (3.48) holds)
-    worst_relative: float  # max |residual| / max D
-    max_increase: float  # max(V[k+1] - V[k], 0)
-    max_increase_relative: float  # max_increase / (V[0] - V[-1]) (or / V[0] if V did not fall)
-
-
-def power_balance(t, V, dissipation) -> PowerBalance:
-    """Checks dV/dt = -qdot^T Kd qdot (3.48) on logs sampled at times t."""
-    t, V, D = (np.asarray(a, dtype=float) for a in (t, V, dissipation))
-    if not (t.ndim == V.ndim == D.ndim == 1 and len(t) == len(V) == len(D) >= 2):
-        raise ValueError("t, V and dissipation must be 1-d arrays of one length >= 2")
-    dt = np.diff(t)
-    if np.any(dt <= 0):
-        raise ValueError("t must be strictly increasing")
-    dVdt = np.diff(V) / dt
-    D_mid = 0.5 * (D[1:] + D[:-1])
-    residual = dVdt + D_mid
-    peak = D.max()
-    inc = float(max(np.diff(V).max(), 0.0))
-    drop = V[0] - V[-1]
-    return PowerBalance(
-        dVdt, D_mid, residual,
-        float(np.abs(residual).max() / peak) if peak > 0 else float(np.abs(residual).max()),
-        inc, inc / (drop if drop > 0 else abs(V[0]) or 1.0),
-    )
