@@ -60,6 +60,7 @@ class Row:
 
 
 def fmt(x, digits=4) -> str:
+    """A number or a vector, `digits` significant digits, for the report."""
     x = np.asarray(x, dtype=float)
     if x.ndim == 0:
         return f"{float(x):.{digits}g}"
@@ -67,6 +68,7 @@ def fmt(x, digits=4) -> str:
 
 
 def max_abs(x) -> float:
+    """max |x| over the entries."""
     return float(np.abs(np.asarray(x, dtype=float)).max())
 
 
@@ -75,12 +77,14 @@ def max_abs(x) -> float:
 
 
 def kinematics(model, q):
+    """The control model's kinematics (grasp poses, Jacobians) at q."""
     context = model.CreateDefaultContext()
     model.plant.SetPositions(context, q)
     return model.calc(context, with_dynamics=False)
 
 
 def state_at(model, q) -> CooperativeState:
+    """The cooperative task state (3.2)-(3.5) at q."""
     k = kinematics(model, q)
     return CooperativeState.from_grasp_poses(k.X_WG1.translation(), k.X_WG1.rotation().matrix(),
                                              k.X_WG2.translation(), k.X_WG2.rotation().matrix())

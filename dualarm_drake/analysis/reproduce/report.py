@@ -5,19 +5,39 @@ REPRODUCTION.md (`write_report`), and the entry points `run_all` and
 import time
 from pathlib import Path
 
-from dualarm_drake.analysis.reproduce import claims_clik as c1
-from dualarm_drake.analysis.reproduce import claims_force as c8
-from dualarm_drake.analysis.reproduce import claims_rest as c3
-from dualarm_drake.analysis.reproduce import claims_stability as c9
+from dualarm_drake.analysis.reproduce.claims_clik import claim_1a, claim_1b, claim_1c, claim_1d, claim_2a, claim_2b
+from dualarm_drake.analysis.reproduce.claims_force import claim_8a, claim_8b, claim_8c, claim_8d, claim_8e, claim_8f
+from dualarm_drake.analysis.reproduce.claims_rest import (
+    claim_3,
+    claim_4a,
+    claim_4b,
+    claim_5a,
+    claim_5b,
+    claim_6a,
+    claim_6b,
+    claim_6c,
+    claim_7,
+)
+from dualarm_drake.analysis.reproduce.claims_stability import (
+    claim_9a,
+    claim_9b,
+    claim_10,
+    claim_11a,
+    claim_11b,
+    claim_11c,
+    claim_11d,
+    claim_11e,
+    claim_11f,
+    claim_11g,
+)
 from dualarm_drake.analysis.reproduce.harness import Measurements
 from dualarm_drake.analysis.reproduce.plots import make_plots
 
+#: Every claim function, in report order.
 CLAIMS = [
-    c1.claim_1a, c1.claim_1b, c1.claim_1c, c1.claim_1d, c1.claim_2a, c1.claim_2b,
-    c3.claim_3, c3.claim_4a, c3.claim_4b, c3.claim_5a, c3.claim_5b, c3.claim_6a, c3.claim_6b, c3.claim_6c, c3.claim_7,
-    c8.claim_8a, c8.claim_8b, c8.claim_8c, c8.claim_8d, c8.claim_8e, c8.claim_8f,
-    c9.claim_9a, c9.claim_9b, c9.claim_10, c9.claim_11a, c9.claim_11b, c9.claim_11c, c9.claim_11d, c9.claim_11e,
-    c9.claim_11f, c9.claim_11g,
+    claim_1a, claim_1b, claim_1c, claim_1d, claim_2a, claim_2b, claim_3, claim_4a, claim_4b, claim_5a, claim_5b,
+    claim_6a, claim_6b, claim_6c, claim_7, claim_8a, claim_8b, claim_8c, claim_8d, claim_8e, claim_8f,
+    claim_9a, claim_9b, claim_10, claim_11a, claim_11b, claim_11c, claim_11d, claim_11e, claim_11f, claim_11g,
 ]
 
 
