@@ -590,3 +590,95 @@ def test_half_turn_segment_of_the_absolute_orientation_is_rejected():
     ref = TaskSpaceReference(s, [Waypoint(duration=1.0, rpy_Wa_deg=[0.0, 0.0, 90.0]),
                                  Waypoint(duration=1.0, rpy_Wa_deg=[0.0, 0.0, 180.0])])
     np.testing.assert_allclose(ref.reference_at(2.0).R_ad, rpy_deg(0.0, 0.0, 180.0), atol=1e-12)
+
+
+# --------------------------------------------------------------------------
+# the sampler against an independent closed form (ported from test_kernels.py)
+
+
+def random_rotation(rng):
+    q = rng.standard_normal(4)
+    w, x, y, z = q / np.linalg.norm(q)
+    return np.array([
+        [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+        [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+        [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
+    ])
+
+
+def random_unit(rng):
+    v = rng.standard_normal(3)
+    return v / np.linalg.norm(v)
+
+
+class TwoSegments:
+    """A random two-segment plan (every quantity moves on each segment) and its
+    closed form, written here: p_0 + s dp, R_0 Rot(k, s phi), sdot dp,
+    sdot phi R_0 k with the quintic s; the holds before and after."""
+
+    BREAKS = (0.5, 1.3, 2.6)
+
+    def __init__(self, seed):
+        rng = np.random.default_rng(seed)
+        R_W1 = random_rotation(rng)
+        k0 = random_unit(rng)
+        R_W2 = R_W1 @ rot_axis(k0, rng.uniform(0.1, 1.0))  # relative angle < 60 deg
+        self.initial = CooperativeState.from_grasp_poses(rng.standard_normal(3), R_W1, rng.standard_normal(3), R_W2)
+        s0 = self.initial
+        p_a, R_a, p_r, R_r = s0.p_a, s0.R_a, s0.p_r_a, s0.R_r1
+        self.segments, self.waypoints = [], []
+        for T in np.diff(self.BREAKS):
+            dp_a, dp_r = rng.standard_normal(3), rng.standard_normal(3)
+            k_a, k_r = random_unit(rng), random_unit(rng)
+            phi_a, phi_r = rng.uniform(0.2, 2.5), rng.uniform(0.2, 0.8)  # R_r^1 stays below 152 deg
+            self.segments.append((T, p_a, dp_a, p_r, dp_r, (R_a, k_a, phi_a), (R_r, k_r, phi_r)))
+            p_a, p_r = p_a + dp_a, p_r + dp_r
+            R_a, R_r = R_a @ rot_axis(k_a, phi_a), R_r @ rot_axis(k_r, phi_r)
+            self.waypoints.append(Waypoint(duration=float(T), p_Wa=list(p_a), rpy_Wa_deg=_rpy_of(R_a), p_r_a=list(p_r),
+                                           rpy_r1_deg=_rpy_of(R_r)))
+        self.final = (p_a, R_a, p_r, R_r)
+        self.system = TaskSpaceReference(s0, self.waypoints, start_time=self.BREAKS[0])
+
+    def expected(self, t):
+        if t < self.BREAKS[0]:
+            s0 = self.initial
+            return (s0.p_a, s0.R_a, np.zeros(6), s0.p_r_a, s0.R_r1, np.zeros(3), np.zeros(3))
+        if t >= self.BREAKS[-1]:
+            p_a, R_a, p_r, R_r = self.final
+            return (p_a, R_a, np.zeros(6), p_r, R_r, np.zeros(3), np.zeros(3))
+        i = max(j for j in range(len(self.segments)) if self.BREAKS[j] <= t)
+        T, p_a0, dp_a, p_r0, dp_r, (R_a0, k_a, phi_a), (R_r0, k_r, phi_r) = self.segments[i]
+        tau = (t - self.BREAKS[i]) / T
+        s, sdot = quintic(tau), 30 * tau**2 * (1 - tau) ** 2 / T
+        return (p_a0 + s * dp_a, R_a0 @ rot_axis(k_a, s * phi_a), np.r_[sdot * dp_a, sdot * phi_a * R_a0 @ k_a],
+                p_r0 + s * dp_r, R_r0 @ rot_axis(k_r, s * phi_r), sdot * dp_r, sdot * phi_r * R_r0 @ k_r)
+
+
+@pytest.fixture(scope="module", params=[1, 2, 3])
+def two_segments(request):
+    return TwoSegments(20250611 + request.param)
+
+
+FIELDS = ("p_ad", "R_ad", "v_ad", "p_rd_a", "R_rd1", "pdot_rd_a", "omega_rd1")
+
+
+@pytest.mark.parametrize("t", [-1.0, 0.4999, 0.5, 0.7, 1.2999, 1.3, 1.9, 2.6 - 1e-9, 2.6, 7.0])
+def test_sample_matches_closed_form(two_segments, t):
+    r = two_segments.system.reference_at(t)
+    for field, expected in zip(FIELDS, two_segments.expected(t)):
+        np.testing.assert_allclose(getattr(r, field), expected, rtol=0, atol=1e-12, err_msg=f"{field} at t={t}")
+
+
+@pytest.mark.parametrize("t", [0.73, 1.31, 2.2])
+def test_sample_rates_are_derivatives(two_segments, t):
+    assert_velocities_match_fd(two_segments.system, t, atol=1e-7)
+
+
+@pytest.mark.parametrize("t", [math.nan, math.inf, -math.inf])
+def test_non_finite_time_gives_nan_on_every_port(two_segments, t):
+    """No time, no reference: never a hold (before or after the waypoints)."""
+    system = two_segments.system
+    ctx = system.CreateDefaultContext()
+    ctx.SetTime(t)
+    for i in range(system.num_output_ports()):
+        assert np.all(np.isnan(system.get_output_port(i).Eval(ctx))), system.get_output_port(i).get_name()

@@ -1,5 +1,6 @@
 """Task-space reference generator: the desired cooperative trajectory of
-method.md section 3 ((3.24)-(3.28)) as a Drake source system.
+method.md section 3 ((3.24)-(3.28)) as a Drake source system, on Drake's
+trajectories.
 
 A trajectory is an initial `CooperativeState` followed by a list of
 `Waypoint`s.  Each waypoint gives a segment duration and, optionally, a new
@@ -7,38 +8,62 @@ absolute pose (p_Wa, R_Wa, world) and a new relative pose (p_r^a in the
 absolute frame, R_r^1 in frame 1); a field left as None keeps the previous
 value, so a waypoint that sets only the absolute pose is a rigid transport
 (the grasp variables p_r^a, R_r^1 stay exactly constant, method.md section 1).
+An orientation is given either as Drake RollPitchYaw angles in degrees
+(rpy_Wa_deg, rpy_r1_deg) or as a Drake schema rotation (R_Wa, R_r1: YAML
+``!Rpy {deg: [...]}``, ``!AngleAxis {angle_deg: ..., axis: [...]}``,
+``!Identity {}``), and the absolute pose also as one `schema.Transform` (X_Wa).
 
-Every segment uses the quintic time scaling
+Segment i (from t_i, duration T_i) uses the quintic time scaling
 
-    s(tau) = 10 tau^3 - 15 tau^4 + 6 tau^5,   tau = (t - t_i) / T_i,
+    s(t) = 10 tau^3 - 15 tau^4 + 6 tau^5,   tau = (t - t_i) / T_i,
 
-which has zero velocity and acceleration at both ends; positions move
-linearly in s and rotations turn about one constant axis per segment,
-R(s) = R_0 Rot(k, s phi) with R_0^T R_1 = Rot(k, phi), so the velocities are
-exact derivatives of the poses:
+which has zero velocity and acceleration at both ends.  Positions move
+linearly in s, so p(t) = p_i + s(t) (p_{i+1} - p_i) is a quintic polynomial in
+t.  Rotations turn about one constant axis per segment,
 
-    pdot = sdot (p_1 - p_0),   omega = sdot phi R_0 k   (dR/dt = S(omega) R).
+    R(s) = R_i Rot(k, s phi),   R_i^T R_{i+1} = Rot(k, phi),  phi in [0, pi),
 
-For the relative orientation R_r^1 the "base" is frame 1, so omega_rd1 is
-expressed in frame 1, matching `dualarm_drake.math.cooperative.CooperativeReference`.
+where Rot(k, s phi) is the slerp from the identity to Rot(k, phi) (a Drake
+PiecewiseQuaternionSlerp over s in [0, 1]), whose angular velocity per unit s
+is the constant phi k.  So the rates are exact derivatives of the poses,
+
+    pdot = sdot (p_{i+1} - p_i),   omega = sdot phi R_i k   (dR/dt = S(omega) R),
+
+and every entry of the stacked reference except the rotation of a segment that
+turns is a polynomial in t: one Drake PiecewisePolynomial holds them (rates by
+its derivative()), with s as an extra row.  A 1 kHz tick evaluates that
+polynomial once and one slerp per rotation that turns; before the start and
+from the last waypoint on it copies the held pose (rates exactly zero).
+
+Writing R as R_i times the slerp of the relative rotation keeps R_i exact: at
+s = 0 (each waypoint) and on a segment where it does not turn, the output is
+R_i itself, not its round trip through a quaternion.  For R_r^1 the "base" is
+frame 1, so omega_rd1 is expressed in frame 1, matching
+`dualarm_drake.math.cooperative.CooperativeReference`.
 """
 
+import bisect
 import math
+import typing
 from dataclasses import dataclass
-from typing import Optional
+from typing import NamedTuple, Optional
 
 import numpy as np
+from pydrake.common import schema
+from pydrake.common.eigen_geometry import AngleAxis
 from pydrake.math import RollPitchYaw, RotationMatrix
-from pydrake.systems.framework import LeafSystem
+from pydrake.polynomial import Polynomial
+from pydrake.trajectories import PiecewisePolynomial, PiecewiseQuaternionSlerp
 
-from dualarm_drake import kernels
 from dualarm_drake.math.cooperative import CooperativeReference, CooperativeState
 from dualarm_drake.math.spatial import skew
 from dualarm_drake.systems.reference_ports import (
-    REFERENCE_PORT,
     REFERENCE_SIZE,
+    REFERENCE_SLICES,
     DeclareReferenceOutputPorts,
+    ReferenceSource,
     reference_from_vectors,
+    reference_ports_doc,
     stack_reference,
     unstack_reference,
 )
@@ -54,7 +79,13 @@ RELATIVE_ANGLE_MARGIN = 1e-2
 #: path, is ambiguous.  Such a turn needs an intermediate waypoint.
 SEGMENT_ANGLE_MARGIN = 1e-2
 
-_I3 = np.eye(3)
+#: Drake's YAML schema of one rotation: the type of `schema.Transform`'s
+#: "rotation" field, one of schema.Rotation.Identity, .Rpy, .AngleAxis,
+#: .Uniform (YAML tags !Identity, !Rpy, !AngleAxis, !Uniform).  A reference is
+#: deterministic, so a random one (!Uniform, or a distribution inside !Rpy /
+#: !AngleAxis) is rejected by `validate_waypoints`.
+RotationSchema = {f.name: f.type for f in schema.Rotation.__fields__}["value"]
+_ROTATION_VARIANTS = typing.get_args(RotationSchema)
 
 
 @dataclass
@@ -65,13 +96,23 @@ class Waypoint:
     duration: time (s) from the previous waypoint (or the start) to this one,
         > 0.  It has no meaningful default: the NaN default makes a missing
         value fail validation.
-    p_Wa: absolute position p_a (3, world); None keeps the previous one.
+    p_Wa: absolute position p_a (3, world, m); None keeps the previous one.
     rpy_Wa_deg: absolute orientation R_a as Drake RollPitchYaw angles in
         degrees (world); None keeps the previous one.
-    p_r_a: relative position p_r^a (3, absolute frame); None keeps it.
+    p_r_a: relative position p_r^a (3, absolute frame, m); None keeps it.
     rpy_r1_deg: relative orientation R_r^1 as roll-pitch-yaw degrees (frame 1);
         None keeps it.
     name: label used in error messages.
+    R_Wa: absolute orientation as a Drake schema rotation (`RotationSchema`,
+        e.g. ``!AngleAxis {angle_deg: 30, axis: [0, 0, 1]}``), instead of
+        rpy_Wa_deg.
+    R_r1: relative orientation (frame 1) as a Drake schema rotation, instead
+        of rpy_r1_deg.
+    X_Wa: the whole absolute pose as a `schema.Transform` (base_frame unset or
+        "world"), instead of p_Wa and rpy_Wa_deg / R_Wa.  As in Drake, a
+        Transform without "translation" or "rotation" means zero / identity,
+        not "keep".
+    Each quantity is given by at most one of its forms.
     """
 
     duration: float = math.nan
@@ -80,9 +121,18 @@ class Waypoint:
     p_r_a: Optional[list[float]] = None
     rpy_r1_deg: Optional[list[float]] = None
     name: str = ""
+    R_Wa: Optional[RotationSchema] = None
+    R_r1: Optional[RotationSchema] = None
+    X_Wa: Optional[schema.Transform] = None
 
 
 _VECTOR_FIELDS = ("p_Wa", "rpy_Wa_deg", "p_r_a", "rpy_r1_deg")
+# The forms of each quantity a waypoint may set; at most one may be given.
+_FORMS = {
+    "absolute position": ("p_Wa", "X_Wa"),
+    "absolute orientation": ("rpy_Wa_deg", "R_Wa", "X_Wa"),
+    "relative orientation": ("rpy_r1_deg", "R_r1"),
+}
 
 
 def _label(i, wp):
@@ -90,10 +140,56 @@ def _label(i, wp):
     return f"waypoint {i}" + (f" ({name!r})" if name else "")
 
 
+def _checked_rotation(R, what):
+    """R (3x3) if it is a finite rotation matrix, else ValueError."""
+    R = np.asarray(R, dtype=float)
+    if not np.isfinite(R).all() or np.abs(R.T @ R - np.eye(3)).max() > 1e-9 or np.linalg.det(R) < 0.0:
+        raise ValueError(f"{what} is not a rotation (an AngleAxis with a zero axis?): {R.tolist()}")
+    return R
+
+
+def schema_rotation_matrix(value) -> np.ndarray:
+    """The 3x3 matrix of a deterministic Drake schema rotation: a
+    `schema.Rotation` or one of its variants (`RotationSchema`).  Raises
+    ValueError for anything else, a random rotation, non-finite angles or a
+    zero axis."""
+    if isinstance(value, _ROTATION_VARIANTS):
+        value = schema.Rotation(value=value)
+    if not isinstance(value, schema.Rotation):
+        raise ValueError(f"expected a Drake schema rotation (!Rpy, !AngleAxis, !Identity), got {value!r}")
+    if not value.IsDeterministic():
+        raise ValueError(f"must be deterministic (a reference is no random draw), got {value!r}")
+    try:
+        R = value.GetDeterministicValue().matrix()
+    except RuntimeError as e:  # e.g. NaN angles
+        raise ValueError(f"{value!r}: {e}") from None
+    return _checked_rotation(R, repr(value))
+
+
+def schema_transform_pose(value) -> tuple:
+    """(p (3), R (3x3)) of a deterministic `schema.Transform` whose base_frame
+    is unset or "world"; ValueError otherwise."""
+    if not isinstance(value, schema.Transform):
+        raise ValueError(f"expected a Drake schema Transform, got {value!r}")
+    if value.base_frame not in (None, "world"):
+        raise ValueError(f"base_frame must be unset or 'world', got {value.base_frame!r}")
+    if not value.IsDeterministic():
+        raise ValueError(f"must be deterministic (a reference is no random draw), got {value!r}")
+    try:
+        X = value.GetDeterministicValue()
+    except RuntimeError as e:
+        raise ValueError(f"{value!r}: {e}") from None
+    p = np.asarray(X.translation(), dtype=float)
+    if not np.isfinite(p).all():
+        raise ValueError(f"translation must be finite, got {p.tolist()}")
+    return p, _checked_rotation(X.rotation().matrix(), repr(value))
+
+
 def validate_waypoints(waypoints):
     """Raises ValueError, naming the waypoint (index and name) and the field,
-    unless every waypoint has a finite duration > 0 and each vector field is
-    None or 3 finite numbers."""
+    unless every waypoint has a finite duration > 0, each vector field is None
+    or 3 finite numbers, each schema field is None or a deterministic Drake
+    schema value, and no quantity is given in two forms."""
     if isinstance(waypoints, (Waypoint, str, bytes)) or not hasattr(waypoints, "__iter__"):
         raise ValueError(f"waypoints must be a list of Waypoint, got {type(waypoints).__name__}")
     for i, wp in enumerate(waypoints):
@@ -109,6 +205,8 @@ def validate_waypoints(waypoints):
             raise ValueError(f"{label}: duration must be finite (and set), got {d!r}")
         if d <= 0.0:
             raise ValueError(f"{label}: duration must be > 0 s, got {d!r}")
+        if not math.isfinite(float(d) ** -5):
+            raise ValueError(f"{label}: duration {d!r} s is too short for the quintic's coefficients (1/T^5)")
         for field in _VECTOR_FIELDS:
             x = getattr(wp, field)
             if x is None:
@@ -121,10 +219,142 @@ def validate_waypoints(waypoints):
                 raise ValueError(f"{label}: {field} must have length 3, got shape {a.shape}: {x!r}")
             if not np.isfinite(a).all():
                 raise ValueError(f"{label}: {field} must be finite, got {x!r}")
+        for field, convert in (("R_Wa", schema_rotation_matrix), ("R_r1", schema_rotation_matrix),
+                               ("X_Wa", schema_transform_pose)):
+            if getattr(wp, field) is not None:
+                try:
+                    convert(getattr(wp, field))
+                except ValueError as e:
+                    raise ValueError(f"{label}: {field}: {e}") from None
+        for quantity, forms in _FORMS.items():
+            given = [f for f in forms if getattr(wp, f) is not None]
+            if len(given) > 1:
+                raise ValueError(f"{label}: gives the {quantity} twice ({' and '.join(given)}); "
+                                 f"give one of {', '.join(forms)}")
+
+
+# The raw-YAML forms of a schema rotation: tag -> the fields it takes.
+_ROTATION_YAML_FORMS = {"Identity": (), "Rpy": ("deg",), "AngleAxis": ("angle_deg", "axis")}
+_TRANSFORM_YAML_FIELDS = ("base_frame", "translation", "rotation")
+
+
+def _yaml_number(x, what):
+    if isinstance(x, bool) or not isinstance(x, (int, float)):
+        raise ValueError(f"{what} must be a number (a reference is deterministic), got {x!r}")
+    if not math.isfinite(x):
+        raise ValueError(f"{what} must be finite, got {x!r}")
+    return float(x)
+
+
+def _yaml_vector3(x, what):
+    if not isinstance(x, list) or len(x) != 3:
+        raise ValueError(f"{what} must be a list of 3 numbers (a reference is deterministic), got {x!r}")
+    return np.array([_yaml_number(v, f"{what}[{i}]") for i, v in enumerate(x)])
+
+
+def _check_rotation_yaml(value):
+    forms = "!Rpy {deg: [r, p, y]}, !AngleAxis {angle_deg: a, axis: [x, y, z]} or !Identity {}"
+    if not isinstance(value, dict):
+        raise ValueError(f"expected a rotation, {forms}; got {value!r}")
+    keys = set(value) - {"_tag"}
+    if "_tag" in value:
+        form = str(value["_tag"]).lstrip("!")
+        if form == "Uniform":
+            raise ValueError("!Uniform is a random rotation; a reference must be deterministic")
+        if form not in _ROTATION_YAML_FORMS:
+            raise ValueError(f"unknown rotation tag {value['_tag']!r}; expected {forms}")
+    else:  # the tag was dropped by the loader: tell the form by its keys
+        fitting = [f for f, fields in _ROTATION_YAML_FORMS.items() if keys <= set(fields)]
+        if not fitting:
+            raise ValueError(f"keys {sorted(keys)} fit no rotation form; expected {forms}")
+        form = fitting[0]
+    unknown = sorted(keys - set(_ROTATION_YAML_FORMS[form]))
+    if unknown:
+        raise ValueError(f"!{form} takes {list(_ROTATION_YAML_FORMS[form])}, got unknown key(s) {unknown}")
+    if "deg" in value:
+        _yaml_vector3(value["deg"], "deg")
+    if "angle_deg" in value:
+        _yaml_number(value["angle_deg"], "angle_deg")
+    if "axis" in value and not np.any(_yaml_vector3(value["axis"], "axis")):
+        raise ValueError("axis must not be zero")
+
+
+def _check_transform_yaml(value):
+    if not isinstance(value, dict) or "_tag" in value:
+        raise ValueError(f"expected a Transform mapping {{translation: [x, y, z], rotation: !Rpy {{deg: [...]}}}}, "
+                         f"got {value!r}")
+    unknown = sorted(set(value) - set(_TRANSFORM_YAML_FIELDS))
+    if unknown:
+        raise ValueError(f"unknown key(s) {unknown}; a Transform takes {list(_TRANSFORM_YAML_FIELDS)}")
+    if value.get("base_frame") is not None and not isinstance(value["base_frame"], str):
+        raise ValueError(f"base_frame must be a frame name, got {value['base_frame']!r}")
+    if "translation" in value:
+        _yaml_vector3(value["translation"], "translation")
+    if "rotation" in value:
+        try:
+            _check_rotation_yaml(value["rotation"])
+        except ValueError as e:
+            raise ValueError(f"rotation: {e}") from None
+
+
+def check_schema_yaml(value, tp) -> bool:
+    """A rule for a raw-YAML checker (such as app/scenario.py's `_check`) for
+    the Drake schema types of `Waypoint`: `RotationSchema` (R_Wa, R_r1) and
+    `schema.Transform` (X_Wa), plain or Optional.
+
+    Returns False when `tp` is none of them (the checker goes on with its own
+    rules) and True when `value` fits; otherwise raises ValueError saying what
+    is wrong (the checker prefixes the path).  `value` is raw YAML: mappings,
+    lists and scalars, a tag (!Rpy, ...) kept as the key "_tag" (as
+    `pydrake.common.yaml.yaml_load` keeps it) or dropped (then the form is
+    told by the keys).  Only deterministic values fit: a reference is no
+    random draw."""
+    if tp in (RotationSchema, Optional[RotationSchema]):
+        check = _check_rotation_yaml
+    elif tp in (schema.Transform, Optional[schema.Transform]):
+        check = _check_transform_yaml
+    else:
+        return False
+    if value is None and typing.get_origin(tp) is typing.Union and type(None) in typing.get_args(tp):
+        return True
+    check(value)
+    return True
 
 
 def _rpy_deg_to_matrix(rpy_deg):
     return RollPitchYaw(np.deg2rad(np.asarray(rpy_deg, dtype=float))).ToRotationMatrix().matrix()
+
+
+class _Pose(NamedTuple):
+    """The four cooperative pose variables of a waypoint (method.md section 1)."""
+
+    p_a: np.ndarray  # world
+    R_a: np.ndarray  # world
+    p_r_a: np.ndarray  # absolute frame
+    R_r1: np.ndarray  # frame 1
+
+
+def _target(wp, pose):
+    """The pose a waypoint asks for (None keeps the previous value), and the
+    field that gave each orientation (for error messages)."""
+    p_a, R_a, p_r_a, R_r1 = pose
+    field_a, field_r = "rpy_Wa_deg", "rpy_r1_deg"
+    if wp.X_Wa is not None:
+        p_a, R_a = schema_transform_pose(wp.X_Wa)
+        field_a = "X_Wa"
+    if wp.p_Wa is not None:
+        p_a = np.asarray(wp.p_Wa, dtype=float)
+    if wp.rpy_Wa_deg is not None:
+        R_a = _rpy_deg_to_matrix(wp.rpy_Wa_deg)
+    if wp.R_Wa is not None:
+        R_a, field_a = schema_rotation_matrix(wp.R_Wa), "R_Wa"
+    if wp.p_r_a is not None:
+        p_r_a = np.asarray(wp.p_r_a, dtype=float)
+    if wp.rpy_r1_deg is not None:
+        R_r1 = _rpy_deg_to_matrix(wp.rpy_r1_deg)
+    if wp.R_r1 is not None:
+        R_r1, field_r = schema_rotation_matrix(wp.R_r1), "R_r1"
+    return _Pose(p_a, R_a, p_r_a, R_r1), field_a, field_r
 
 
 def _min_trace_on_arc(R_0, k, phi):
@@ -146,42 +376,79 @@ def _min_trace_on_arc(R_0, k, phi):
     return min(A + B * math.cos(a) + C * math.sin(a) for a in candidates)
 
 
-class _Rotation:
-    """R(s) = R_0 Rot(k, s phi) = R_0 + sin(s phi) R_0 K + (1 - cos(s phi)) R_0 K^2,
-    with angular velocity (per unit sdot) phi R_0 k in R_0's base frame."""
-
-    __slots__ = ("R_0", "R_0K", "R_0K2", "k", "phi", "w")
-
-    def __init__(self, R_0, R_1):
-        aa = RotationMatrix(R_0.T @ R_1).ToAngleAxis()
-        k = np.asarray(aa.axis()).reshape(3)
-        self.k = k
-        self.phi = float(aa.angle())
-        K = skew(k)
-        self.R_0 = R_0
-        self.R_0K = R_0 @ K
-        self.R_0K2 = self.R_0K @ K
-        self.w = self.phi * (R_0 @ k)
+def _axis_angle(R_0, R_1):
+    """(k, phi) with R_0^T R_1 = Rot(k, phi), phi in [0, pi] (Drake's AngleAxis);
+    exactly (any k, 0) when R_1 is R_0 (a kept orientation)."""
+    if R_1 is R_0:
+        return np.array([0.0, 0.0, 1.0]), 0.0
+    aa = RotationMatrix(R_0.T @ R_1).ToAngleAxis()
+    return np.asarray(aa.axis()).reshape(3), float(aa.angle())
 
 
-class _Segment:
-    __slots__ = ("p_a0", "dp_a", "rot_a", "p_r0", "dp_r", "rot_r")
+class _Turn(NamedTuple):
+    """A rotation that turns on one segment: R(s) = R_0 slerp(s) = R_0 Rot(k, s phi),
+    written into the stacked reference at `rows`."""
 
-    def __init__(self, start, end):
-        self.p_a0, self.p_r0 = start[0], start[2]
-        self.dp_a = end[0] - start[0]
-        self.dp_r = end[2] - start[2]
-        self.rot_a = _Rotation(start[1], end[1])
-        self.rot_r = _Rotation(start[3], end[3])
+    rows: slice
+    R_0: np.ndarray
+    slerp: PiecewiseQuaternionSlerp
 
 
-def _hold(p_a, R_a, p_r_a, R_r1):
-    """The stacked reference (36) of a pose held still (all rates zero)."""
-    return stack_reference(CooperativeReference(p_ad=p_a, R_ad=R_a, v_ad=np.zeros(6), p_rd_a=p_r_a, R_rd1=R_r1,
-                                                pdot_rd_a=np.zeros(3), omega_rd1=np.zeros(3)))
+def _quintic(T):
+    """s = 10 tau^3 - 15 tau^4 + 6 tau^5, tau = u / T, as a Drake Polynomial in
+    the segment's local time u = t - t_i (PiecewisePolynomial's convention)."""
+    return Polynomial(np.array([0.0, 0.0, 0.0, 10.0 / T**3, -15.0 / T**4, 6.0 / T**5]))
 
 
-class TaskSpaceReference(LeafSystem):
+def _constant(x):
+    return Polynomial(float(x))
+
+
+_ROWS = REFERENCE_SIZE + 1  # the stacked reference, then s
+_S_ROW = REFERENCE_SIZE
+_PDOT_AD = slice(REFERENCE_SLICES["v_ad"].start, REFERENCE_SLICES["v_ad"].start + 3)
+_OMEGA_AD = slice(REFERENCE_SLICES["v_ad"].start + 3, REFERENCE_SLICES["v_ad"].stop)
+
+
+def _hold(pose):
+    """The stacked reference (36) of a pose held still: all rates zero."""
+    held = stack_reference(CooperativeReference(p_ad=pose.p_a, R_ad=pose.R_a, v_ad=np.zeros(6), p_rd_a=pose.p_r_a,
+                                                R_rd1=pose.R_r1, pdot_rd_a=np.zeros(3), omega_rd1=np.zeros(3)))
+    held.flags.writeable = False
+    return held
+
+
+def _segment(T, start, end, turn_a, turn_r):
+    """The polynomial rows of one segment and its `_Turn`s: positions
+    p_0 + s dp and s by the quintic, their rates by Drake's derivative(),
+    omega = sdot phi R_0 k, a rotation that does not turn as its constant
+    matrix, one that turns as zeros (the tick writes R_0 slerp(s) there)."""
+    s = _quintic(T)
+    dp = np.r_[end.p_a - start.p_a, end.p_r_a - start.p_r_a]
+    p_0 = np.r_[start.p_a, start.p_r_a]
+    pose_rows = np.array([[_constant(p_0[j]) + float(dp[j]) * s] for j in range(6)] + [[s]])
+    rates = PiecewisePolynomial([pose_rows], [0.0, T]).derivative(1).getPolynomialMatrix(0)
+    sdot = rates[6, 0]
+    out = np.array([[_constant(0.0)] for _ in range(_ROWS)])
+    out[REFERENCE_SLICES["p_ad"], 0] = pose_rows[0:3, 0]
+    out[REFERENCE_SLICES["p_rd_a"], 0] = pose_rows[3:6, 0]
+    out[_PDOT_AD, 0] = rates[0:3, 0]
+    out[REFERENCE_SLICES["pdot_rd_a"], 0] = rates[3:6, 0]
+    out[_S_ROW, 0] = s
+    turns = []
+    for name, omega_rows, R_0, (k, phi) in (("R_ad", _OMEGA_AD, start.R_a, turn_a),
+                                           ("R_rd1", REFERENCE_SLICES["omega_rd1"], start.R_r1, turn_r)):
+        if phi == 0.0:
+            out[REFERENCE_SLICES[name], 0] = [_constant(x) for x in R_0.reshape(9)]
+            continue
+        slerp = PiecewiseQuaternionSlerp([0.0, 1.0], [AngleAxis(0.0, k), AngleAxis(phi, k)])
+        w = R_0 @ slerp.angular_velocity(0.0)  # phi R_0 k, rad per unit s, constant on the segment
+        out[omega_rows, 0] = [float(w_j) * sdot for w_j in w]
+        turns.append(_Turn(REFERENCE_SLICES[name], R_0, slerp))
+    return out, tuple(turns)
+
+
+class TaskSpaceReference(ReferenceSource):
     """Desired cooperative trajectory through a list of waypoints
     (method.md section 3: the p_ad, R_ad, p_rd^a, R_rd^1 of (3.24)-(3.25) and
     their rates, which feed v_ad (3.27) and v_rd (3.28)).
@@ -189,22 +456,11 @@ class TaskSpaceReference(LeafSystem):
     Holds ``initial`` until ``start_time``, then moves through ``waypoints``
     in order (quintic time scaling, straight-line positions, constant-axis
     rotations; see the module docstring), then holds the last pose.  The
-    system has no state and no inputs: every output is a function of time.
+    system has no state and no inputs: every output is a function of time; a
+    non-finite time gives NaN (never a hold).  The ports (made from
+    `reference_ports.REFERENCE_PORT_SPECS`) are listed below."""
 
-    Output ports (`dualarm_drake.systems.reference_ports.REFERENCE_PORTS`; rotations
-    as row-major 9-vectors):
-      - p_ad (3): desired absolute position, world.
-      - R_ad (9): desired absolute orientation, world.
-      - v_ad (6): [pdot_ad; omega_ad], omega_ad in world
-        (dR_ad/dt = S(omega_ad) R_ad)                                 (3.27)
-      - p_rd_a (3): desired relative position, absolute frame.
-      - R_rd1 (9): desired relative orientation, frame 1.
-      - pdot_rd_a (3): d p_rd_a / dt, absolute-frame components       (3.28)
-      - omega_rd1 (3): angular velocity of R_rd1 in frame 1,
-        dR_rd1/dt = S(omega_rd1) R_rd1                                (3.28)
-      - reference (36): the seven above stacked in that order
-        (`reference_ports.REFERENCE_SLICES`), the port the CLIK reads.
-    """
+    __doc__ += "\n\n" + reference_ports_doc("TaskSpaceReference")
 
     def __init__(self, initial: CooperativeState, waypoints: list, start_time: float = 0.0):
         super().__init__()
@@ -218,75 +474,75 @@ class TaskSpaceReference(LeafSystem):
         waypoints = list(waypoints)
         self._start_time = float(start_time)
 
-        # Resolve the waypoints into absolute targets (None keeps the previous one).
-        pose = (
+        pose = initial_pose = _Pose(
             np.array(initial.p_a), np.array(initial.R_a), np.array(initial.p_r_a), np.array(initial.R_r1)
         )
-        self._hold_initial = _hold(*pose)
-        self._segments = []
         breaks = [self._start_time]
-        self._durations = []
+        rows = []  # per segment: its polynomial rows
+        self._turns = []  # per segment: the rotations that turn on it
         for i, wp in enumerate(waypoints):
-            target = (
-                pose[0] if wp.p_Wa is None else np.asarray(wp.p_Wa, dtype=float),
-                pose[1] if wp.rpy_Wa_deg is None else _rpy_deg_to_matrix(wp.rpy_Wa_deg),
-                pose[2] if wp.p_r_a is None else np.asarray(wp.p_r_a, dtype=float),
-                pose[3] if wp.rpy_r1_deg is None else _rpy_deg_to_matrix(wp.rpy_r1_deg),
-            )
-            segment = _Segment(pose, target)
-            for field_name, turn in (("rpy_Wa_deg", segment.rot_a), ("rpy_r1_deg", segment.rot_r)):
-                if turn.phi > math.pi - SEGMENT_ANGLE_MARGIN:
+            target, field_a, field_r = _target(wp, pose)
+            k_a, phi_a = _axis_angle(pose.R_a, target.R_a)
+            k_r, phi_r = _axis_angle(pose.R_r1, target.R_r1)
+            for field, phi in ((field_a, phi_a), (field_r, phi_r)):
+                if phi > math.pi - SEGMENT_ANGLE_MARGIN:
                     raise ValueError(
-                        f"{_label(i, wp)}: {field_name}: the orientation turns by {math.degrees(turn.phi):.3f} deg "
+                        f"{_label(i, wp)}: {field}: the orientation turns by {math.degrees(phi):.3f} deg "
                         f"from the previous waypoint, within {SEGMENT_ANGLE_MARGIN} rad of a half turn, where the "
                         "direction of the turn is ambiguous; add an intermediate waypoint"
                     )
-            rot = segment.rot_r
             # trace(R) = 1 + 2 cos(theta); reject theta > pi - margin along the arc.
-            min_trace = _min_trace_on_arc(rot.R_0, rot.k, rot.phi)
+            min_trace = _min_trace_on_arc(pose.R_r1, k_r, phi_r)
             if min_trace < 1.0 - 2.0 * math.cos(RELATIVE_ANGLE_MARGIN):
                 theta = math.acos(max(-1.0, min(1.0, 0.5 * (min_trace - 1.0))))
                 raise ValueError(
-                    f"{_label(i, wp)}: rpy_r1_deg: the relative orientation R_r^1 reaches an angle of "
+                    f"{_label(i, wp)}: {field_r}: the relative orientation R_r^1 reaches an angle of "
                     f"{math.degrees(theta):.3f} deg on the way to this waypoint, within "
                     f"{RELATIVE_ANGLE_MARGIN} rad of a half turn, where the absolute frame (3.2) is ill-defined"
                 )
-            self._segments.append(segment)
-            self._durations.append(float(wp.duration))
-            breaks.append(breaks[-1] + float(wp.duration))
+            T = float(wp.duration)
+            if not breaks[-1] + T > breaks[-1]:
+                raise ValueError(f"{_label(i, wp)}: duration {T!r} s vanishes next to the time {breaks[-1]!r} s")
+            segment_rows, turns = _segment(T, pose, target, (k_a, phi_a), (k_r, phi_r))
+            rows.append(segment_rows)
+            self._turns.append(turns)
+            breaks.append(breaks[-1] + T)
             pose = target
         self._breaks = np.array(breaks)
-        self._hold_final = _hold(*pose)
-        for x in (self._hold_initial, self._hold_final, self._breaks):
-            x.flags.writeable = False
+        self._breaks.flags.writeable = False
+        self._breaks_list = breaks  # for bisect
+        # bisect_right(breaks, t) = 0 before the start, N + 1 from the last
+        # waypoint on (the holds, rates exactly zero), else segment index + 1.
+        self._holds = [_hold(initial_pose)] + [None] * len(waypoints) + [_hold(pose)]
+        self._trajectory = PiecewisePolynomial(rows, breaks) if rows else None
+        DeclareReferenceOutputPorts(self, self._calc)
 
-        # The segments as one table for the compiled sampler (kernels.reference_sample).
-        self._table = np.array([
-            kernels.reference_table_row(
-                T, seg.p_a0, seg.dp_a, seg.p_r0, seg.dp_r,
-                *((rot.R_0, rot.R_0K, rot.R_0K2, rot.phi, rot.w) for rot in (seg.rot_a, seg.rot_r)),
-            )
-            for T, seg in zip(self._durations, self._segments)
-        ]).reshape(-1, kernels.REFERENCE_TABLE_WIDTH)
-        self._table.flags.writeable = False
-        DeclareReferenceOutputPorts(self, lambda context: self._eval(context.get_time()))
+    def _calc(self, context, output):
+        self._sample_into(context.get_time(), output.get_mutable_value())
 
-    # Port accessors (Drake's style).
-    def get_reference_output_port(self):
-        """The stacked reference (36, REFERENCE_SLICES)."""
-        return self.GetOutputPort(REFERENCE_PORT)
-
-    def _eval(self, t):
-        """The stacked REFERENCE_PORTS vector (36) at time t."""
-        out = np.empty(REFERENCE_SIZE)
-        kernels.reference_sample(t, self._breaks, self._table, self._hold_initial, self._hold_final, out)
-        return out
+    def _sample_into(self, t, out):
+        """The stacked reference (36) at time t, into `out`: one evaluation of
+        the polynomial rows, then R_0 slerp(s) for each rotation that turns."""
+        if not math.isfinite(t):  # no time: no reference (never silently a hold)
+            out[:] = math.nan
+            return
+        i = bisect.bisect_right(self._breaks_list, t)
+        held = self._holds[i]
+        if held is not None:
+            out[:] = held
+            return
+        y = self._trajectory.value(t)
+        out[:] = y[:REFERENCE_SIZE, 0]
+        for rows, R_0, slerp in self._turns[i - 1]:  # R = R_0 Rot(k, s phi)
+            R_0.dot(slerp.orientation(y[_S_ROW, 0]).rotation(), out=out[rows].reshape(3, 3))
 
     def reference_at(self, t: float) -> CooperativeReference:
         """The desired cooperative reference at time t (a pure function of t)."""
         if isinstance(t, bool) or not isinstance(t, (int, float, np.integer, np.floating)) or not math.isfinite(t):
             raise ValueError(f"t must be a finite number, got {t!r}")
-        return reference_from_vectors(unstack_reference(self._eval(float(t))))
+        out = np.empty(REFERENCE_SIZE)
+        self._sample_into(float(t), out)
+        return reference_from_vectors(unstack_reference(out))
 
     def start_time(self) -> float:
         """Time at which the first segment starts (the initial state is held until then)."""
