@@ -1,8 +1,11 @@
 """Tests of the task-space reference generator (method.md section 3, (3.24)-(3.28)).
+(Over 500 lines: every check of the one system, the former sampler kernel's included.)
 
 Every expected value is computed independently of dualarm_drake.systems.reference:
 finite differences of the poses, the closed-form quintic, numpy rotation
-matrices built from elementary rotations, and hand-written waypoint targets.
+matrices built from elementary rotations, hand-written waypoint targets, and
+Drake's own trajectories (PiecewisePolynomial, PiecewiseQuaternionSlerp).
+The schema-type waypoints are in test_reference_schema.py.
 """
 
 import math
@@ -28,7 +31,7 @@ from dualarm_drake.systems.reference import (
     Waypoint,
     validate_waypoints,
 )
-from dualarm_drake.systems.reference_ports import REFERENCE_PORTS, reference_from_vectors
+from dualarm_drake.systems.reference_ports import REFERENCE_PORTS, FunctionReferenceSource, reference_from_vectors
 
 # --------------------------------------------------------------------------
 # independent numpy rotation helpers
@@ -682,3 +685,65 @@ def test_non_finite_time_gives_nan_on_every_port(two_segments, t):
     ctx.SetTime(t)
     for i in range(system.num_output_ports()):
         assert np.all(np.isnan(system.get_output_port(i).Eval(ctx))), system.get_output_port(i).get_name()
+
+
+# --------------------------------------------------------------------------
+# against Drake's trajectories (an independent implementation of the same motion)
+
+
+class DrakeTrajectories:
+    """The fixture's plan as Drake trajectories: positions p_i + s(t) dp as
+    quintic PiecewisePolynomials in t built from their coefficients, rates by
+    derivative(); orientations by a PiecewiseQuaternionSlerp over the waypoint
+    orientations in the clock c(t) = i + s(t), omega = cdot * its angular
+    velocity."""
+
+    def __init__(self, state, targets, times):
+        from pydrake.polynomial import Polynomial
+        from pydrake.trajectories import PiecewisePolynomial, PiecewiseQuaternionSlerp
+
+        poses = [(state.p_a, state.R_a, state.p_r_a, state.R_r1)] + list(targets)
+        rows = []
+        for i, T in enumerate(np.diff(times)):
+            s = Polynomial(np.array([0.0, 0.0, 0.0, 10.0 / T**3, -15.0 / T**4, 6.0 / T**5]))  # in t - t_i
+            p0, p1 = np.r_[poses[i][0], poses[i][2]], np.r_[poses[i + 1][0], poses[i + 1][2]]
+            rows.append(np.array([[Polynomial(float(a)) + float(b - a) * s] for a, b in zip(p0, p1)]
+                                 + [[Polynomial(float(i)) + s]]))
+        self.times = times
+        self.y = PiecewisePolynomial(rows, list(times))  # p_a (3), p_r_a (3), c
+        self.ydot = self.y.derivative(1)
+        clock = [float(i) for i in range(len(poses))]
+        self.slerp_a = PiecewiseQuaternionSlerp(clock, [p[1] for p in poses])
+        self.slerp_r = PiecewiseQuaternionSlerp(clock, [p[3] for p in poses])
+
+    def at(self, t):
+        y, ydot = self.y.value(t)[:, 0], self.ydot.value(t)[:, 0]
+        c, cdot = y[6], ydot[6]
+        return (y[0:3], self.slerp_a.orientation(c).rotation(),
+                np.r_[ydot[0:3], cdot * self.slerp_a.angular_velocity(c)],
+                y[3:6], self.slerp_r.orientation(c).rotation(), ydot[3:6], cdot * self.slerp_r.angular_velocity(c))
+
+
+def test_sample_matches_drake_trajectories(reference):
+    times = waypoint_times()
+    drake = DrakeTrajectories(initial_state(), expected_targets(initial_state()), times)
+    for t in np.r_[np.linspace(times[0], times[-1], 401)[:-1], times[1:-1]]:
+        r = reference.reference_at(float(t))
+        for field, expected in zip(FIELDS, drake.at(float(t))):
+            np.testing.assert_allclose(getattr(r, field), expected, rtol=0, atol=1e-12, err_msg=f"{field} at t={t}")
+
+
+@pytest.mark.parametrize("cls", [TaskSpaceReference, FunctionReferenceSource])
+def test_docstring_lists_every_port_in_order(cls, reference):
+    """Drake's @system block and the table: name and size of every port, in the order of the ports."""
+    system = reference if cls is TaskSpaceReference else FunctionReferenceSource(reference.reference_at)
+    ports = [(system.get_output_port(i).get_name(), system.get_output_port(i).size())
+             for i in range(system.num_output_ports())]
+    doc = cls.__doc__
+    block = doc[doc.index("@system"):doc.index("@endsystem")]
+    assert [line.strip()[2:] for line in block.splitlines() if line.strip().startswith("- ")] == [n for n, _ in ports]
+    table = {line.split()[0]: line.split()[1] for line in doc[doc.index("@endsystem"):].splitlines()
+             if line.strip() and line.split()[0] in dict(ports)}
+    assert table == {name: str(size) for name, size in ports}
+    for name, _ in ports:  # an accessor per port
+        assert getattr(system, f"get_{name}_output_port")().get_name() == name

@@ -267,9 +267,28 @@ def test_raw_yaml_rule_for_transforms_and_other_types():
     with pytest.raises(ValueError, match=r"rotation: deg must be a list of 3 numbers"):
         check_schema_yaml({"rotation": {"_tag": "!Rpy", "deg": [1]}}, HINTS["X_Wa"])
     with pytest.raises(ValueError, match="translation"):
-        check_schema_yaml({"translation": [1, 2]}, schema.Transform)
-    with pytest.raises(ValueError, match="expected a rotation"):
-        check_schema_yaml(None, RotationSchema)  # not Optional: null does not fit
-    # Not a schema type of Waypoint: the rule does not apply.
-    for tp in (float, HINTS["p_Wa"], HINTS["name"]):
+        check_schema_yaml({"translation": [1, 2]}, HINTS["X_Wa"])
+    # Not the type of a schema field of Waypoint: the rule does not apply
+    # (a plain Transform elsewhere, e.g. the station's object pose, may be random).
+    for tp in (float, HINTS["p_Wa"], HINTS["name"], schema.Transform, RotationSchema):
         assert check_schema_yaml([0.0, 1.0, 2.0], tp) is False
+
+
+def test_scenario_file_with_schema_waypoints_loads(tmp_path):
+    from dualarm_drake.app.scenario import load_scenario
+
+    path = tmp_path / "turn.yaml"
+    path.write_text("""
+name: turn
+waypoints:
+- name: carry
+  duration: 3.0
+  p_Wa: [0.0, 0.25, 0.95]
+  R_Wa: !AngleAxis {angle_deg: 30, axis: [0, 0, 1]}
+- name: squeeze
+  duration: 1.0
+  R_r1: !Identity {}
+""")
+    wps = load_scenario(str(path)).waypoints
+    assert isinstance(wps[0].R_Wa, schema.Rotation.AngleAxis) and wps[0].R_Wa.angle_deg == 30.0
+    assert isinstance(wps[1].R_r1, schema.Rotation.Identity) and wps[1].R_Wa is None

@@ -1,6 +1,7 @@
 """Task-space reference generator: the desired cooperative trajectory of
-method.md section 3 ((3.24)-(3.28)) as a Drake source system, on Drake's
-trajectories.
+method.md section 3 ((3.24)-(3.28)) as a Drake source system.  (Over 500
+lines because the waypoint schema, its Drake schema types, their validation
+and the raw-YAML rule, stays with the one system it configures.)
 
 A trajectory is an initial `CooperativeState` followed by a list of
 `Waypoint`s.  Each waypoint gives a segment duration and, optionally, a new
@@ -8,41 +9,30 @@ absolute pose (p_Wa, R_Wa, world) and a new relative pose (p_r^a in the
 absolute frame, R_r^1 in frame 1); a field left as None keeps the previous
 value, so a waypoint that sets only the absolute pose is a rigid transport
 (the grasp variables p_r^a, R_r^1 stay exactly constant, method.md section 1).
-An orientation is given either as Drake RollPitchYaw angles in degrees
-(rpy_Wa_deg, rpy_r1_deg) or as a Drake schema rotation (R_Wa, R_r1: YAML
-``!Rpy {deg: [...]}``, ``!AngleAxis {angle_deg: ..., axis: [...]}``,
-``!Identity {}``), and the absolute pose also as one `schema.Transform` (X_Wa).
+An orientation is given as Drake RollPitchYaw degrees (rpy_Wa_deg, rpy_r1_deg)
+or as a Drake schema rotation (R_Wa, R_r1; YAML ``!Rpy {deg: [...]}``,
+``!AngleAxis {angle_deg: ..., axis: [...]}``, ``!Identity {}``), the absolute
+pose also as one `schema.Transform` (X_Wa).
 
 Segment i (from t_i, duration T_i) uses the quintic time scaling
-
-    s(t) = 10 tau^3 - 15 tau^4 + 6 tau^5,   tau = (t - t_i) / T_i,
-
-which has zero velocity and acceleration at both ends.  Positions move
-linearly in s, so p(t) = p_i + s(t) (p_{i+1} - p_i) is a quintic polynomial in
-t.  Rotations turn about one constant axis per segment,
-
-    R(s) = R_i Rot(k, s phi),   R_i^T R_{i+1} = Rot(k, phi),  phi in [0, pi),
-
-where Rot(k, s phi) is the slerp from the identity to Rot(k, phi) (a Drake
-PiecewiseQuaternionSlerp over s in [0, 1]), whose angular velocity per unit s
-is the constant phi k.  So the rates are exact derivatives of the poses,
-
-    pdot = sdot (p_{i+1} - p_i),   omega = sdot phi R_i k   (dR/dt = S(omega) R),
-
-and every entry of the stacked reference except the rotation of a segment that
-turns is a polynomial in t: one Drake PiecewisePolynomial holds them (rates by
-its derivative()), with s as an extra row.  A 1 kHz tick evaluates that
-polynomial once and one slerp per rotation that turns; before the start and
-from the last waypoint on it copies the held pose (rates exactly zero).
-
-Writing R as R_i times the slerp of the relative rotation keeps R_i exact: at
-s = 0 (each waypoint) and on a segment where it does not turn, the output is
-R_i itself, not its round trip through a quaternion.  For R_r^1 the "base" is
-frame 1, so omega_rd1 is expressed in frame 1, matching
+s = 10 tau^3 - 15 tau^4 + 6 tau^5, tau = (t - t_i) / T_i (zero velocity and
+acceleration at both ends); positions move linearly in s and rotations about
+one constant axis, R = R_i Rot(k, s phi) with R_i^T R_{i+1} = Rot(k, phi)
+(Drake's AngleAxis, phi < pi), so the rates are exact derivatives of the poses:
+pdot = sdot dp, omega = sdot phi R_i k (dR/dt = S(omega) R).  For R_r^1 the
+"base" is frame 1, so omega_rd1 is expressed in frame 1, matching
 `dualarm_drake.math.cooperative.CooperativeReference`.
+
+The motion is exactly what Drake's trajectories give (a quintic
+PiecewisePolynomial in t for the positions, a PiecewiseQuaternionSlerp in the
+clock c = i + s for the orientations; tests/test_reference.py checks it to
+1e-12), but it is sampled every 1 ms tick, and in the running transport loop a
+Python callback that evaluates those trajectories through the bindings takes
+a median 17.6 us per tick, this compiled sampler 5.1 us (the former kernel
+4.9 us): so `sample_reference` writes the formulas once, compiled
+(`dualarm_drake.math.compiled`), over one record per segment (SEGMENT).
 """
 
-import bisect
 import math
 import typing
 from dataclasses import dataclass
@@ -50,11 +40,9 @@ from typing import NamedTuple, Optional
 
 import numpy as np
 from pydrake.common import schema
-from pydrake.common.eigen_geometry import AngleAxis
 from pydrake.math import RollPitchYaw, RotationMatrix
-from pydrake.polynomial import Polynomial
-from pydrake.trajectories import PiecewisePolynomial, PiecewiseQuaternionSlerp
 
+from dualarm_drake.math.compiled import compiled
 from dualarm_drake.math.cooperative import CooperativeReference, CooperativeState
 from dualarm_drake.math.spatial import skew
 from dualarm_drake.systems.reference_ports import (
@@ -94,25 +82,18 @@ class Waypoint:
     ``pydrake.common.yaml.yaml_load_typed``.
 
     duration: time (s) from the previous waypoint (or the start) to this one,
-        > 0.  It has no meaningful default: the NaN default makes a missing
-        value fail validation.
-    p_Wa: absolute position p_a (3, world, m); None keeps the previous one.
-    rpy_Wa_deg: absolute orientation R_a as Drake RollPitchYaw angles in
-        degrees (world); None keeps the previous one.
-    p_r_a: relative position p_r^a (3, absolute frame, m); None keeps it.
-    rpy_r1_deg: relative orientation R_r^1 as roll-pitch-yaw degrees (frame 1);
-        None keeps it.
-    name: label used in error messages.
-    R_Wa: absolute orientation as a Drake schema rotation (`RotationSchema`,
-        e.g. ``!AngleAxis {angle_deg: 30, axis: [0, 0, 1]}``), instead of
-        rpy_Wa_deg.
-    R_r1: relative orientation (frame 1) as a Drake schema rotation, instead
-        of rpy_r1_deg.
+        > 0 (the NaN default makes a missing value fail validation).
+    p_Wa: absolute position p_a (3, world, m).
+    rpy_Wa_deg / R_Wa: absolute orientation R_a (world) as Drake RollPitchYaw
+        degrees, or as a Drake schema rotation (`RotationSchema`, e.g.
+        ``!AngleAxis {angle_deg: 30, axis: [0, 0, 1]}``).
     X_Wa: the whole absolute pose as a `schema.Transform` (base_frame unset or
-        "world"), instead of p_Wa and rpy_Wa_deg / R_Wa.  As in Drake, a
-        Transform without "translation" or "rotation" means zero / identity,
-        not "keep".
-    Each quantity is given by at most one of its forms.
+        "world"); as in Drake, a missing translation / rotation means zero /
+        identity, not "keep".
+    p_r_a: relative position p_r^a (3, absolute frame, m).
+    rpy_r1_deg / R_r1: relative orientation R_r^1 (frame 1), as above.
+    name: label used in error messages.
+    None keeps the previous value; each quantity is given in at most one form.
     """
 
     duration: float = math.nan
@@ -205,8 +186,6 @@ def validate_waypoints(waypoints):
             raise ValueError(f"{label}: duration must be finite (and set), got {d!r}")
         if d <= 0.0:
             raise ValueError(f"{label}: duration must be > 0 s, got {d!r}")
-        if not math.isfinite(float(d) ** -5):
-            raise ValueError(f"{label}: duration {d!r} s is too short for the quintic's coefficients (1/T^5)")
         for field in _VECTOR_FIELDS:
             x = getattr(wp, field)
             if x is None:
@@ -243,13 +222,13 @@ def _yaml_number(x, what):
         raise ValueError(f"{what} must be a number (a reference is deterministic), got {x!r}")
     if not math.isfinite(x):
         raise ValueError(f"{what} must be finite, got {x!r}")
-    return float(x)
+    return x
 
 
 def _yaml_vector3(x, what):
     if not isinstance(x, list) or len(x) != 3:
         raise ValueError(f"{what} must be a list of 3 numbers (a reference is deterministic), got {x!r}")
-    return np.array([_yaml_number(v, f"{what}[{i}]") for i, v in enumerate(x)])
+    return [_yaml_number(v, f"{what}[{i}]") for i, v in enumerate(x)]
 
 
 def _check_rotation_yaml(value):
@@ -275,7 +254,7 @@ def _check_rotation_yaml(value):
         _yaml_vector3(value["deg"], "deg")
     if "angle_deg" in value:
         _yaml_number(value["angle_deg"], "angle_deg")
-    if "axis" in value and not np.any(_yaml_vector3(value["axis"], "axis")):
+    if "axis" in value and not any(_yaml_vector3(value["axis"], "axis")):
         raise ValueError("axis must not be zero")
 
 
@@ -299,25 +278,22 @@ def _check_transform_yaml(value):
 
 def check_schema_yaml(value, tp) -> bool:
     """A rule for a raw-YAML checker (such as app/scenario.py's `_check`) for
-    the Drake schema types of `Waypoint`: `RotationSchema` (R_Wa, R_r1) and
-    `schema.Transform` (X_Wa), plain or Optional.
+    the types of Waypoint's Drake schema fields: Optional[RotationSchema]
+    (R_Wa, R_r1) and Optional[schema.Transform] (X_Wa).
 
-    Returns False when `tp` is none of them (the checker goes on with its own
-    rules) and True when `value` fits; otherwise raises ValueError saying what
-    is wrong (the checker prefixes the path).  `value` is raw YAML: mappings,
+    Returns False when `tp` is neither (the checker goes on with its own
+    rules; a plain schema.Transform elsewhere, e.g. a station pose that may be
+    random, is not judged here) and True when `value` fits; otherwise raises
+    ValueError saying what is wrong (the checker prefixes the path).  `value` is raw YAML: mappings,
     lists and scalars, a tag (!Rpy, ...) kept as the key "_tag" (as
     `pydrake.common.yaml.yaml_load` keeps it) or dropped (then the form is
     told by the keys).  Only deterministic values fit: a reference is no
     random draw."""
-    if tp in (RotationSchema, Optional[RotationSchema]):
-        check = _check_rotation_yaml
-    elif tp in (schema.Transform, Optional[schema.Transform]):
-        check = _check_transform_yaml
-    else:
+    check = {Optional[RotationSchema]: _check_rotation_yaml, Optional[schema.Transform]: _check_transform_yaml}.get(tp)
+    if check is None:
         return False
-    if value is None and typing.get_origin(tp) is typing.Union and type(None) in typing.get_args(tp):
-        return True
-    check(value)
+    if value is not None:
+        check(value)
     return True
 
 
@@ -378,36 +354,79 @@ def _min_trace_on_arc(R_0, k, phi):
 
 def _axis_angle(R_0, R_1):
     """(k, phi) with R_0^T R_1 = Rot(k, phi), phi in [0, pi] (Drake's AngleAxis);
-    exactly (any k, 0) when R_1 is R_0 (a kept orientation)."""
+    exactly (z, 0) when R_1 is R_0 (a kept orientation)."""
     if R_1 is R_0:
         return np.array([0.0, 0.0, 1.0]), 0.0
     aa = RotationMatrix(R_0.T @ R_1).ToAngleAxis()
     return np.asarray(aa.axis()).reshape(3), float(aa.angle())
 
 
-class _Turn(NamedTuple):
-    """A rotation that turns on one segment: R(s) = R_0 slerp(s) = R_0 Rot(k, s phi),
-    written into the stacked reference at `rows`."""
+#: One segment of a reference, as the compiled sampler reads it: duration T (s);
+#: for the absolute pose (_a) and the relative pose (_r): the start position
+#: p_0 and its change dp; the start orientation R_0 and the turn
+#: R_0^T R_1 = Rot(k, phi) as R_0 K, R_0 K^2 (K = S(k), for Rodrigues' formula),
+#: phi and w = phi R_0 k (the angular velocity per unit ds/dt).
+SEGMENT = np.dtype([
+    ("T", "f8"),
+    ("p_a0", "f8", 3), ("dp_a", "f8", 3),
+    ("R_a0", "f8", (3, 3)), ("R_a0K", "f8", (3, 3)), ("R_a0K2", "f8", (3, 3)), ("phi_a", "f8"), ("w_a", "f8", 3),
+    ("p_r0", "f8", 3), ("dp_r", "f8", 3),
+    ("R_r0", "f8", (3, 3)), ("R_r0K", "f8", (3, 3)), ("R_r0K2", "f8", (3, 3)), ("phi_r", "f8"), ("w_r", "f8", 3),
+])
 
-    rows: slice
-    R_0: np.ndarray
-    slerp: PiecewiseQuaternionSlerp
+# Where each quantity starts in the stacked reference (from REFERENCE_SLICES; numba reads ints).
+_P_AD, _R_AD, _V_AD = (REFERENCE_SLICES[name].start for name in ("p_ad", "R_ad", "v_ad"))
+_P_RD_A, _R_RD1, _PDOT_RD_A, _OMEGA_RD1 = (REFERENCE_SLICES[name].start
+                                           for name in ("p_rd_a", "R_rd1", "pdot_rd_a", "omega_rd1"))
 
 
-def _quintic(T):
-    """s = 10 tau^3 - 15 tau^4 + 6 tau^5, tau = u / T, as a Drake Polynomial in
-    the segment's local time u = t - t_i (PiecewisePolynomial's convention)."""
-    return Polynomial(np.array([0.0, 0.0, 0.0, 10.0 / T**3, -15.0 / T**4, 6.0 / T**5]))
+@compiled
+def quintic(tau):
+    """The time scaling s(tau) = 10 tau^3 - 15 tau^4 + 6 tau^5 and ds/dtau."""
+    return tau**3 * (10.0 + tau * (-15.0 + 6.0 * tau)), 30.0 * tau**2 * (1.0 - tau) ** 2
 
 
-def _constant(x):
-    return Polynomial(float(x))
+def _turn(R_0, k, phi):
+    """The SEGMENT fields of the turn R_0 Rot(k, s phi): R_0, R_0 K, R_0 K^2, phi, w."""
+    K = skew(k)
+    return R_0, R_0 @ K, R_0 @ K @ K, phi, phi * (R_0 @ k)
 
 
-_ROWS = REFERENCE_SIZE + 1  # the stacked reference, then s
-_S_ROW = REFERENCE_SIZE
-_PDOT_AD = slice(REFERENCE_SLICES["v_ad"].start, REFERENCE_SLICES["v_ad"].start + 3)
-_OMEGA_AD = slice(REFERENCE_SLICES["v_ad"].start + 3, REFERENCE_SLICES["v_ad"].stop)
+@compiled
+def sample_reference(t, breaks, segments, held_before, held_after, out):
+    """The stacked reference (36, REFERENCE_SLICES) at time t into `out`:
+    `held_before` before breaks[0], `held_after` from breaks[-1] on, else, on
+    segment i (breaks[i] <= t < breaks[i + 1]) with s = quintic(tau),
+    tau = (t - breaks[i]) / T:
+
+        p = p_0 + s dp,   R = R_0 Rot(k, s phi)
+                            = R_0 + sin(s phi) R_0 K + (1 - cos(s phi)) R_0 K^2,
+        pdot = sdot dp,   omega = sdot w = sdot phi R_0 k    (dR/dt = S(omega) R).
+
+    R is exactly R_0 at s = 0 and on a segment that does not turn (phi = 0).
+    A non-finite t gives NaN (no time, no reference: never a hold)."""
+    if not math.isfinite(t):
+        out[:] = np.nan
+        return
+    if t < breaks[0]:
+        out[:] = held_before
+        return
+    if t >= breaks[-1]:
+        out[:] = held_after
+        return
+    i = np.searchsorted(breaks, t, side="right") - 1
+    seg = segments[i]
+    s, ds_dtau = quintic((t - breaks[i]) / seg.T)
+    sdot = ds_dtau / seg.T
+    a, r = s * seg.phi_a, s * seg.phi_r
+    out[_P_AD:_P_AD + 3] = seg.p_a0 + s * seg.dp_a
+    out[_R_AD:_R_AD + 9] = (seg.R_a0 + math.sin(a) * seg.R_a0K + (1.0 - math.cos(a)) * seg.R_a0K2).ravel()
+    out[_V_AD:_V_AD + 3] = sdot * seg.dp_a  # (3.27)
+    out[_V_AD + 3:_V_AD + 6] = sdot * seg.w_a
+    out[_P_RD_A:_P_RD_A + 3] = seg.p_r0 + s * seg.dp_r
+    out[_R_RD1:_R_RD1 + 9] = (seg.R_r0 + math.sin(r) * seg.R_r0K + (1.0 - math.cos(r)) * seg.R_r0K2).ravel()
+    out[_PDOT_RD_A:_PDOT_RD_A + 3] = sdot * seg.dp_r  # (3.28)
+    out[_OMEGA_RD1:_OMEGA_RD1 + 3] = sdot * seg.w_r
 
 
 def _hold(pose):
@@ -416,36 +435,6 @@ def _hold(pose):
                                                 R_rd1=pose.R_r1, pdot_rd_a=np.zeros(3), omega_rd1=np.zeros(3)))
     held.flags.writeable = False
     return held
-
-
-def _segment(T, start, end, turn_a, turn_r):
-    """The polynomial rows of one segment and its `_Turn`s: positions
-    p_0 + s dp and s by the quintic, their rates by Drake's derivative(),
-    omega = sdot phi R_0 k, a rotation that does not turn as its constant
-    matrix, one that turns as zeros (the tick writes R_0 slerp(s) there)."""
-    s = _quintic(T)
-    dp = np.r_[end.p_a - start.p_a, end.p_r_a - start.p_r_a]
-    p_0 = np.r_[start.p_a, start.p_r_a]
-    pose_rows = np.array([[_constant(p_0[j]) + float(dp[j]) * s] for j in range(6)] + [[s]])
-    rates = PiecewisePolynomial([pose_rows], [0.0, T]).derivative(1).getPolynomialMatrix(0)
-    sdot = rates[6, 0]
-    out = np.array([[_constant(0.0)] for _ in range(_ROWS)])
-    out[REFERENCE_SLICES["p_ad"], 0] = pose_rows[0:3, 0]
-    out[REFERENCE_SLICES["p_rd_a"], 0] = pose_rows[3:6, 0]
-    out[_PDOT_AD, 0] = rates[0:3, 0]
-    out[REFERENCE_SLICES["pdot_rd_a"], 0] = rates[3:6, 0]
-    out[_S_ROW, 0] = s
-    turns = []
-    for name, omega_rows, R_0, (k, phi) in (("R_ad", _OMEGA_AD, start.R_a, turn_a),
-                                           ("R_rd1", REFERENCE_SLICES["omega_rd1"], start.R_r1, turn_r)):
-        if phi == 0.0:
-            out[REFERENCE_SLICES[name], 0] = [_constant(x) for x in R_0.reshape(9)]
-            continue
-        slerp = PiecewiseQuaternionSlerp([0.0, 1.0], [AngleAxis(0.0, k), AngleAxis(phi, k)])
-        w = R_0 @ slerp.angular_velocity(0.0)  # phi R_0 k, rad per unit s, constant on the segment
-        out[omega_rows, 0] = [float(w_j) * sdot for w_j in w]
-        turns.append(_Turn(REFERENCE_SLICES[name], R_0, slerp))
-    return out, tuple(turns)
 
 
 class TaskSpaceReference(ReferenceSource):
@@ -478,8 +467,7 @@ class TaskSpaceReference(ReferenceSource):
             np.array(initial.p_a), np.array(initial.R_a), np.array(initial.p_r_a), np.array(initial.R_r1)
         )
         breaks = [self._start_time]
-        rows = []  # per segment: its polynomial rows
-        self._turns = []  # per segment: the rotations that turn on it
+        segments = np.zeros(len(waypoints), dtype=SEGMENT)
         for i, wp in enumerate(waypoints):
             target, field_a, field_r = _target(wp, pose)
             k_a, phi_a = _axis_angle(pose.R_a, target.R_a)
@@ -501,47 +489,27 @@ class TaskSpaceReference(ReferenceSource):
                     f"{RELATIVE_ANGLE_MARGIN} rad of a half turn, where the absolute frame (3.2) is ill-defined"
                 )
             T = float(wp.duration)
-            if not breaks[-1] + T > breaks[-1]:
-                raise ValueError(f"{_label(i, wp)}: duration {T!r} s vanishes next to the time {breaks[-1]!r} s")
-            segment_rows, turns = _segment(T, pose, target, (k_a, phi_a), (k_r, phi_r))
-            rows.append(segment_rows)
-            self._turns.append(turns)
+            segments[i] = (T, pose.p_a, target.p_a - pose.p_a, *_turn(pose.R_a, k_a, phi_a),
+                           pose.p_r_a, target.p_r_a - pose.p_r_a, *_turn(pose.R_r1, k_r, phi_r))
             breaks.append(breaks[-1] + T)
             pose = target
         self._breaks = np.array(breaks)
-        self._breaks.flags.writeable = False
-        self._breaks_list = breaks  # for bisect
-        # bisect_right(breaks, t) = 0 before the start, N + 1 from the last
-        # waypoint on (the holds, rates exactly zero), else segment index + 1.
-        self._holds = [_hold(initial_pose)] + [None] * len(waypoints) + [_hold(pose)]
-        self._trajectory = PiecewisePolynomial(rows, breaks) if rows else None
+        self._segments = segments
+        self._held_before, self._held_after = _hold(initial_pose), _hold(pose)
+        for x in (self._breaks, self._segments):
+            x.flags.writeable = False
         DeclareReferenceOutputPorts(self, self._calc)
 
     def _calc(self, context, output):
-        self._sample_into(context.get_time(), output.get_mutable_value())
-
-    def _sample_into(self, t, out):
-        """The stacked reference (36) at time t, into `out`: one evaluation of
-        the polynomial rows, then R_0 slerp(s) for each rotation that turns."""
-        if not math.isfinite(t):  # no time: no reference (never silently a hold)
-            out[:] = math.nan
-            return
-        i = bisect.bisect_right(self._breaks_list, t)
-        held = self._holds[i]
-        if held is not None:
-            out[:] = held
-            return
-        y = self._trajectory.value(t)
-        out[:] = y[:REFERENCE_SIZE, 0]
-        for rows, R_0, slerp in self._turns[i - 1]:  # R = R_0 Rot(k, s phi)
-            R_0.dot(slerp.orientation(y[_S_ROW, 0]).rotation(), out=out[rows].reshape(3, 3))
+        sample_reference(context.get_time(), self._breaks, self._segments, self._held_before, self._held_after,
+                         output.get_mutable_value())
 
     def reference_at(self, t: float) -> CooperativeReference:
         """The desired cooperative reference at time t (a pure function of t)."""
         if isinstance(t, bool) or not isinstance(t, (int, float, np.integer, np.floating)) or not math.isfinite(t):
             raise ValueError(f"t must be a finite number, got {t!r}")
         out = np.empty(REFERENCE_SIZE)
-        self._sample_into(float(t), out)
+        sample_reference(float(t), self._breaks, self._segments, self._held_before, self._held_after, out)
         return reference_from_vectors(unstack_reference(out))
 
     def start_time(self) -> float:
