@@ -21,7 +21,7 @@ from pydrake.common.yaml import yaml_load_typed
 from dualarm_drake.station.station import StationConfig
 from dualarm_drake.systems.clik import ClikConfig
 from dualarm_drake.systems.controller import ControllerConfig
-from dualarm_drake.systems.reference import Waypoint, validate_waypoints
+from dualarm_drake.systems.reference import Waypoint, check_schema_yaml, validate_waypoints
 
 SCENARIO_DIR = Path(__file__).resolve().parents[1] / "scenarios"
 
@@ -56,6 +56,11 @@ def _type_name(tp) -> str:
 
 def _check(value, tp, path: str) -> None:
     """Checks raw YAML `value` against type `tp`, raising ScenarioError at `path`."""
+    try:
+        if check_schema_yaml(value, tp):  # a waypoint's Drake schema rotation or transform
+            return
+    except ValueError as e:
+        raise ScenarioError(f"{path}: {e}") from None
     origin = typing.get_origin(tp)
     if origin is typing.Union:
         args = [a for a in typing.get_args(tp) if a is not type(None)]
@@ -108,7 +113,10 @@ class _Loader(yaml.SafeLoader):
     """Accepts Drake's YAML tags (!Rpy, !AngleAxis, ...) as plain mappings."""
 
 
-_Loader.add_multi_constructor("!", lambda loader, _suffix, node: loader.construct_mapping(node, deep=True))
+# The tag is kept as "_tag", as pydrake.common.yaml.yaml_load keeps it, so that errors name the form.
+_Loader.add_multi_constructor(
+    "!", lambda loader, suffix, node: {**loader.construct_mapping(node, deep=True), "_tag": "!" + suffix}
+)
 
 
 def load_scenario(path_or_name) -> Scenario:

@@ -26,7 +26,7 @@ from dualarm_drake.math.cooperative import CooperativeState, grasp_poses_from_ta
 from dualarm_drake.station.closed_chain_ik import UnreachableError, solve_grasp_configuration
 from dualarm_drake.station.station import MakeDualArmStation, closed_chain_gap
 from dualarm_drake.systems.reference import TaskSpaceReference
-from dualarm_drake.systems.reference_ports import REFERENCE_PORTS
+from dualarm_drake.systems.reference_ports import REFERENCE_SLICES
 
 
 def logged_ports(loop: DualArmLoop) -> list:
@@ -45,7 +45,10 @@ def logged_ports(loop: DualArmLoop) -> list:
         ("h_int", loop.estimator.get_h_int_output_port()),
         ("V", loop.lyapunov.get_V_output_port()),
         ("dissipation", loop.lyapunov.get_dissipation_output_port()),
-    ] + [(name, loop.reference.GetOutputPort(name)) for name, _ in REFERENCE_PORTS]
+        # The stacked reference (one callback per sample, not seven); `build_closed_loop`
+        # gives each of its REFERENCE_SLICES its own log name.
+        ("reference", loop.reference.get_reference_output_port()),
+    ]
 
 
 @dataclass
@@ -104,6 +107,9 @@ def build_closed_loop(scenario: Scenario, meshcat=None) -> ClosedLoop:
         builder.Connect(port, mux.get_input_port(i))
         log_slices[log_name] = slice(start, start + port.size())
         start += port.size()
+    reference = log_slices.pop("reference")
+    for name, rows in REFERENCE_SLICES.items():
+        log_slices[name] = slice(reference.start + rows.start, reference.start + rows.stop)
     logger = builder.AddSystem(VectorLogSink(start, scenario.log_period))
     logger.set_name("log")
     builder.Connect(mux.get_output_port(0), logger.get_input_port())
