@@ -8,8 +8,9 @@ MultibodyPlant and SceneGraph in which
   to grasp frame G1 of arm 1 by a WeldJoint, and held by grasp frame G2 of
   arm 2 through a weld constraint, closing the kinematic chain while keeping
   the state at 28 = 2 x (7 + 7);
-- a GraspWrenchSensor turns the plant's reaction forces into h = [h1; h2], the
-  wrenches the hands exert on the object at their grasp points, in world.
+- a GraspWrenchSensor turns the plant's state, accelerations and net actuation
+  into h = [h1; h2], the wrenches the hands exert on the object at their grasp
+  points, in world (through the arms' joint-space dynamics).
 
 Exported ports of the station diagram:
 
@@ -184,20 +185,15 @@ def MakeDualArmStation(config: StationConfig | None = None, name: str = "station
     q0 = solve_grasp_configuration(control_model, *grasp_targets(X_WO, X_OG1, X_OG2), seeds=seeds)
     plant.SetDefaultPositions(q0)
 
-    sensor = builder.AddSystem(
-        GraspWrenchSensor(plant, arms.link7_bodies, arms.wrist_joints, arms.grasp_frames)
-    )
+    sensor = builder.AddSystem(GraspWrenchSensor(plant, control_model))
     sensor.set_name("grasp_wrench_sensor")
-    builder.Connect(plant.get_reaction_forces_output_port(), sensor.GetInputPort("reaction_forces"))
-    builder.Connect(plant.get_body_poses_output_port(), sensor.GetInputPort("body_poses"))
-    builder.Connect(plant.get_body_spatial_velocities_output_port(), sensor.GetInputPort("body_spatial_velocities"))
-    builder.Connect(
-        plant.get_body_spatial_accelerations_output_port(), sensor.GetInputPort("body_spatial_accelerations")
-    )
+    builder.Connect(plant.get_state_output_port(), sensor.get_state_input_port())
+    builder.Connect(plant.get_generalized_acceleration_output_port(), sensor.get_generalized_acceleration_input_port())
+    builder.Connect(plant.get_net_actuation_output_port(), sensor.get_net_actuation_input_port())
 
     builder.ExportInput(plant.get_actuation_input_port(), "actuation")
     builder.ExportOutput(plant.get_state_output_port(), "state")
-    builder.ExportOutput(sensor.GetOutputPort("h"), "h")
+    builder.ExportOutput(sensor.get_h_output_port(), "h")
     builder.ExportOutput(plant.get_reaction_forces_output_port(), "reaction_forces")
     builder.ExportOutput(plant.get_body_poses_output_port(), "body_poses")
     builder.ExportOutput(scene_graph.get_query_output_port(), "query_object")

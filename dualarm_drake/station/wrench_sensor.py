@@ -1,82 +1,232 @@
-"""Wrist force/torque sensing: the wrench each hand exerts on the object.
-
-The plant's reaction-forces port reports, for every joint, the spatial force
-that the parent applies to the child body at the joint's child frame Jc,
-expressed in Jc; under SAP it includes the weld constraint's forces.  Joint 7
-of each arm is the wrist: removing the gravity and the rate of change of
-momentum of link 7 (and its massless tool) from the joint-7 reaction leaves
-the wrench the object applies to the hand, whose negative is
+"""Hand force/torque sensing: the wrench each hand exerts on the object.
 
   h_i = [f_i; mu_i]: the wrench hand i exerts on the object, at the grasp
-  point p_i, expressed in world (method.md section 4).
+  point p_i, expressed in world, linear part first (method.md section 4).
 
-This is what a wrist sensor with load compensation measures, and it treats
-both hands alike, whether the hand holds the object by the weld joint or by
-the weld constraint.
+The object acts on hand i with -h_i at p_i, so the equations of motion of arm
+i alone (its own links, rotors and joint damping, without the object) read
 
-Ports:
-  input  "reaction_forces"            (plant, vector of SpatialForce by JointIndex)
-  input  "body_poses"                 (plant, vector of RigidTransform by BodyIndex)
-  input  "body_spatial_velocities"    (plant, vector of SpatialVelocity)
-  input  "body_spatial_accelerations" (plant, vector of SpatialAcceleration)
-  output "h"                          [f1; mu1; f2; mu2] (12)
+  M_i(q) vdot_i + C_i(q, v) v_i + g_i(q) + D_i v_i = tau_i - J_WGi(q)^T h_i
+
+and the arm's joint space gives six of its seven equations to the wrench:
+
+  J_WGi^T h_i = r_i,   r_i = tau_i - ID_i(q, v, vdot) - D_i v_i       (*)
+  h_i = (J_WGi J_WGi^T)^-1 J_WGi r_i                                  (**)
+
+where ID_i = M_i vdot_i + C_i v_i + g_i is the arm's inverse dynamics (Drake's
+CalcInverseDynamics plus gravity) and r_i is exactly a generalized force
+through the hand (in the range of J_WGi^T) whenever nothing else acts on the
+arm.  This is how a torque-sensing arm estimates the wrench at its tool (the
+iiwa's own external-wrench estimate works the same way); in simulation, with
+the plant's own net actuation and accelerations, it is the wrench the plant
+applied, whether the hand holds the object by the weld joint (hand 1) or the
+weld constraint (hand 2).  It needs neither the plant's list-valued ports
+(reaction forces, body poses, ...) nor link 7's kinematics: three vector
+ports, one inverse dynamics and two Jacobians per sample.
+
+Which step.  With sampled output ports (the station's default) the plant's
+accelerations and net actuation belong to the step that produced the current
+state x_{n+1}; the sensor evaluates (*) at that step's initial state,
+reconstructed exactly from the discrete update (v_{n+1} = v_n + dt vdot,
+q_{n+1} = q_n + dt v_{n+1} for the revolute joints of the arms), so h is the
+wrench of the last step (one step old, as the plant's own reaction ports),
+and SAP's implicit joint damping is taken at v_{n+1}.  Without sampled ports
+every port is at the current state and h belongs to the step about to be
+taken.  Before the plant's first step the sampled ports hold no sample (the
+accelerations and the net actuation read zero): h then reads zero, like the
+plant's reaction-forces port.
+
+Limits of the principle (a joint-torque estimate, not a strain gauge at the
+wrist): near a singular arm configuration the wrench component along the
+singular direction reaches the joints only through sigma_min(J_WGi), so the
+rounding of (**) grows as eps |r_i| / sigma_min^2; a joint that the plant holds
+at its limit (SAP's limit constraint) would add that constraint's torque to r_i.
+
+  input  "state"                     [q; v] (28): the plant's state, rad, rad/s
+  input  "generalized_acceleration"  vdot (14): the plant's accelerations, rad/s^2
+  input  "net_actuation"             tau (14): the joint torques the plant applied, N m
+  output "h"                         [f1; mu1; f2; mu2] (12), N and N m, at p_1 and
+                                     p_2, in world (linear part first)
 """
 
 import numpy as np
-from pydrake.common.value import AbstractValue
-from pydrake.math import RigidTransform
-from pydrake.multibody.math import SpatialAcceleration, SpatialForce, SpatialVelocity
+from pydrake.multibody.tree import JacobianWrtVariable, MultibodyForces, PrismaticJoint, RevoluteJoint
 from pydrake.systems.framework import LeafSystem
 
-from dualarm_drake import kernels
+from dualarm_drake.math.compiled import compiled
+from dualarm_drake.math.spatial import LINEAR_FIRST_ROWS
+
+
+def pre_step_state(x, vdot, dt, out=None):
+    """x_n = [q_n; v_n] = x - dt [v_{n+1}; vdot], from the state x = [q_{n+1};
+    v_{n+1}] after a discrete step of dt with accelerations vdot: v_n = v_{n+1}
+    - dt vdot and q_n = q_{n+1} - dt v_{n+1} (q advances by dt v: revolute and
+    prismatic joints).  In place into `out` if given (no temporaries: this runs
+    every tick)."""
+    nv = vdot.shape[0]
+    out = np.empty(2 * nv) if out is None else out
+    out[:nv] = x[nv:]
+    out[nv:] = vdot
+    out *= -dt
+    out += x
+    return out
+
+
+@compiled
+def hand_wrench(J_WG, r):
+    """h = (J J^T)^-1 J r (**): the wrench [f; mu] (6) at the grasp point whose
+    generalized force J^T h is the arm's joint residual r (7) of (*).  `J_WG`
+    is the 6x7 Jacobian of the grasp frame in Drake's row order [w; v]."""
+    J = np.ascontiguousarray(J_WG[LINEAR_FIRST_ROWS])  # rows [v; w]: J^T [f; mu] is the joint torque
+    return np.linalg.solve(J @ J.T, J @ r)
+
+
+@compiled
+def hand_wrenches(J_WG1, J_WG2, r):
+    """h = [h1; h2] (12) from the 6x14 grasp-frame Jacobians (Drake's rows [w; v])
+    of the two arms and the joint residual r = [r1; r2] (14) of (*)."""
+    h = np.empty(12)
+    h[:6] = hand_wrench(J_WG1[:, :7], r[:7])
+    h[6:] = hand_wrench(J_WG2[:, 7:], r[7:])
+    return h
+
+
+def _joint_damping(plant) -> np.ndarray:
+    """D (diagonal, as a vector over v): each joint's damping."""
+    d = np.zeros(plant.num_velocities())
+    for index in plant.GetJointIndices():
+        joint = plant.get_joint(index)
+        if joint.num_velocities() > 0:
+            d[joint.velocity_start():joint.velocity_start() + joint.num_velocities()] = joint.default_damping_vector()
+    return d
+
+
+def _check_same_arms(plant, arms_model) -> None:
+    """The arms' model must be the plant's arms: same degrees of freedom in the
+    same order, gravity, joints, inertias, rotors and kinematics (the plant
+    also holds the object, which the model lacks)."""
+    arms_plant = arms_model.plant
+    nq, nv = arms_plant.num_positions(), arms_plant.num_velocities()
+    if (plant.num_positions(), plant.num_velocities()) != (nq, nv):
+        raise ValueError(
+            f"arms_model has {nq} positions / {nv} velocities, the plant "
+            f"{plant.num_positions()} / {plant.num_velocities()}: they must model the same arms"
+        )
+    g_model = np.asarray(arms_plant.gravity_field().gravity_vector())
+    g_plant = np.asarray(plant.gravity_field().gravity_vector())
+    if not np.array_equal(g_model, g_plant):
+        raise ValueError(f"arms_model gravity {g_model} differs from the plant's {g_plant}")
+
+    def counterpart(element, has, get):
+        instance = arms_plant.GetModelInstanceName(element.model_instance())
+        if not (plant.HasModelInstanceNamed(instance) and has(element.name(), plant.GetModelInstanceByName(instance))):
+            raise ValueError(f"arms_model's '{instance}::{element.name()}' is not in the plant")
+        return get(element.name(), plant.GetModelInstanceByName(instance)), f"{instance}::{element.name()}"
+
+    bodies = []
+    for index in arms_plant.GetJointIndices():
+        joint = arms_plant.get_joint(index)
+        if joint.num_velocities() == 0:
+            continue
+        if not isinstance(joint, (RevoluteJoint, PrismaticJoint)):
+            raise ValueError(f"arms_model joint '{joint.name()}' is a {joint.type_name()} joint; the sensor needs "
+                             "revolute or prismatic joints (q advances by dt v)")
+        other, name = counterpart(joint, plant.HasJointNamed, plant.GetJointByName)
+        if (other.position_start(), other.velocity_start()) != (joint.position_start(), joint.velocity_start()):
+            raise ValueError(f"arms_model joint '{name}' is at v[{joint.velocity_start()}], in the plant at "
+                             f"v[{other.velocity_start()}]")
+        if not np.array_equal(joint.default_damping_vector(), other.default_damping_vector()):
+            raise ValueError(f"arms_model joint '{name}' has another damping than in the plant")
+        M, M_other = joint.child_body().default_spatial_inertia(), other.child_body().default_spatial_inertia()
+        if not np.array_equal(M.CopyToFullMatrix6(), M_other.CopyToFullMatrix6()):
+            raise ValueError(f"arms_model body '{name}' (child of the joint) has another inertia than in the plant")
+        bodies.append((joint.child_body(), other.child_body()))
+    for index in arms_plant.GetJointActuatorIndices():
+        actuator = arms_plant.get_joint_actuator(index)
+        other, name = counterpart(actuator, plant.HasJointActuatorNamed, plant.GetJointActuatorByName)
+        if actuator.default_reflected_inertia() != other.default_reflected_inertia():
+            raise ValueError(f"arms_model actuator '{name}' has another reflected inertia than in the plant")
+    # Same kinematics: every arm link and both grasp frames at one configuration.
+    q_probe = np.linspace(-0.7, 0.7, nq)
+    c_model, c_plant = arms_plant.CreateDefaultContext(), plant.CreateDefaultContext()
+    arms_plant.SetPositions(c_model, q_probe)
+    plant.SetPositions(c_plant, q_probe)
+    frames = [(b.body_frame(), o.body_frame()) for b, o in bodies]
+    for G in (arms_model.G1, arms_model.G2):
+        frames.append((G, counterpart(G, plant.HasFrameNamed, plant.GetFrameByName)[0]))
+    for frame, other in frames:
+        X_model = frame.CalcPoseInWorld(c_model).GetAsMatrix34()
+        X_plant = other.CalcPoseInWorld(c_plant).GetAsMatrix34()
+        if not np.allclose(X_model, X_plant, rtol=0, atol=1e-12):
+            instance = arms_plant.GetModelInstanceName(frame.model_instance())
+            raise ValueError(f"arms_model frame '{instance}::{frame.name()}' is elsewhere than in the plant "
+                             "(other bases or grasp frames: load both from one scene file)")
 
 
 class GraspWrenchSensor(LeafSystem):
-    """h = [h1; h2] from the plant's wrist reactions (see the module docstring
-    for the ports).  Per hand, the constant body-frame quantities are folded
-    at construction (kernels.hand_parameters), and a sample is one compiled
-    kernel per hand (kernels.hand_wrench)."""
+    """h = [h1; h2] from the arms' joint-space dynamics (module docstring).
 
-    def __init__(self, plant, link7_bodies, wrist_joints, grasp_frames):
+    `plant` is the station's MultibodyPlant (arms and object); `arms_model` a
+    ControlModel of the same two arms alone (its plant, and its grasp frames
+    G1, G2), which the sensor evaluates in a context of its own.
+
+      input  "state"                     [q; v] (28), rad, rad/s
+      input  "generalized_acceleration"  vdot (14), rad/s^2
+      input  "net_actuation"             tau (14), N m
+      output "h"                         [f1; mu1; f2; mu2] (12), N, N m, at p_1, p_2, world
+    """
+
+    def __init__(self, plant, arms_model):
         super().__init__()
-        self._gravity = np.asarray(plant.gravity_field().gravity_vector(), dtype=float)
-        self._hands = []
-        for body, joint, frame in zip(link7_bodies, wrist_joints, grasp_frames):
-            if frame.body().index() != body.index():
-                raise ValueError(f"grasp frame '{frame.name()}' is not on body '{body.name()}'")
-            if joint.child_body().index() != body.index():
-                raise ValueError(f"joint '{joint.name()}' does not drive body '{body.name()}'")
-            M_BBo_B = body.default_spatial_inertia()
-            mass = M_BBo_B.get_mass()
-            p_BoBcm_B = M_BBo_B.get_com()
-            I_BBcm_B = M_BBo_B.Shift(p_BoBcm_B).CalcRotationalInertia().CopyToFullMatrix3()
-            X_BJc = joint.frame_on_child().GetFixedPoseInBodyFrame()
-            p_BoG_B = frame.GetFixedPoseInBodyFrame().translation()
-            # Columns: p_GJc, p_GBcm, p_BoBcm (all in B); R_WB times them gives them in W.
-            offsets_B = np.column_stack([X_BJc.translation() - p_BoG_B, p_BoBcm_B - p_BoG_B, p_BoBcm_B])
-            self._hands.append((
-                int(body.index()), int(joint.index()),
-                kernels.hand_parameters(X_BJc.rotation().matrix(), offsets_B, mass, mass * self._gravity, I_BBcm_B),
-            ))
-        self.DeclareAbstractInputPort("reaction_forces", AbstractValue.Make([SpatialForce()]))
-        self.DeclareAbstractInputPort("body_poses", AbstractValue.Make([RigidTransform()]))
-        self.DeclareAbstractInputPort("body_spatial_velocities", AbstractValue.Make([SpatialVelocity()]))
-        self.DeclareAbstractInputPort("body_spatial_accelerations", AbstractValue.Make([SpatialAcceleration()]))
-        self.DeclareVectorOutputPort("h", 12, self._calc_h)
+        _check_same_arms(plant, arms_model)
+        arms_plant = arms_model.plant
+        self._arms_plant = arms_plant
+        self._G1, self._G2 = arms_model.G1, arms_model.G2
+        self._W = arms_plant.world_frame()
+        self._context = arms_plant.CreateDefaultContext()  # scratch: fully set by every sample
+        self._x_n = np.empty(arms_plant.num_multibody_states())  # scratch: the sample's state
+        self._forces = MultibodyForces(arms_plant)  # scratch: gravity and damping at the sample's state
+        self._origin = np.zeros(3)
+        self._nv = nv = plant.num_velocities()
+        # With sampled ports, vdot and tau are of the step that ended at the current state.
+        self._sampled = plant.time_step() > 0 and plant.has_sampled_output_ports()
+        self._dt = plant.time_step()  # 0 for a continuous plant
+        # SAP takes joint damping implicitly, -D v_{n+1}; the force elements give -D v_n.
+        damping = _joint_damping(arms_plant)
+        self._damping_dt = damping * self._dt if np.any(damping) and self._dt > 0 else None
+        self._state = self.DeclareVectorInputPort("state", 2 * nv)
+        self._vdot = self.DeclareVectorInputPort("generalized_acceleration", nv)
+        self._tau = self.DeclareVectorInputPort("net_actuation", nv)
+        self.DeclareVectorOutputPort("h", 12, self._calc_h, prerequisites_of_calc={self.all_input_ports_ticket()})
+
+    def get_state_input_port(self):
+        return self._state
+
+    def get_generalized_acceleration_input_port(self):
+        return self._vdot
+
+    def get_net_actuation_input_port(self):
+        return self._tau
 
     def get_h_output_port(self):
         return self.GetOutputPort("h")
 
     def _calc_h(self, context, output):
-        F_all = self.get_input_port(0).Eval(context)
-        X_all = self.get_input_port(1).Eval(context)
-        V_all = self.get_input_port(2).Eval(context)
-        A_all = self.get_input_port(3).Eval(context)
-        h = np.empty(12)
-        for i, (b, j, params) in enumerate(self._hands):
-            F_Jc, A_WB = F_all[j], A_all[b]
-            kernels.hand_wrench(
-                X_all[b].rotation().matrix(), F_Jc.translational(), F_Jc.rotational(), V_all[b].rotational(),
-                A_WB.rotational(), A_WB.translational(), params, h, 6 * i,
-            )
-        output.SetFromVector(h)
+        x = self._state.Eval(context)
+        vdot = self._vdot.Eval(context)
+        tau = self._tau.Eval(context)
+        if self._sampled and not vdot.any() and not tau.any():
+            output.SetFromVector(np.zeros(12))  # the plant has not stepped: no sample
+            return
+        plant, pc = self._arms_plant, self._context
+        # The state of the sample: the last step's initial state (sampled ports) or the current one.
+        plant.SetPositionsAndVelocities(pc, pre_step_state(x, vdot, self._dt, self._x_n) if self._sampled else x)
+        # (*) r = tau - (M vdot + C v - tau_g + D v): force elements are gravity and joint damping.
+        plant.CalcForceElementsContribution(pc, self._forces)
+        r = tau - plant.CalcInverseDynamics(pc, vdot, self._forces)
+        if self._damping_dt is not None:
+            r -= self._damping_dt * vdot  # D (v_{n+1} - v_n) = D dt vdot
+        kV, W = JacobianWrtVariable.kV, self._W
+        J_WG1 = plant.CalcJacobianSpatialVelocity(pc, kV, self._G1, self._origin, W, W)
+        J_WG2 = plant.CalcJacobianSpatialVelocity(pc, kV, self._G2, self._origin, W, W)
+        output.SetFromVector(hand_wrenches(J_WG1, J_WG2, r))
