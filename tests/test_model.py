@@ -1,4 +1,4 @@
-"""The authored iiwa 14 model against its parameter table."""
+"""The authored iiwa 14 model against its parameter table, and the station's object inertia and gravity."""
 
 import json
 
@@ -171,3 +171,32 @@ def test_malformed_parameter_table(tmp_path):
     bad.write_text(json.dumps({**PARAMS, "joints": {k: v for k, v in PARAMS["joints"].items() if k != "iiwa_joint_4"}}))
     with pytest.raises(ValueError, match="iiwa_joint_4"):
         load_parameters(bad)
+
+
+# ----------------------------------------------------------------------------
+# the held object and gravity in the station (Drake's SpatialInertia, the plant's gravity)
+
+
+@pytest.mark.parametrize("com", [(0.0, 0.0, 0.0), (0.06, 0.05, -0.04)])
+def test_object_inertia_is_the_solid_box_about_its_centre_of_mass_shifted(com):
+    """Closed form: I_Ocm = m/12 diag(sy^2 + sz^2, sx^2 + sz^2, sx^2 + sy^2),
+    shifted to Oo by the parallel-axis theorem, I_Oo = I_Ocm + m (|p|^2 I - p p^T)."""
+    from dualarm_drake.station.station import ObjectConfig, object_spatial_inertia
+
+    obj = ObjectConfig(mass=4.0, size=[0.24, 0.2, 0.16], p_OoOcm_O=list(com))
+    M = object_spatial_inertia(obj)
+    m, (sx, sy, sz), p = obj.mass, obj.size, np.asarray(com)
+    I_cm = m / 12 * np.diag([sy**2 + sz**2, sx**2 + sz**2, sx**2 + sy**2])
+    I_Oo = I_cm + m * (p @ p * np.eye(3) - np.outer(p, p))
+    assert M.get_mass() == pytest.approx(m, abs=1e-15)
+    np.testing.assert_allclose(M.get_com(), p, rtol=0, atol=1e-15)
+    np.testing.assert_allclose(M.CalcRotationalInertia().CopyToFullMatrix3(), I_Oo, rtol=0, atol=1e-15)
+
+
+def test_object_gravity_wrench_uses_the_plants_gravity():
+    """g_o = [-m g_W; 0] (3.30) with Drake's default gravity, 9.81 m/s^2 down."""
+    from dualarm_drake.station.station import MakeDualArmStation, ObjectConfig, StationConfig
+
+    parts = MakeDualArmStation(StationConfig(object=ObjectConfig(mass=2.5)))
+    np.testing.assert_array_equal(parts.plant.gravity_field().gravity_vector(), [0.0, 0.0, -9.81])
+    np.testing.assert_allclose(parts.g_o(), [0.0, 0.0, 2.5 * 9.81, 0.0, 0.0, 0.0], rtol=0, atol=1e-14)

@@ -27,15 +27,13 @@ from pydrake.common.schema import Transform
 from pydrake.geometry import Box
 from pydrake.math import RigidTransform
 from pydrake.multibody.plant import AddMultibodyPlant, MultibodyPlantConfig
-from pydrake.multibody.tree import FixedOffsetFrame, SpatialInertia, UnitInertia, WeldJoint
+from pydrake.multibody.tree import FixedOffsetFrame, SpatialInertia, WeldJoint
 from pydrake.systems.framework import DiagramBuilder
 
 from dualarm_drake.station.closed_chain_ik import grasp_targets, solve_grasp_configuration
 from dualarm_drake.station.control_model import ControlModel
 from dualarm_drake.station.scene import DEFAULT_SCENE, add_arms, check_joint_order
 from dualarm_drake.station.wrench_sensor import GraspWrenchSensor
-
-GRAVITY = 9.81  # m/s^2, Drake's default
 
 
 def _default_object_pose():
@@ -87,12 +85,11 @@ def object_grasp_frames(obj: ObjectConfig):
 
 
 def object_spatial_inertia(obj: ObjectConfig) -> SpatialInertia:
-    """A solid box's inertia about its centre of mass, at the (possibly
-    off-centre) centre of mass, expressed in O and taken about Oo."""
-    sx, sy, sz = obj.size
-    G_Bcm = UnitInertia.SolidBox(sx, sy, sz)
-    p = np.asarray(obj.p_OoOcm_O, dtype=float)
-    return SpatialInertia(obj.mass, p, G_Bcm.ShiftFromCenterOfMass(p))
+    """M_OOo_O: a solid box's rotational inertia about its centre of mass Ocm,
+    with Ocm at the (possibly off-centre) p_OoOcm_O, taken about Oo and
+    expressed in O (Drake's SolidBoxWithMass about Ocm, shifted to Oo)."""
+    M_OOcm_O = SpatialInertia.SolidBoxWithMass(obj.mass, *obj.size)
+    return M_OOcm_O.Shift(-np.asarray(obj.p_OoOcm_O, dtype=float))  # p_OcmOo_O
 
 
 @dataclass
@@ -112,8 +109,10 @@ class StationParts:
     weld_joint: object  # the WeldJoint holding the object on hand 1
 
     def g_o(self) -> np.ndarray:
-        """The object's gravity wrench g_o = [-m g_vec; 0] = [0, 0, m g, 0, 0, 0] (3.30)."""
-        return np.array([0.0, 0.0, self.config.object.mass * GRAVITY, 0.0, 0.0, 0.0])
+        """The object's gravity wrench g_o = [-m g_W; 0] (3.30) (the left-hand-side
+        term: what the hands must apply), with the plant's gravity g_W."""
+        g_W = self.plant.gravity_field().gravity_vector()
+        return np.concatenate((-self.object_body.default_mass() * g_W, np.zeros(3)))
 
     # The station diagram's ports (Drake's style), so wiring code names no port by string.
     def get_actuation_input_port(self):
