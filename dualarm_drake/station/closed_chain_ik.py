@@ -2,16 +2,35 @@
 object's grasp points are.
 
 Given the object pose X_WO and the grasp points X_OG1, X_OG2 on the object,
-each arm's inverse kinematics is independent (6 equations, 7 unknowns), so
-each is solved by a damped Gauss-Newton iteration to machine precision, with
-a small pull toward the seed posture in the null space.  Joint limits are
-checked, not clamped: a solution outside them is reported as unreachable.
+each arm's inverse kinematics is independent (6 equations, 7 unknowns).  Per
+arm and per seed, Drake's InverseKinematics solves
+
+  min |q_i - q_seed,i|^2  s.t.  p_WGi(q) = p_WGi,d,  angle(R_WGi(q), R_WGi,d) <= THETA_BOUND,
+                                q_lower <= q <= q_upper   (the plant's joint limits)
+
+with the other arm's joints locked, and a few Newton steps on the pose error
+(minimum-norm steps through the grasp-frame Jacobian) then polish the solution
+to `tol` (1e-12): the orientation bound is not tight because an angle bound of
+zero has no gradient at its solution.  The polish never leaves the joint
+limits: a joint whose step would leave them is held where it is and the
+others take the step; a solution outside the limits is reported as
+unreachable, never clamped.
 """
 
 import numpy as np
-from pydrake.math import RigidTransform
+from pydrake.math import RigidTransform, RotationMatrix
+from pydrake.multibody.inverse_kinematics import InverseKinematics
+from pydrake.multibody.tree import JacobianWrtVariable
+from pydrake.solvers import Solve
 
-from dualarm_drake.math.spatial import drake_to_linear_first
+from dualarm_drake.math.spatial import LINEAR_FIRST_ROWS
+
+# The orientation constraint's angle bound (rad) and the position constraint's
+# half-width (m) for the optimizer; the Newton polish takes both to `tol`.
+THETA_BOUND = 1e-6
+POSITION_TOLERANCE = 1e-9
+MAX_STEP = 0.5  # rad: the polish's longest step (it starts next to the solution)
+_ORIGIN = np.zeros(3)
 
 
 class UnreachableError(ValueError):
@@ -27,34 +46,76 @@ def pose_error(X_WG, X_WG_desired) -> np.ndarray:
     return e
 
 
-def _solve_arm(model, context, frame, arm_slice, X_WG_desired, seed, max_iterations, tol):
-    from pydrake.multibody.tree import JacobianWrtVariable
-
-    plant = model.plant
+def _polish(plant, context, frame, arm, q, X_WG_desired, tol, max_iterations):
+    """Newton steps on pose_error within the joint limits; returns (q, e)."""
     W = plant.world_frame()
-    q = plant.GetPositions(context).copy()
-    q[arm_slice] = seed
+    lower, upper = plant.GetPositionLowerLimits()[arm], plant.GetPositionUpperLimits()[arm]
+    q = q.copy()
     for _ in range(max_iterations):
         plant.SetPositions(context, q)
         e = pose_error(plant.CalcRelativeTransform(context, W, frame), X_WG_desired)
-        if np.linalg.norm(e[:3]) < tol and np.linalg.norm(e[3:]) < tol:
-            return q[arm_slice], e
-        J = drake_to_linear_first(
-            plant.CalcJacobianSpatialVelocity(context, JacobianWrtVariable.kV, frame, np.zeros(3), W, W)
-        )[:, arm_slice]
-        damping = 1e-6 + 1e-2 * min(1.0, np.linalg.norm(e))
-        JJt = J @ J.T + damping**2 * np.eye(6)
-        dq = J.T @ np.linalg.solve(JJt, e)
-        # Pull toward the seed in the null space (keeps the elbow where the seed put it).
-        N = np.eye(7) - J.T @ np.linalg.solve(JJt, J)
-        dq += 0.1 * N @ (seed - q[arm_slice])
-        step = np.linalg.norm(dq)
-        if step > 0.5:
-            dq *= 0.5 / step
-        q[arm_slice] += dq
+        if np.linalg.norm(e[:3]) <= tol and np.linalg.norm(e[3:]) <= tol:
+            return q, e
+        J = plant.CalcJacobianSpatialVelocity(context, JacobianWrtVariable.kV, frame, _ORIGIN, W, W)
+        J = J[LINEAR_FIRST_ROWS][:, arm]
+        free = np.ones(7, dtype=bool)
+        while free.any():  # hold the joints whose step would leave their limits
+            dq = np.zeros(7)
+            dq[free] = np.linalg.lstsq(J[:, free], e, rcond=None)[0]
+            dq *= min(1.0, MAX_STEP / max(np.linalg.norm(dq), 1e-300))
+            q_arm = q[arm] + dq
+            leaving = free & ((q_arm < lower) | (q_arm > upper))
+            if not leaving.any():
+                break
+            free &= ~leaving
+        else:
+            break  # every joint held: no step left
+        q[arm] = q_arm
     plant.SetPositions(context, q)
-    e = pose_error(plant.CalcRelativeTransform(context, W, frame), X_WG_desired)
-    return q[arm_slice], e
+    return q, pose_error(plant.CalcRelativeTransform(context, W, frame), X_WG_desired)
+
+
+def _arm_joints(plant, instance):
+    return [plant.get_joint(j) for j in plant.GetJointIndices(instance) if plant.get_joint(j).num_positions() > 0]
+
+
+def _solve_arm(model, arm_index, X_WG_desired, seed, tol, max_iterations):
+    """(q (14), e (6), solver_ok) for one arm from one seed (14); the other arm
+    is locked at the seed."""
+    plant = model.plant
+    frame = (model.G1, model.G2)[arm_index]
+    arm = slice(7 * arm_index, 7 * arm_index + 7)
+    context = plant.CreateDefaultContext()
+    plant.SetPositions(context, seed)
+    for joint in _arm_joints(plant, model.arms.instances[1 - arm_index]):
+        joint.Lock(context)
+    ik = InverseKinematics(plant, context)  # joint limits from the plant
+    W = plant.world_frame()
+    p = X_WG_desired.translation()
+    ik.AddPositionConstraint(frame, _ORIGIN, W, p - POSITION_TOLERANCE, p + POSITION_TOLERANCE)
+    ik.AddOrientationConstraint(W, X_WG_desired.rotation(), frame, RotationMatrix(), THETA_BOUND)
+    prog = ik.get_mutable_prog()
+    q_vars = ik.q()
+    prog.AddQuadraticErrorCost(np.eye(7), seed[arm], q_vars[arm])  # stay on the seed's branch
+    prog.SetInitialGuess(q_vars, seed)
+    result = Solve(prog)
+    q = result.GetSolution(q_vars)
+    polished, e = _polish(plant, plant.CreateDefaultContext(), frame, arm, q, X_WG_desired, tol, max_iterations)
+    if not result.is_success():  # report the nearer of the optimizer's point and the polished one
+        e_ik = _error_at(plant, frame, q, X_WG_desired)
+        if _size(e_ik) < _size(e):
+            return q, e_ik, False
+    return polished, e, result.is_success()
+
+
+def _size(e):
+    return np.linalg.norm(e[:3]) + np.linalg.norm(e[3:])
+
+
+def _error_at(plant, frame, q, X_WG_desired):
+    context = plant.CreateDefaultContext()
+    plant.SetPositions(context, q)
+    return pose_error(plant.CalcRelativeTransform(context, plant.world_frame(), frame), X_WG_desired)
 
 
 def solve_grasp_configuration(
@@ -65,35 +126,46 @@ def solve_grasp_configuration(
     tol: float = 1e-12,
     max_iterations: int = 200,
 ) -> np.ndarray:
-    """q (14) with X_WG1(q) = X_WG1_desired and X_WG2(q) = X_WG2_desired.
+    """q (14) with X_WG1(q) = X_WG1_desired and X_WG2(q) = X_WG2_desired to `tol`
+    (m and rad), inside the joint limits.
 
-    `model` is a ControlModel; `seeds` a list of 14-vectors tried in order.
-    Raises UnreachableError naming the arm, its residual and any joint limit
-    violated if no seed converges inside the joint limits.
+    `model` is a ControlModel; `seeds` a list of 14-vectors tried in order (each
+    arm takes the first seed from which it converges).  `max_iterations` bounds
+    the Newton polish.  Raises UnreachableError naming the arm, its residual and
+    any joint limit violated if no seed converges inside the joint limits.
     """
-    context = model.CreateDefaultContext()
+    if not (np.isfinite(tol) and tol > 0):
+        raise ValueError(f"tol must be a positive number, got {tol}")
+    seeds = [np.asarray(seed, dtype=float) for seed in seeds]
+    if not seeds:
+        raise ValueError("seeds must hold at least one 14-vector")
+    for k, seed in enumerate(seeds):
+        if seed.shape != (14,) or not np.all(np.isfinite(seed)):
+            raise ValueError(f"seeds[{k}] must be 14 finite joint angles, got shape {seed.shape}")
     q = np.zeros(14)
-    for arm_index, (frame, X_des) in enumerate(((model.G1, X_WG1_desired), (model.G2, X_WG2_desired))):
+    lo, hi = model.q_lower, model.q_upper
+    for arm_index, X_des in enumerate((X_WG1_desired, X_WG2_desired)):
         arm = slice(7 * arm_index, 7 * arm_index + 7)
         name = f"iiwa_{arm_index + 1}"
         failures = []
         for seed in seeds:
-            seed = np.asarray(seed, dtype=float)
-            q_arm, e = _solve_arm(model, context, frame, arm, X_des, seed[arm], max_iterations, tol)
+            q_all, e, solver_ok = _solve_arm(model, arm_index, X_des, seed, tol, max_iterations)
+            q_arm = q_all[arm]
             err_p, err_R = np.linalg.norm(e[:3]), np.linalg.norm(e[3:])
-            lo, hi = model.q_lower[arm], model.q_upper[arm]
-            outside = [j + 1 for j in range(7) if not lo[j] <= q_arm[j] <= hi[j]]
-            if err_p < 1e-9 and err_R < 1e-9 and not outside:
+            outside = [j + 1 for j in range(7) if not lo[arm][j] <= q_arm[j] <= hi[arm][j]]
+            if err_p <= tol and err_R <= tol and not outside:
                 q[arm] = q_arm
                 break
-            failures.append((err_p, err_R, outside))
+            failures.append((err_p, err_R, outside, solver_ok))
         else:
             best = min(failures, key=lambda f: (bool(f[2]), f[0] + f[1]))
             why = (
                 f"joints {best[2]} outside their limits"
-                if best[2] and best[0] < 1e-9
+                if best[2]
                 else f"residual {best[0]:.3g} m / {best[1]:.3g} rad"
             )
+            if not any(f[3] for f in failures):
+                why += "; InverseKinematics found no solution within the joint limits"
             p = X_des.translation()
             raise UnreachableError(
                 f"arm '{name}' cannot reach its grasp pose at p = [{p[0]:.3f}, {p[1]:.3f}, {p[2]:.3f}] m "
@@ -104,6 +176,3 @@ def solve_grasp_configuration(
 
 def grasp_targets(X_WO: RigidTransform, X_OG1: RigidTransform, X_OG2: RigidTransform):
     return X_WO @ X_OG1, X_WO @ X_OG2
-
-
-
