@@ -252,3 +252,34 @@ def test_ports_are_named_and_sized():
     assert sensor.get_net_actuation_input_port().size() == 14
     assert sensor.get_h_output_port().size() == 12
     assert parts.get_h_output_port().size() == 12
+
+
+def _sensor_and_sampled_weld(time_step, t=0.2):
+    """(h at t - dt, h at t, hand 1's sampled weld reaction at t) of the driven station."""
+    config = StationConfig(object=ObjectConfig(mass=4.0, p_OoOcm_O=OFF_CENTRE), scene_file=ROTATED_SCENE)
+    config.time_step = time_step
+    parts, station, diagram = _driven_station(config, np.r_[np.full(7, 2.0), np.full(7, -1.5)])
+    simulator = Simulator(diagram)
+    h = []
+    for t_k in (t - time_step, t):
+        simulator.AdvanceTo(t_k)
+        context = simulator.get_context()
+        h.append(station.GetOutputPort("h").Eval(station.GetMyContextFromRoot(context)).copy())
+    pc = parts.plant.GetMyContextFromRoot(simulator.get_context())
+    return h[0], h[1], _weld_reaction_in_world(parts.plant, pc, parts.weld_joint, parts.arms.grasp_frames[0])
+
+
+def test_drakes_sampled_weld_reaction_lags_by_less_than_a_step():
+    """Drake's sampled reaction port evaluates the last step's forces with the
+    kinematics of the state after it, so it differs from the step's wrench (the
+    sensor, checked exactly above) by part of the wrench's change over one
+    step: |h1 - F_weld| <= dt |dh1/dt|, and first order in dt (the wrist-vs-weld
+    comparison of test_station, with its bound derived)."""
+    gaps = []
+    for dt in (1e-3, 5e-4):
+        h_prev, h, h1_weld = _sensor_and_sampled_weld(dt)
+        gap = np.abs(h[:6] - h1_weld).max()
+        change = np.abs(h[:6] - h_prev[:6]).max()  # dt |dh1/dt|
+        assert 0.0 < gap <= change
+        gaps.append(gap)
+    assert 1.7 < gaps[0] / gaps[1] < 2.3
