@@ -16,8 +16,8 @@ and the arm's joint space gives six of its seven equations to the wrench:
 where ID_i = M_i vdot_i + C_i v_i + g_i is the arm's inverse dynamics (Drake's
 CalcInverseDynamics plus gravity) and r_i is exactly a generalized force
 through the hand (in the range of J_WGi^T) whenever nothing else acts on the
-arm.  This is how a torque-sensing arm estimates the wrench at its tool (the
-iiwa's own external-wrench estimate works the same way); in simulation, with
+arm.  This is how an arm with joint torque sensors (the iiwa is one) estimates
+the wrench at its tool; in simulation, with
 the plant's own net actuation and accelerations, it is the wrench the plant
 applied, whether the hand holds the object by the weld joint (hand 1) or the
 weld constraint (hand 2).  It needs neither the plant's list-valued ports
@@ -41,6 +41,9 @@ wrist): near a singular arm configuration the wrench component along the
 singular direction reaches the joints only through sigma_min(J_WGi), so the
 rounding of (**) grows as eps |r_i| / sigma_min^2; a joint that the plant holds
 at its limit (SAP's limit constraint) would add that constraint's torque to r_i.
+
+The sensor keeps one scratch context of the arms' model, set whole by every
+sample: one sensor serves one simulation thread at a time.
 
   input  "state"                     [q; v] (28): the plant's state, rad, rad/s
   input  "generalized_acceleration"  vdot (14): the plant's accelerations, rad/s^2
