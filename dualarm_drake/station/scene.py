@@ -29,7 +29,7 @@ class ArmHandles:
     instances: tuple
     grasp_frames: tuple  # (G1, G2)
     link7_bodies: tuple
-    wrist_joints: tuple  # joint 7 of each arm: the wrist force/torque sensor
+    wrist_joints: tuple  # joint 7 of each arm (the wrist)
 
 
 def resolve_scene_file(parser: Parser, scene_file: str) -> str:
