@@ -8,8 +8,9 @@ MultibodyPlant and SceneGraph in which
   to grasp frame G1 of arm 1 by a WeldJoint, and held by grasp frame G2 of
   arm 2 through a weld constraint, closing the kinematic chain while keeping
   the state at 28 = 2 x (7 + 7);
-- a GraspWrenchSensor turns the plant's reaction forces into h = [h1; h2], the
-  wrenches the hands exert on the object at their grasp points, in world.
+- a GraspWrenchSensor turns the plant's state, accelerations and net actuation
+  into h = [h1; h2], the wrenches the hands exert on the object at their grasp
+  points, in world (through the arms' joint-space dynamics).
 
 Exported ports of the station diagram:
 
@@ -26,15 +27,13 @@ from pydrake.common.schema import Transform
 from pydrake.geometry import Box
 from pydrake.math import RigidTransform
 from pydrake.multibody.plant import AddMultibodyPlant, MultibodyPlantConfig
-from pydrake.multibody.tree import FixedOffsetFrame, SpatialInertia, UnitInertia, WeldJoint
+from pydrake.multibody.tree import FixedOffsetFrame, SpatialInertia, WeldJoint
 from pydrake.systems.framework import DiagramBuilder
 
 from dualarm_drake.station.closed_chain_ik import grasp_targets, solve_grasp_configuration
 from dualarm_drake.station.control_model import ControlModel
 from dualarm_drake.station.scene import DEFAULT_SCENE, add_arms, check_joint_order
 from dualarm_drake.station.wrench_sensor import GraspWrenchSensor
-
-GRAVITY = 9.81  # m/s^2, Drake's default
 
 
 def _default_object_pose():
@@ -86,12 +85,11 @@ def object_grasp_frames(obj: ObjectConfig):
 
 
 def object_spatial_inertia(obj: ObjectConfig) -> SpatialInertia:
-    """A solid box's inertia about its centre of mass, at the (possibly
-    off-centre) centre of mass, expressed in O and taken about Oo."""
-    sx, sy, sz = obj.size
-    G_Bcm = UnitInertia.SolidBox(sx, sy, sz)
-    p = np.asarray(obj.p_OoOcm_O, dtype=float)
-    return SpatialInertia(obj.mass, p, G_Bcm.ShiftFromCenterOfMass(p))
+    """M_OOo_O: a solid box's rotational inertia about its centre of mass Ocm,
+    with Ocm at the (possibly off-centre) p_OoOcm_O, taken about Oo and
+    expressed in O (Drake's SolidBoxWithMass about Ocm, shifted to Oo)."""
+    M_OOcm_O = SpatialInertia.SolidBoxWithMass(obj.mass, *obj.size)
+    return M_OOcm_O.Shift(-np.asarray(obj.p_OoOcm_O, dtype=float))  # p_OcmOo_O
 
 
 @dataclass
@@ -111,8 +109,10 @@ class StationParts:
     weld_joint: object  # the WeldJoint holding the object on hand 1
 
     def g_o(self) -> np.ndarray:
-        """The object's gravity wrench g_o = [-m g_vec; 0] = [0, 0, m g, 0, 0, 0] (3.30)."""
-        return np.array([0.0, 0.0, self.config.object.mass * GRAVITY, 0.0, 0.0, 0.0])
+        """The object's gravity wrench g_o = [-m g_W; 0] (3.30) (the left-hand-side
+        term: what the hands must apply), with the plant's gravity g_W."""
+        g_W = self.plant.gravity_field().gravity_vector()
+        return np.concatenate((-self.object_body.default_mass() * g_W, np.zeros(3)))
 
     # The station diagram's ports (Drake's style), so wiring code names no port by string.
     def get_actuation_input_port(self):
@@ -184,20 +184,15 @@ def MakeDualArmStation(config: StationConfig | None = None, name: str = "station
     q0 = solve_grasp_configuration(control_model, *grasp_targets(X_WO, X_OG1, X_OG2), seeds=seeds)
     plant.SetDefaultPositions(q0)
 
-    sensor = builder.AddSystem(
-        GraspWrenchSensor(plant, arms.link7_bodies, arms.wrist_joints, arms.grasp_frames)
-    )
+    sensor = builder.AddSystem(GraspWrenchSensor(plant, control_model))
     sensor.set_name("grasp_wrench_sensor")
-    builder.Connect(plant.get_reaction_forces_output_port(), sensor.GetInputPort("reaction_forces"))
-    builder.Connect(plant.get_body_poses_output_port(), sensor.GetInputPort("body_poses"))
-    builder.Connect(plant.get_body_spatial_velocities_output_port(), sensor.GetInputPort("body_spatial_velocities"))
-    builder.Connect(
-        plant.get_body_spatial_accelerations_output_port(), sensor.GetInputPort("body_spatial_accelerations")
-    )
+    builder.Connect(plant.get_state_output_port(), sensor.get_state_input_port())
+    builder.Connect(plant.get_generalized_acceleration_output_port(), sensor.get_generalized_acceleration_input_port())
+    builder.Connect(plant.get_net_actuation_output_port(), sensor.get_net_actuation_input_port())
 
     builder.ExportInput(plant.get_actuation_input_port(), "actuation")
     builder.ExportOutput(plant.get_state_output_port(), "state")
-    builder.ExportOutput(sensor.GetOutputPort("h"), "h")
+    builder.ExportOutput(sensor.get_h_output_port(), "h")
     builder.ExportOutput(plant.get_reaction_forces_output_port(), "reaction_forces")
     builder.ExportOutput(plant.get_body_poses_output_port(), "body_poses")
     builder.ExportOutput(scene_graph.get_query_output_port(), "query_object")
