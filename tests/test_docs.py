@@ -21,7 +21,7 @@ THIS_FILE = Path(__file__).resolve()
 SECTION_CITATION = re.compile(r"method\.md(?:'s)?[\s#]+sections?\s+(\d+(?:\s*(?:-|,|and)\s*\d+)*)")
 # "(docs/method.md, the force loop)", "(method.md, torque limits)"
 TOPIC_CITATION = re.compile(r"method\.md, (?:the )?([A-Za-z][A-Za-z -]*[A-Za-z])\)")
-EQUATION = re.compile(r"\(3\.(\d+)\)")
+EQUATION = re.compile(r"\(3\.([1-9]\d*)\)")  # the chapter numbers its equations from (3.1)
 SECTION_HEADING = re.compile(r"^## (\d+)\. \S", re.MULTILINE)
 HEADING = re.compile(r"^#{1,6} (.+)$", re.MULTILINE)
 
@@ -85,7 +85,7 @@ def test_the_citation_patterns_see_the_known_citations():
     # One of each form, read by eye from the code.
     assert ("dualarm_drake/math/grasp.py", 4) in sections  # "method.md section 4"
     assert {("dualarm_drake/math/cooperative.py", n) for n in (1, 2, 3)} <= sections  # "sections 1-3"
-    assert {("dualarm_drake/analysis/reproduce.py", n) for n in (3, 5, 6)} <= sections  # "sections 3, 5 and 6"
+    assert {("dualarm_drake/analysis/reproduce/__init__.py", n) for n in (3, 5, 6)} <= sections  # "sections 3, 5 and 6"
     assert ("tests/test_reference.py", 2) in sections  # "method.md\n    # section 2"
     assert ("dualarm_drake/app/scenario.py", "force loop") in cited_topics(texts)
     equations = set(cited_equations(texts))

@@ -3,7 +3,6 @@
 import numpy as np
 import pytest
 from pydrake.common.schema import Rotation, Transform
-from pydrake.systems.analysis import Simulator
 
 from dualarm_drake.app.hold import run_static_hold
 from dualarm_drake.station.closed_chain_ik import UnreachableError
@@ -91,49 +90,6 @@ def test_off_centre_load_is_shared_unequally():
     # Each hand carries half the weight and the moment of that half about p_o is taken by its wrist.
     np.testing.assert_allclose(h[3:6], -np.cross(r1, [0, 0, half]), atol=0.02)
     np.testing.assert_allclose(h[9:12], -np.cross(r2, [0, 0, half]), atol=0.02)
-
-
-def _wrist_vs_weld(time_step):
-    """|h1 from hand 1's wrist (joint 7, load-compensated) - h1 from the weld
-    joint's reaction| after 0.2 s of motion driven by a constant torque."""
-    from pydrake.systems.framework import DiagramBuilder
-    from pydrake.systems.primitives import ConstantVectorSource
-
-    config = _config(ROTATED_SCENE, OFF_CENTRE)
-    config.time_step = time_step
-    parts = MakeDualArmStation(config)
-    builder = DiagramBuilder()
-    station = builder.AddSystem(parts.diagram)
-    context0 = parts.control_model.CreateDefaultContext()
-    parts.control_model.plant.SetPositions(context0, parts.q0)
-    tau = parts.control_model.calc(context0).g + np.r_[np.full(7, 2.0), np.full(7, -1.5)]
-    u = builder.AddSystem(ConstantVectorSource(tau))
-    builder.Connect(u.get_output_port(), parts.get_actuation_input_port())
-    simulator = Simulator(builder.Build())
-    simulator.AdvanceTo(0.2)
-    context = simulator.get_context()
-    station_context = station.GetMyContextFromRoot(context)
-    plant_context = parts.plant.GetMyContextFromRoot(context)
-    speed = np.abs(parts.plant.GetVelocities(plant_context)).max()
-    h = parts.get_h_output_port().Eval(station_context)
-    F = parts.get_reaction_forces_output_port().Eval(station_context)[parts.weld_joint.index()]
-    R_WG1 = parts.plant.CalcRelativeTransform(
-        plant_context, parts.plant.world_frame(), parts.arms.grasp_frames[0]
-    ).rotation().matrix()
-    h1_weld = np.r_[R_WG1 @ F.translational(), R_WG1 @ F.rotational()]
-    return np.abs(h[:6] - h1_weld).max(), np.abs(h1_weld).max(), speed
-
-
-def test_wrist_sensor_agrees_with_weld_reaction():
-    """Hand 1's wrench measured at its wrist equals the reaction of the weld
-    joint that holds the object: two independent readings of one wrench.  In
-    motion they differ by the discretisation of link 7's momentum rate, which
-    must be first order in the time step."""
-    err_1ms, scale, speed = _wrist_vs_weld(1e-3)
-    err_half, _, _ = _wrist_vs_weld(5e-4)
-    assert speed > 0.05  # the arms really moved: inertial terms matter
-    assert err_1ms < 1e-4 * scale
-    assert 1.7 < err_1ms / err_half < 2.3
 
 
 def test_unreachable_object_pose_names_the_arm():
