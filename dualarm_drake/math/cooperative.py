@@ -1,40 +1,174 @@
 """Cooperative task variables, Jacobians and CLIK errors of a dual-arm system.
 
-Implements method.md sections 1-3 (chapter equations (3.1)-(3.28)), pure numpy.
+Implements method.md sections 1-3 (chapter equations (3.1)-(3.28)).
 
 Conventions (method.md):
   * every vector is expressed in the world/base frame W unless its name says
     otherwise (``p_r_a``: absolute frame a, ``R_r1``/``omega_rd1``: frame 1);
   * twists are stacked linear part first, v = [pdot; omega];
   * ``J_WG1``, ``J_WG2`` are the 6x7 geometric Jacobians (linear rows first) of
-    the grasp-frame origins p_W1, p_W2, whose rotations are R_W1, R_W2.
+    the grasp-frame origins p_W1, p_W2, whose rotations are R_W1, R_W2;
+    ``Jd_WG1``, ``Jd_WG2`` are the same as Drake returns them (6x14, angular
+    rows first, each zero in the other arm's columns).
 
-Every public function validates its inputs and raises ``ValueError`` naming
-the offending argument.  The functions run inside a 1 kHz loop, so they work
-on small fixed-size arrays and avoid needless temporaries.
+Two layers:
+  * the laws, each written once as array expressions over named float arrays
+    (rotations 3x3, poses as R and p) and `compiled` (math/compiled.py), so the
+    CLIK (systems/clik_law.py) calls them at 1 kHz: `axis_angle`,
+    `rotation_about`, `relative_orientation_of`, `absolute_pose_of`,
+    `relative_position_of`, `task_pose`, `orientation_error_of`,
+    `absolute_jacobian_of`, `relative_jacobian_of`, `task_jacobian_of`,
+    `task_jacobian_from_drake`, `task_error_of`, `desired_task_velocity_of`.
+    They do not validate (a compiled function cannot format an error);
+  * the public functions and records below them, which validate their inputs
+    (``ValueError`` naming the offending argument), reject the half turn of
+    (3.2) (`check_half_turn`) and call the laws.
 """
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
+from pydrake.common.eigen_geometry import AngleAxis
+from pydrake.math import RotationMatrix
 
-from dualarm_drake.math.spatial import skew
+from dualarm_drake.math.compiled import compiled
+from dualarm_drake.math.spatial import compose, drake_to_linear_first, rotate, skew, vee
 
 #: Relative rotations closer than this (rad) to pi are rejected: the half
 #: rotation Rot(k, theta/2) of (3.2) jumps there (k and -k both fit).
 PI_MARGIN = 1e-6
 
+#: Below this sin(theta), the relative rotation is the identity and its axis is
+#: arbitrary ([1, 0, 0] is returned).
+AXIS_EPS = 1e-15
+
 # Inputs claimed to be rotations must satisfy |R^T R - I|_max below this.
 _ORTHONORMAL_TOL = 1e-6
 
-# Below this sin(theta), the relative rotation is the identity and its axis is
-# arbitrary.
-_AXIS_EPS = 1e-15
 
-_E_X = np.array([1.0, 0.0, 0.0])
-_E_X.flags.writeable = False
-_I3 = np.eye(3)
-_I3.flags.writeable = False
+# --------------------------------------------------------------------------
+# the laws (compiled)
+
+
+@compiled
+def rotation_about(k, angle):
+    """Rodrigues: Rot(k, angle) = I + sin(angle) S(k) + (1 - cos(angle)) S(k)^2, |k| = 1."""
+    K = skew(k)
+    return np.eye(3) + np.sin(angle) * K + (1.0 - np.cos(angle)) * compose(K, K)
+
+
+@compiled
+def axis_angle(R_12):
+    """(k, theta) with R_12 = Rot(k, theta), |k| = 1, theta in [0, pi] (no check near pi).
+
+    sin(theta) k = vee(R_12) and cos(theta) = (trace R_12 - 1)/2; atan2 of the
+    two is accurate over the whole range (arccos is not near 0 or pi).  For
+    sin(theta) <= AXIS_EPS the axis is arbitrary: [1, 0, 0].
+    """
+    sin_k = vee(R_12)
+    s = np.sqrt(np.sum(sin_k * sin_k))
+    theta = np.arctan2(s, 0.5 * (np.trace(R_12) - 1.0))
+    if s > AXIS_EPS:
+        return sin_k / s, theta
+    return np.array([1.0, 0.0, 0.0]), theta
+
+
+@compiled
+def relative_orientation_of(R_W1, R_W2):
+    """R_r^1 = R_1^T R_2  (3.4)."""
+    return compose(R_W1.T, R_W2)
+
+
+@compiled
+def absolute_pose_of(p_W1, R_W1, p_W2, R_r1):
+    """(p_Wa, R_Wa, theta) of (3.1), (3.2) given R_r1 = R_1^T R_2 = Rot(k, theta):
+
+    p_a = (p_1 + p_2)/2,  R_a = R_1 Rot(k, theta/2).
+    The caller rejects theta near pi (`check_half_turn`)."""
+    k, theta = axis_angle(R_r1)
+    return 0.5 * (p_W1 + p_W2), compose(R_W1, rotation_about(k, 0.5 * theta)), theta
+
+
+@compiled
+def relative_position_of(p_W1, p_W2, R_Wa):
+    """(p_r, p_r_a): p_r = p_2 - p_1 (3.3) and p_r^a = R_a^T p_r (3.5)."""
+    p_r = p_W2 - p_W1
+    return p_r, rotate(R_Wa.T, p_r)
+
+
+@compiled
+def task_pose(p_W1, R_W1, p_W2, R_W2):
+    """The cooperative task pose (3.1)-(3.5) of two grasp poses:
+    (p_a, R_a, p_r, p_r_a, R_r1, theta), theta the angle of R_r1."""
+    R_r1 = relative_orientation_of(R_W1, R_W2)
+    p_a, R_a, theta = absolute_pose_of(p_W1, R_W1, p_W2, R_r1)
+    p_r, p_r_a = relative_position_of(p_W1, p_W2, R_a)
+    return p_a, R_a, p_r, p_r_a, R_r1, theta
+
+
+@compiled
+def orientation_error_of(R_d, R):
+    """e_O(R_d, R) = vee(R_d R^T) = 1/2 (n x n_d + s x s_d + a x a_d)  (3.24)."""
+    return vee(compose(R_d, R.T))
+
+
+@compiled
+def absolute_jacobian_of(Jq_WG1, Jq_WG2):
+    """J_a = [J_1/2  J_2/2] = (J_1q + J_2q)/2 (6x14)  (3.17), where J_iq (6x14) is
+    arm i's grasp-frame Jacobian wrt all of q = [q_1; q_2] (zero in the other arm's columns)."""
+    return 0.5 * (Jq_WG1 + Jq_WG2)
+
+
+@compiled
+def relative_jacobian_of(Jq_WG1, Jq_WG2):
+    """J_r = [-J_1  J_2] = J_2q - J_1q (6x14)  (3.19), J_iq as in `absolute_jacobian_of`."""
+    return Jq_WG2 - Jq_WG1
+
+
+@compiled
+def task_jacobian_of(Jq_WG1, Jq_WG2):
+    """J = [J_a; J_r] (12x14) of the CLIK (3.20), J_iq as in `absolute_jacobian_of`."""
+    J = np.empty((12, 14))
+    J[:6] = absolute_jacobian_of(Jq_WG1, Jq_WG2)
+    J[6:] = relative_jacobian_of(Jq_WG1, Jq_WG2)
+    return J
+
+
+@compiled
+def task_jacobian_from_drake(Jd_WG1, Jd_WG2):
+    """J = [J_a; J_r] (12x14) from the grasp frames' Drake Jacobians (6x14, [w; v],
+    wrt v = qdot): the same J_iq with rows linear first."""
+    return task_jacobian_of(drake_to_linear_first(Jd_WG1), drake_to_linear_first(Jd_WG2))
+
+
+@compiled
+def task_error_of(p_a, R_a, p_r, R_r1, R_1, p_ad, R_ad, p_rd_a, R_rd1):
+    """e = [e_a; e_r] (12, world):
+
+    e_a = [p_ad - p_a;  e_O(R_ad, R_a)]                          (3.24)
+    e_r = [R_a p_rd^a - p_r;  R_1 e_O(R_rd^1, R_r^1)]            (3.25)
+    """
+    e = np.empty(12)
+    e[0:3] = p_ad - p_a
+    e[3:6] = orientation_error_of(R_ad, R_a)
+    e[6:9] = rotate(R_a, p_rd_a) - p_r
+    e[9:12] = rotate(R_1, orientation_error_of(R_rd1, R_r1))
+    return e
+
+
+@compiled
+def desired_task_velocity_of(R_a, R_1, v_ad, p_rd_a, pdot_rd_a, omega_rd1, omega_a):
+    """v_d = [v_ad; v_rd] (12, world):
+
+    v_ad = [pdot_ad; omega_ad]                                        (3.27)
+    v_rd = [R_a pdot_rd^a + omega_a x (R_a p_rd^a);  R_1 omega_rd^1]    (3.28)
+    """
+    v_d = np.empty(12)
+    v_d[0:6] = v_ad
+    v_d[6:9] = rotate(R_a, pdot_rd_a) + np.cross(omega_a, rotate(R_a, p_rd_a))
+    v_d[9:12] = rotate(R_1, omega_rd1)
+    return v_d
 
 
 # --------------------------------------------------------------------------
@@ -42,8 +176,8 @@ _I3.flags.writeable = False
 
 
 def _vector(name, x, n):
-    """Returns x as a float array of shape (n,), or raises ValueError naming it."""
-    a = np.asarray(x, dtype=float)
+    """Returns x as a contiguous float array of shape (n,), or raises ValueError naming it."""
+    a = np.ascontiguousarray(x, dtype=float)
     if a.shape != (n,):
         raise ValueError(f"{name} must have shape ({n},), got {a.shape}")
     if not np.isfinite(a).all():
@@ -52,8 +186,8 @@ def _vector(name, x, n):
 
 
 def _matrix(name, x, shape):
-    """Returns x as a float array of the given shape, or raises ValueError naming it."""
-    a = np.asarray(x, dtype=float)
+    """Returns x as a contiguous float array of the given shape, or raises ValueError naming it."""
+    a = np.ascontiguousarray(x, dtype=float)
     if a.shape != shape:
         raise ValueError(f"{name} must have shape {shape}, got {a.shape}")
     if not np.isfinite(a).all():
@@ -64,7 +198,7 @@ def _matrix(name, x, shape):
 def _rotation(name, R):
     """Returns R as a 3x3 float array after checking it is a rotation matrix."""
     a = _matrix(name, R, (3, 3))
-    err = np.abs(a.T @ a - _I3).max()
+    err = np.abs(a.T @ a - np.eye(3)).max()
     if err > _ORTHONORMAL_TOL:
         raise ValueError(f"{name} is not orthonormal (max |R^T R - I| = {err:.3g})")
     if np.linalg.det(a) <= 0.0:
@@ -72,35 +206,22 @@ def _rotation(name, R):
     return a
 
 
-# --------------------------------------------------------------------------
-# rotations
-
-
-def _rot(k, angle):
-    """Rodrigues: Rot(k, angle) = I + sin(angle) S(k) + (1 - cos(angle)) S(k)^2, |k| = 1."""
-    K = skew(k)
-    return _I3 + np.sin(angle) * K + (1.0 - np.cos(angle)) * (K @ K)
-
-
-def _axis_angle(R_12, name, pi_margin):
-    # sin(theta) k = vee(R - R^T) / 2 and cos(theta) = (trace R - 1) / 2; atan2
-    # of the two is accurate over the whole range (arccos is not near 0 or pi).
-    v = 0.5 * np.array(
-        [R_12[2, 1] - R_12[1, 2], R_12[0, 2] - R_12[2, 0], R_12[1, 0] - R_12[0, 1]]
-    )
-    s = np.sqrt(v @ v)
-    c = 0.5 * (R_12[0, 0] + R_12[1, 1] + R_12[2, 2] - 1.0)
-    theta = float(np.arctan2(s, c))
-    if theta > np.pi - pi_margin:
+def check_half_turn(theta, name, pi_margin=PI_MARGIN):
+    """Raises ValueError if the relative rotation angle theta (of `name`) is
+    within pi_margin of pi, where (3.2) is undefined; returns theta otherwise."""
+    theta = float(theta)
+    if theta > math.pi - pi_margin:
         raise ValueError(
             f"{name}: relative rotation angle {theta:.9f} rad is within {pi_margin:g} of pi; "
             "the axis-angle pair (k, theta) with theta in [0, pi) and hence the half "
             "rotation Rot(k, theta/2) of the absolute orientation (3.2) are ill-defined "
             "there (k and -k give two different 'halfway' frames)"
         )
-    if s > _AXIS_EPS:
-        return v / s, theta
-    return _E_X.copy(), theta
+    return theta
+
+
+# --------------------------------------------------------------------------
+# rotations
 
 
 def relative_rotation_axis_angle(R_12, pi_margin=PI_MARGIN):
@@ -113,12 +234,16 @@ def relative_rotation_axis_angle(R_12, pi_margin=PI_MARGIN):
     restricts theta to [0, pi), because at pi the half angle used by (3.2) is
     ill-defined (both k and -k represent R_12).
     """
-    R_12 = _rotation("R_12", R_12)
-    return _axis_angle(R_12, "R_12", pi_margin)
+    k, theta = axis_angle(_rotation("R_12", R_12))
+    return k, check_half_turn(theta, "R_12", pi_margin)
 
 
 # --------------------------------------------------------------------------
 # task variables (3.1)-(3.5)
+
+
+def _grasp_poses(p_W1, R_W1, p_W2, R_W2):
+    return _vector("p_W1", p_W1, 3), _rotation("R_W1", R_W1), _vector("p_W2", p_W2, 3), _rotation("R_W2", R_W2)
 
 
 def absolute_pose(p_W1, R_W1, p_W2, R_W2, pi_margin=PI_MARGIN):
@@ -132,17 +257,9 @@ def absolute_pose(p_W1, R_W1, p_W2, R_W2, pi_margin=PI_MARGIN):
     symmetric in the two arms.  Raises ValueError if the grasp frames are
     (within ``pi_margin``) half a turn apart.  Returns (p_Wa, R_Wa).
     """
-    p_W1 = _vector("p_W1", p_W1, 3)
-    p_W2 = _vector("p_W2", p_W2, 3)
-    R_W1 = _rotation("R_W1", R_W1)
-    R_W2 = _rotation("R_W2", R_W2)
-    return _absolute_pose(p_W1, R_W1, p_W2, R_W2, R_W1.T @ R_W2, pi_margin)
-
-
-def _absolute_pose(p_W1, R_W1, p_W2, R_W2, R_r1, pi_margin):
-    k, theta = _axis_angle(R_r1, "R_W1^T R_W2", pi_margin)
-    p_Wa = 0.5 * (p_W1 + p_W2)
-    R_Wa = R_W1 @ _rot(k, 0.5 * theta)
+    p_W1, R_W1, p_W2, R_W2 = _grasp_poses(p_W1, R_W1, p_W2, R_W2)
+    p_Wa, R_Wa, theta = absolute_pose_of(p_W1, R_W1, p_W2, relative_orientation_of(R_W1, R_W2))
+    check_half_turn(theta, "R_W1^T R_W2", pi_margin)
     return p_Wa, R_Wa
 
 
@@ -150,16 +267,18 @@ def grasp_poses_from_task(p_Wa, R_Wa, p_r_a, R_r1, pi_margin=PI_MARGIN):
     """The grasp poses that realise a task pose: the inverse of (3.1)-(3.5).
 
     p_r = R_a p_r^a, p_1 = p_a - p_r / 2, p_2 = p_a + p_r / 2;
-    R_r^1 = Rot(k, theta), R_1 = R_a Rot(k, theta/2)^T, R_2 = R_1 R_r^1.
-    Returns ((p_W1, R_W1), (p_W2, R_W2)).
+    R_r^1 = Rot(k, theta), R_1 = R_a Rot(k, theta/2)^T, R_2 = R_1 R_r^1
+    (Rot(k, theta/2) by Drake's AngleAxis).  Returns ((p_W1, R_W1), (p_W2, R_W2)).
     """
     p_Wa = _vector("p_Wa", p_Wa, 3)
     R_Wa = _rotation("R_Wa", R_Wa)
     p_r_a = _vector("p_r_a", p_r_a, 3)
     R_r1 = _rotation("R_r1", R_r1)
-    k, theta = _axis_angle(R_r1, "R_r1", pi_margin)
+    k, theta = axis_angle(R_r1)
+    check_half_turn(theta, "R_r1", pi_margin)
+    half = RotationMatrix(AngleAxis(0.5 * theta, k)).matrix()
     p_r = R_Wa @ p_r_a
-    R_W1 = R_Wa @ _rot(k, 0.5 * theta).T
+    R_W1 = R_Wa @ half.T
     return (p_Wa - 0.5 * p_r, R_W1), (p_Wa + 0.5 * p_r, R_W1 @ R_r1)
 
 
@@ -173,13 +292,9 @@ def relative_pose(p_W1, R_W1, p_W2, R_W2, R_Wa):
     ``R_Wa`` is the absolute orientation of (3.2) (see `absolute_pose`).
     Returns (p_r, p_r_a, R_r1).
     """
-    p_W1 = _vector("p_W1", p_W1, 3)
-    p_W2 = _vector("p_W2", p_W2, 3)
-    R_W1 = _rotation("R_W1", R_W1)
-    R_W2 = _rotation("R_W2", R_W2)
-    R_Wa = _rotation("R_Wa", R_Wa)
-    p_r = p_W2 - p_W1
-    return p_r, R_Wa.T @ p_r, R_W1.T @ R_W2
+    p_W1, R_W1, p_W2, R_W2 = _grasp_poses(p_W1, R_W1, p_W2, R_W2)
+    p_r, p_r_a = relative_position_of(p_W1, p_W2, _rotation("R_Wa", R_Wa))
+    return p_r, p_r_a, relative_orientation_of(R_W1, R_W2)
 
 
 def orientation_error(R_d, R):
@@ -192,14 +307,7 @@ def orientation_error(R_d, R):
     e_O = vee(M - M^T) / 2 with M = R_d R^T, which is the same sum
     (S(x X y) = y x^T - x y^T).
     """
-    R_d = _rotation("R_d", R_d)
-    R = _rotation("R", R)
-    return _orientation_error(R_d, R)
-
-
-def _orientation_error(R_d, R):
-    M = R_d @ R.T
-    return 0.5 * np.array([M[2, 1] - M[1, 2], M[0, 2] - M[2, 0], M[1, 0] - M[0, 1]])
+    return orientation_error_of(_rotation("R_d", R_d), _rotation("R", R))
 
 
 # --------------------------------------------------------------------------
@@ -207,25 +315,21 @@ def _orientation_error(R_d, R):
 
 
 def _arm_jacobians(J_WG1, J_WG2):
-    return _matrix("J_WG1", J_WG1, (6, 7)), _matrix("J_WG2", J_WG2, (6, 7))
+    """The 6x7 blocks J_WG1, J_WG2 (checked) as 6x14 Jacobians wrt all of q."""
+    Jq_WG1, Jq_WG2 = np.zeros((6, 14)), np.zeros((6, 14))
+    Jq_WG1[:, :7] = _matrix("J_WG1", J_WG1, (6, 7))
+    Jq_WG2[:, 7:] = _matrix("J_WG2", J_WG2, (6, 7))
+    return Jq_WG1, Jq_WG2
 
 
 def absolute_jacobian(J_WG1, J_WG2):
     """Absolute Jacobian J_a = [J_1/2  J_2/2] (6x14): v_a = J_a qdot = (v_1 + v_2)/2   (3.17)."""
-    J1, J2 = _arm_jacobians(J_WG1, J_WG2)
-    J_a = np.empty((6, 14))
-    np.multiply(J1, 0.5, out=J_a[:, :7])
-    np.multiply(J2, 0.5, out=J_a[:, 7:])
-    return J_a
+    return absolute_jacobian_of(*_arm_jacobians(J_WG1, J_WG2))
 
 
 def relative_jacobian(J_WG1, J_WG2):
     """Relative Jacobian J_r = [-J_1  J_2] (6x14): v_r = J_r qdot = v_2 - v_1   (3.19)."""
-    J1, J2 = _arm_jacobians(J_WG1, J_WG2)
-    J_r = np.empty((6, 14))
-    np.negative(J1, out=J_r[:, :7])
-    J_r[:, 7:] = J2
-    return J_r
+    return relative_jacobian_of(*_arm_jacobians(J_WG1, J_WG2))
 
 
 def task_jacobian(J_WG1, J_WG2):
@@ -234,13 +338,7 @@ def task_jacobian(J_WG1, J_WG2):
     Rows 0-5: absolute twist [pdot_a; omega_a]; rows 6-11: relative twist
     [pdot_r; omega_r], all in the world frame; q = [q_1; q_2].
     """
-    J1, J2 = _arm_jacobians(J_WG1, J_WG2)
-    J = np.empty((12, 14))
-    np.multiply(J1, 0.5, out=J[:6, :7])
-    np.multiply(J2, 0.5, out=J[:6, 7:])
-    np.negative(J1, out=J[6:, :7])
-    J[6:, 7:] = J2
-    return J
+    return task_jacobian_of(*_arm_jacobians(J_WG1, J_WG2))
 
 
 # --------------------------------------------------------------------------
@@ -282,14 +380,10 @@ class CooperativeState:
     @classmethod
     def from_grasp_poses(cls, p_W1, R_W1, p_W2, R_W2, pi_margin=PI_MARGIN):
         """Builds the state from the two grasp poses via (3.1)-(3.5)."""
-        p_W1 = _vector("p_W1", p_W1, 3)
-        p_W2 = _vector("p_W2", p_W2, 3)
-        R_W1 = _rotation("R_W1", R_W1)
-        R_W2 = _rotation("R_W2", R_W2)
-        R_r1 = R_W1.T @ R_W2
-        p_a, R_a = _absolute_pose(p_W1, R_W1, p_W2, R_W2, R_r1, pi_margin)
-        p_r = p_W2 - p_W1
-        return cls(p_a=p_a, R_a=R_a, p_r=p_r, p_r_a=R_a.T @ p_r, R_r1=R_r1, R_1=R_W1)
+        p_W1, R_W1, p_W2, R_W2 = _grasp_poses(p_W1, R_W1, p_W2, R_W2)
+        p_a, R_a, p_r, p_r_a, R_r1, theta = task_pose(p_W1, R_W1, p_W2, R_W2)
+        check_half_turn(theta, "R_W1^T R_W2", pi_margin)
+        return cls(p_a=p_a, R_a=R_a, p_r=p_r, p_r_a=p_r_a, R_r1=R_r1, R_1=R_W1)
 
 
 _STATE_FIELDS = (
@@ -377,13 +471,8 @@ def task_error(state, ref):
     displacement; orientation: sin(phi) u, see `orientation_error`).
     """
     _check_state_ref(state, ref)
-    e = np.empty(12)
-    np.subtract(ref.p_ad, state.p_a, out=e[0:3])
-    e[3:6] = _orientation_error(ref.R_ad, state.R_a)
-    e[6:9] = state.R_a @ ref.p_rd_a
-    e[6:9] -= state.p_r
-    e[9:12] = state.R_1 @ _orientation_error(ref.R_rd1, state.R_r1)
-    return e
+    return task_error_of(state.p_a, state.R_a, state.p_r, state.R_r1, state.R_1,
+                         ref.p_ad, ref.R_ad, ref.p_rd_a, ref.R_rd1)
 
 
 def desired_task_velocity(state, ref, omega_a):
@@ -405,10 +494,5 @@ def desired_task_velocity(state, ref, omega_a):
     """
     _check_state_ref(state, ref)
     omega_a = _vector("omega_a", omega_a, 3)
-    R_a = state.R_a
-    v = np.empty(12)
-    v[0:6] = ref.v_ad
-    Rp = R_a @ ref.p_rd_a
-    v[6:9] = R_a @ ref.pdot_rd_a + skew(omega_a) @ Rp
-    v[9:12] = state.R_1 @ ref.omega_rd1
-    return v
+    return desired_task_velocity_of(state.R_a, state.R_1, ref.v_ad, ref.p_rd_a, ref.pdot_rd_a,
+                                    ref.omega_rd1, omega_a)
