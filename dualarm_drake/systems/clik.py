@@ -6,31 +6,19 @@ state is the desired joint configuration q_d (14); every `period` seconds
   qdot = J# (v_d + K e) + (I - J# J) qdot_0                               (3.20)
   q_d <- q_d + period * qdot
 
-with, all evaluated at q_d (method.md sections 1-3):
+with J, e, v_d, K, J# (damped least squares) and qdot_0 evaluated at q_d as
+systems/clik_law.py states them (method.md sections 1-3); `ClikConfig` holds
+the gains, the damping, the null-space criterion and the choice of omega_a:
 
-  J        task Jacobian [J_a; J_r] (12x14) of (3.17), (3.19)
-  e        task error [e_a; e_r] (12) of (3.24), (3.25)
-  v_d      desired task twist [v_ad; v_rd] (12) of (3.27), (3.28)
-  K        diag(k_abs_position I3, k_abs_orientation I3, k_rel_position I3,
-           k_rel_orientation I3); K = 0 is open-loop resolved rate
-  J#       damped least-squares inverse J^T (J J^T + lambda^2 I)^-1, with
-           lambda^2 = (1 - (sigma_min / sigma_threshold)^2) lambda_max^2 when
-           the smallest singular value sigma_min of J is below sigma_threshold,
-           0 otherwise (then J# is the Moore-Penrose pseudo-inverse of the
-           full-row-rank J)
-  qdot_0   null-space velocity: k_null * grad w(q) with the joint-limit
-           criterion w(q) = -1/(2n) sum_i ((q_i - qbar_i)/(q_max,i - q_min,i))^2
-           (qbar_i the range centres, n = 14), or k_null (q_posture - q), or 0.
-
-Because J# J != I for a redundant J, (3.20) is evaluated as
-qdot = qdot_0 + J^T (J J^T + lambda^2 I)^-1 (v_d + K e - J qdot_0): one 12x12
-solve, no pseudo-inverse is formed.
-
-The omega_a of (3.28) (the absolute angular velocity needed while qdot is
-being computed) is, by `ClikConfig.omega_a`:
-  "desired"  (default) omega_ad, the reference's v_ad[3:];
-  "previous" (J_a qdot)[3:] of the previous CLIK step, kept in a second
-             discrete state group (3, zero before the first step).
+  null_space_criterion  "joint_limits" (default): qdot_0 = k_null grad w(q),
+                        w(q) = -1/(2n) sum_i ((q_i - qbar_i)/(q_max,i - q_min,i))^2;
+                        "posture": k_null (q_posture - q); "none": 0
+  omega_a               the omega_a of (3.28), the absolute angular velocity
+                        needed while qdot is being computed:
+                        "desired" (default) omega_ad, the reference's v_ad[3:];
+                        "previous" (J_a qdot)[3:] of the previous CLIK step,
+                        kept in a second discrete state group (3, zero before
+                        the first step).
 With "desired", an absolute orientation error (actual omega_a != omega_ad)
 leaks into the relative position error through the term S(omega_a) R_a p_rd^a
 of (3.28): de_r,p/dt = -k_rel_position e_r,p + S(omega_a - omega_used) R_a p_rd^a.
@@ -39,27 +27,16 @@ of (3.28): de_r,p/dt = -k_rel_position e_r,p + S(omega_a - omega_used) R_a p_rd^
 Nothing is clamped: if q_d leaves the joint limits of the control model or a
 value becomes non-finite, the update raises RuntimeError naming the joint.
 
-Ports:
-  input  "reference" (36) the cooperative reference p_ad (3), R_ad (9,
-         row-major), v_ad (6), p_rd_a (3), R_rd1 (9, row-major), pdot_rd_a (3),
-         omega_rd1 (3), stacked (dualarm_drake.systems.reference_ports.REFERENCE_SLICES)
-  output "q_d"        (14) the state q_d
-  output "qdot_d"     (14) the qdot of (3.20) at the current q_d and inputs:
-                      exactly the one the next update applies
-  output "e"          (12) task error [e_a; e_r] at q_d, (3.24)-(3.25)
-  output "sigma_min"  (1)  smallest singular value of J at q_d (for logs)
-
 Cost per tick (the CLIK runs at 1 kHz, see BENCHMARKS.md): the whole tick
-(grasp poses, J, J J^T, the damping, the step and q_next) is one cache entry,
-with its own plant context per system context, shared by "qdot_d", "e",
-"sigma_min" and the update; its arithmetic is compiled
-(`dualarm_drake.kernels`: clik_frame_tick, clik_step_tick, with the 12x12
-solve by Cholesky factorisation).  The
-smallest singular value is needed only to decide whether lambda = 0: by Weyl's
-inequality |sigma_min(J) - sigma_min(J_ref)| <= ||J - J_ref||_F, so after one
-SVD at J_ref the test sigma_min(J) >= sigma_threshold holds without another SVD
-while sigma_min(J_ref) - ||J - J_ref||_F >= sigma_threshold; the exact value
-(output "sigma_min") is computed only when that output is evaluated.
+(grasp poses and Jacobians from the plant, then one compiled
+`clik_law.clik_tick`: J, J J^T, the damping, the step and q_next) is one cache
+entry, with its own plant context per system context, shared by "qdot_d",
+"e", "sigma_min" and the update.  The damping evaluates sigma_min(J) only
+when Weyl's inequality does not already certify sigma_min >= sigma_threshold
+(see clik_law).  The "sigma_min" output (for logs) is the tick's value when it
+made one; else sqrt(lambda_min(J J^T)) of the tick's J J^T (compiled, about
+6 us), and an SVD of J only where that is not accurate to
+clik_law.SIGMA_RTOL (sigma_min < about 1e-3 sigma_max, near a singularity).
 """
 
 import math
@@ -71,12 +48,23 @@ from pydrake.common.value import AbstractValue
 from pydrake.multibody.tree import JacobianWrtVariable
 from pydrake.systems.framework import BasicVector, LeafSystem, ValueProducer
 
-from dualarm_drake import kernels
-from dualarm_drake.math.cooperative import PI_MARGIN, _axis_angle
+from dualarm_drake.math.cooperative import check_half_turn
 from dualarm_drake.station.control_model import ControlModel
+from dualarm_drake.systems.clik_law import (
+    NULL_SPACE_CRITERIA,
+    ClikStatus,
+    absolute_angular_velocity,
+    clik_law,
+    clik_tick,
+    damping_lambda2,  # noqa: F401  (public here too: the damping rule of ClikConfig)
+    first_outside,
+    new_tick,
+    null_space_attractor,
+    sigma_min_of_gram,
+)
 from dualarm_drake.systems.reference_ports import REFERENCE_PORT, REFERENCE_SIZE
 
-NULL_SPACE_OPTIONS = ("joint_limits", "posture", "none")
+NULL_SPACE_OPTIONS = NULL_SPACE_CRITERIA
 OMEGA_A_OPTIONS = ("desired", "previous")
 
 
@@ -124,7 +112,9 @@ class ClikConfig:
         number("lambda_max")
         number("k_null")
         if self.null_space_criterion not in NULL_SPACE_OPTIONS:
-            raise ValueError(f"clik.null_space_criterion must be one of {NULL_SPACE_OPTIONS}, got {self.null_space_criterion!r}")
+            raise ValueError(
+                f"clik.null_space_criterion must be one of {NULL_SPACE_OPTIONS}, got {self.null_space_criterion!r}"
+            )
         if self.omega_a not in OMEGA_A_OPTIONS:
             raise ValueError(f"clik.omega_a must be one of {OMEGA_A_OPTIONS}, got {self.omega_a!r}")
         if self.q_posture is not None:
@@ -145,18 +135,9 @@ class ClikConfig:
         ).astype(float)
 
 
-def damping_lambda2(sigma_min: float, sigma_threshold: float, lambda_max: float) -> float:
-    """lambda^2 of the damped least-squares inverse: 0 for sigma_min >= sigma_threshold,
-    (1 - (sigma_min/sigma_threshold)^2) lambda_max^2 below it (continuous at the threshold)."""
-    if sigma_min >= sigma_threshold:
-        return 0.0
-    r = sigma_min / sigma_threshold
-    return (1.0 - r * r) * lambda_max * lambda_max
-
-
 class ClikStep:
-    """Everything one CLIK step computes at (q_d, reference); arrays in world
-    (read-only views of the kernel's output vector, kernels.STEP_SLICES).
+    """Everything one CLIK step computes at (q_d, reference); arrays in world,
+    read-only copies of the tick's (clik_law.CLIK_TICK):
 
       qdot (14)         the qdot of (3.20)
       e (12)            task error (3.24)-(3.25)
@@ -168,31 +149,28 @@ class ClikStep:
 
     __slots__ = ("qdot", "e", "v_d", "qdot_0", "omega_a", "omega_a_next")
 
-    def __init__(self, x):
-        x = x[:kernels.STEP_SIZE].copy()
-        x.flags.writeable = False
-        for name, sl in kernels.STEP_SLICES.items():
-            setattr(self, name, x[sl])
+    def __init__(self, tick):
+        for name in ("qdot", "e", "v_d", "qdot_0", "omega_a"):
+            x = tick[name].copy()
+            x.flags.writeable = False
+            setattr(self, name, x)
+        self.omega_a_next = absolute_angular_velocity(tick["J"], self.qdot)
+        self.omega_a_next.flags.writeable = False
 
 
 class _ClikScratch:
     """Per-context scratch of the CLIK (the value of its "clik tick" cache
-    entry): a control-model plant context and the arrays the tick kernels
-    write (kernels.clik_frame_tick, clik_step_tick).  J_ref and
-    scalars[S_SIGMA_REF] are the last exact SVD (kept across ticks for the
-    Weyl test)."""
+    entry): a control-model plant context, the tick record that
+    clik_law.clik_tick writes (its Weyl reference J_ref, sigma_ref is kept
+    across ticks) and the status of the last tick.  (Drake deep-copies it per
+    context, so it holds no views into the record.)"""
 
-    __slots__ = ("plant_context", "J", "A", "J_ref", "frame", "out", "scalars", "status")
+    __slots__ = ("plant_context", "tick", "status")
 
     def __init__(self, plant_context):
         self.plant_context = plant_context
-        self.J = np.zeros((12, 14))
-        self.A = np.zeros((12, 12))
-        self.J_ref = np.zeros((12, 14))
-        self.frame = np.zeros(kernels.FRAME_SIZE)
-        self.out = np.zeros(kernels.STEP_SIZE + 14)  # the step, then q_next
-        self.scalars = np.zeros(kernels.CLIK_SCALARS_SIZE)
-        self.status = kernels.OK
+        self.tick = new_tick()
+        self.status = ClikStatus.OK
 
 
 def _joint_label(i: int) -> str:
@@ -203,17 +181,39 @@ def _joint_label(i: int) -> str:
 class ClikIntegrator(LeafSystem):
     """The CLIK (3.20) as a discrete-time LeafSystem (see the module docstring).
 
-    ClikIntegrator(control_model, config, q_d0): discrete state q_d (14),
+    .. pydrake_system::
+
+        name: ClikIntegrator
+        input_ports:
+        - reference
+        output_ports:
+        - q_d
+        - qdot_d
+        - e
+        - sigma_min
+
+    ClikIntegrator(control_model, config, q_d0): discrete state q_d (14, rad),
     initialised to q_d0 and updated every config.period s by
     q_d <- q_d + period qdot, qdot of (3.20) with e (3.24)-(3.25) and
     v_d (3.27)-(3.28) evaluated at q_d; omega_a of (3.28) is omega_ad
     (config.omega_a == "desired", default) or (J_a qdot)[3:] of the previous
-    step ("previous", an extra discrete state of 3, zero initially).
+    step ("previous", a second discrete state group of 3, rad/s, zero initially).
 
-    Ports:
-      input  "reference" (36)  the stacked cooperative reference
-                               (reference_ports.REFERENCE_SLICES)
-      output "q_d" (14), "qdot_d" (14), "e" (12), "sigma_min" (1)
+    Ports (frame W = world, rows linear first, "task" = [absolute; relative]):
+      input  reference  (36)  the cooperative reference, stacked as
+                              reference_ports.REFERENCE_SLICES: p_ad (3, m, W),
+                              R_ad (9, row-major, W), v_ad = [pdot_ad; omega_ad]
+                              (6, m/s and rad/s, W), p_rd_a (3, m, absolute
+                              frame), R_rd1 (9, row-major, frame 1), pdot_rd_a
+                              (3, m/s, absolute frame), omega_rd1 (3, rad/s, frame 1)
+      output q_d        (14)  the state q_d, rad, q = [q_1; q_2]
+      output qdot_d     (14)  the qdot of (3.20) at the current q_d and inputs,
+                              rad/s: exactly the one the next update applies
+      output e          (12)  task error [e_a; e_r] at q_d, (3.24)-(3.25), W:
+                              [m; sin-of-angle (1); m; sin-of-angle (1)]
+      output sigma_min  (1)   smallest singular value of J (12x14) at q_d, for
+                              logs (units of J: m/rad and 1), accurate to
+                              clik_law.SIGMA_RTOL
     """
 
     def __init__(self, control_model: ControlModel, config: ClikConfig, q_d0):
@@ -224,21 +224,24 @@ class ClikIntegrator(LeafSystem):
         self._q_upper = np.asarray(control_model.q_upper, dtype=float)
         q_d0 = self._check_q("q_d0", q_d0)
         self._dt = float(config.period)
-        q_centre = 0.5 * (self._q_lower + self._q_upper)
-        # grad w = -(1/n) (q - qbar) / range^2 for w = -1/(2n) sum ((q - qbar)/range)^2
-        inv_range2_n = 1.0 / (14.0 * (self._q_upper - self._q_lower) ** 2)
         self._q_posture = q_d0.copy() if config.q_posture is None else self._check_q("q_posture", config.q_posture)
         self._use_previous_omega = config.omega_a == "previous"
-        self._params = kernels.clik_parameters(
-            config.gains(), q_centre, inv_range2_n, self._q_posture, self._q_lower, self._q_upper, self._dt,
-            float(config.k_null), config.null_space_criterion, float(config.sigma_threshold), float(config.lambda_max),
-            self._use_previous_omega,
+        self._law = clik_law(
+            K=config.gains(),
+            null_space=null_space_attractor(config.null_space_criterion, float(config.k_null), self._q_lower,
+                                            self._q_upper, self._q_posture),
+            q_lower=self._q_lower, q_upper=self._q_upper, dt=self._dt,
+            sigma_threshold=float(config.sigma_threshold), lambda_max=float(config.lambda_max),
+            omega_a_previous=self._use_previous_omega,
         )
-        # Constant handles for the kinematics of one tick.
+        # Constant handles for the kinematics of one tick (bound once: each lookup costs in the 1 kHz loop).
         plant = control_model.plant
-        self._plant = plant
+        self._set_positions = plant.SetPositions
+        self._jacobian = plant.CalcJacobianSpatialVelocity
+        self._kV = JacobianWrtVariable.kV
         self._W = plant.world_frame()
         self._G1, self._G2 = control_model.G1, control_model.G2
+        self._X_WG1, self._X_WG2 = self._G1.CalcPoseInWorld, self._G2.CalcPoseInWorld
         self._p_GoGo = np.zeros(3)
         self._no_omega = np.zeros(3)
 
@@ -258,13 +261,12 @@ class ClikIntegrator(LeafSystem):
             prerequisites_of_calc={self.xd_ticket(), self.all_input_ports_ticket()},
         )
         self.DeclareStateOutputPort("q_d", self._q_index)  # a copy of the state, no Python per evaluation
-        qdot, e = kernels.STEP_SLICES["qdot"], kernels.STEP_SLICES["e"]
         self.DeclareVectorOutputPort(
-            "qdot_d", 14, lambda c, out: out.SetFromVector(self._eval_tick(c).out[qdot]),
+            "qdot_d", 14, lambda c, out: out.SetFromVector(self._eval_tick(c).tick["qdot"]),
             prerequisites_of_calc={self._tick.ticket()},
         )
         self.DeclareVectorOutputPort(
-            "e", 12, lambda c, out: out.SetFromVector(self._eval_tick(c).out[e]),
+            "e", 12, lambda c, out: out.SetFromVector(self._eval_tick(c).tick["e"]),
             prerequisites_of_calc={self._tick.ticket()},
         )
         self.DeclareVectorOutputPort(
@@ -308,12 +310,12 @@ class ClikIntegrator(LeafSystem):
 
     def EvalStep(self, context) -> ClikStep:
         """The step (3.20) at the context's q_d and reference input (a copy of the cached one)."""
-        return ClikStep(self._eval_tick(context).out)
+        return ClikStep(self._eval_tick(context).tick)
 
     def EvalTaskJacobian(self, context):
         """(J (12x14), sigma_min, lambda^2) at the context's q_d (the reference input must be connected)."""
-        scratch = self._eval_tick(context)
-        return scratch.J.copy(), self._calc_sigma(context), float(scratch.scalars[kernels.S_LAMBDA2])
+        tick = self._eval_tick(context).tick
+        return tick["J"].copy(), self._calc_sigma(context), float(tick["lambda2"])
 
     # ------------------------------------------------------------------
 
@@ -333,6 +335,8 @@ class ClikIntegrator(LeafSystem):
         return q
 
     def _get_q(self, context):
+        if self._omega_index is None:  # q_d is the only discrete state group: the cheaper accessor
+            return context.get_discrete_state_vector().get_value()
         return context.get_discrete_state(self._q_index).get_value()
 
     def _limit_error(self, q, i, when):
@@ -346,70 +350,71 @@ class ClikIntegrator(LeafSystem):
         )
 
     def _calc_tick(self, context, value):
-        """The tick at (q_d, reference) in this context's scratch: grasp poses,
-        J (3.17), (3.19), the cooperative state (3.1)-(3.5), the damping, the
-        step (3.20) and q_next.  Errors that concern the current q_d raise here;
-        those of the step are raised when the step is used (`_eval_tick`)."""
+        """The tick at (q_d, reference) in this context's scratch: the grasp
+        frames' Jacobians and poses from the plant, then clik_law.clik_tick.
+        Errors that concern the current q_d raise here; those of the step are
+        raised when the step is used (`_eval_tick`)."""
         k = value.get_mutable_value()
         q = self._get_q(context)
-        plant, pc, W, P, S = self._plant, k.plant_context, self._W, self._params, k.scalars
-        bad = kernels.first_outside(q, P)
+        bad = first_outside(q, self._q_lower, self._q_upper)
         if bad >= 0:
             raise self._limit_error(q, bad, "state")
-        plant.SetPositions(pc, q)
-        kV = JacobianWrtVariable.kV
-        status = kernels.clik_frame_tick(
-            plant.CalcJacobianSpatialVelocity(pc, kV, self._G1, self._p_GoGo, W, W),
-            plant.CalcJacobianSpatialVelocity(pc, kV, self._G2, self._p_GoGo, W, W),
-            self._G1.CalcPoseInWorld(pc).GetAsMatrix34(), self._G2.CalcPoseInWorld(pc).GetAsMatrix34(),
-            P, S, k.J, k.A, k.J_ref, k.frame,
-        )
-        if status == kernels.HALF_TURN:
-            _axis_angle(k.frame[kernels.FRAME_SLICES["R_r1"]].reshape(3, 3), "R_W1^T R_W2", PI_MARGIN)  # raises (3.2)
-        if status == kernels.NEED_SIGMA:  # the damping needs the exact sigma_min (rarely: see the module docstring)
-            kernels.clik_set_sigma(float(np.linalg.svd(k.J, compute_uv=False)[-1]), P, S, k.J, k.J_ref)
-        omega_prev = context.get_discrete_state(self._omega_index).get_value() if self._use_previous_omega \
+        pc, kV, W, G1, G2, p_GoGo = k.plant_context, self._kV, self._W, self._G1, self._G2, self._p_GoGo
+        self._set_positions(pc, q)
+        omega_previous = context.get_discrete_state(self._omega_index).get_value() if self._use_previous_omega \
             else self._no_omega
-        k.status = kernels.clik_step_tick(k.J, k.A, k.frame, self._reference.Eval(context), omega_prev, q, P, S, k.out)
+        k.status = status = clik_tick(
+            self._jacobian(pc, kV, G1, p_GoGo, W, W), self._jacobian(pc, kV, G2, p_GoGo, W, W),
+            self._X_WG1(pc).GetAsMatrix34(), self._X_WG2(pc).GetAsMatrix34(),
+            self._reference.Eval(context), omega_previous, q, self._law, k.tick,
+        )
+        if status == ClikStatus.HALF_TURN:
+            check_half_turn(k.tick["theta"], "R_W1^T R_W2")  # raises: (3.2) is undefined there
 
-    def _eval_tick(self, context, for_update=False):
+    def _eval_tick(self, context, for_update=False) -> _ClikScratch:
         """The tick scratch; raises if its step failed (non-finite or singular);
         for the update, also if q_next leaves the joint limits."""
         k = self._tick.Eval(context)
         status = k.status
-        if status == kernels.OK or (status == kernels.NEXT_OUT_OF_LIMITS and not for_update):
+        if status == ClikStatus.OK or (status == ClikStatus.NEXT_OUT_OF_LIMITS and not for_update):
             return k
-        if status == kernels.NEXT_OUT_OF_LIMITS:
+        if status == ClikStatus.NEXT_OUT_OF_LIMITS:
             when = f"step at t = {context.get_time():.6g} s"
-            raise self._limit_error(k.out[kernels.STEP_SIZE:], int(k.scalars[kernels.S_BAD_INDEX]), when)
-        sigma, lambda2 = self._calc_sigma(context, check=False), k.scalars[kernels.S_LAMBDA2]
-        if status == kernels.NOT_POSITIVE_DEFINITE:
+            raise self._limit_error(k.tick["q_next"], int(k.tick["bad_joint"]), when)
+        sigma, lambda2 = self._sigma_of(k), float(k.tick["lambda2"])
+        if status == ClikStatus.SINGULAR:
             raise RuntimeError(
                 f"CLIK: J J^T + lambda^2 I is singular at q_d (sigma_min = {sigma:.3g}, "
                 f"lambda^2 = {lambda2:.3g}); raise clik.lambda_max / sigma_threshold"
             )
-        qdot = k.out[kernels.STEP_SLICES["qdot"]]
-        bad = np.flatnonzero(~np.isfinite(qdot))
+        bad = np.flatnonzero(~np.isfinite(k.tick["qdot"]))
         raise RuntimeError(
             f"CLIK: qdot of {_joint_label(int(bad[0]))} is not finite "
             f"(sigma_min = {sigma:.3g}; is the reference finite?)"
         )
 
-    def _calc_sigma(self, context, check=True) -> float:
-        """The exact sigma_min(J) at q_d: the tick's, if it made an SVD, else one SVD."""
-        k = self._eval_tick(context) if check else self._tick.Eval(context)
-        sigma = k.scalars[kernels.S_SIGMA_MIN]
-        if math.isnan(sigma):
-            return float(np.linalg.svd(k.J, compute_uv=False)[-1])
-        return float(sigma)
+    def _calc_sigma(self, context) -> float:
+        return self._sigma_of(self._eval_tick(context))
+
+    @staticmethod
+    def _sigma_of(k: _ClikScratch) -> float:
+        """sigma_min(J) at the tick's q_d, accurate to clik_law.SIGMA_RTOL: the
+        tick's value if it is, else from its J J^T, else (near a singularity)
+        an SVD of J; remembered in the tick."""
+        tick = k.tick
+        if not tick["sigma_min_exact"]:
+            sigma, exact = sigma_min_of_gram(tick["A"])
+            if not exact:
+                sigma = np.linalg.svd(tick["J"], compute_uv=False)[-1]
+            tick["sigma_min"] = sigma
+            tick["sigma_min_exact"] = True
+        return float(tick["sigma_min"])
 
     def _update(self, context, discrete_state):
         k = self._eval_tick(context, for_update=True)
-        discrete_state.get_mutable_vector(self._q_index).SetFromVector(k.out[kernels.STEP_SIZE:])
+        discrete_state.get_mutable_vector(self._q_index).SetFromVector(k.tick["q_next"])
         if self._use_previous_omega:
-            discrete_state.get_mutable_vector(self._omega_index).SetFromVector(
-                k.out[kernels.STEP_SLICES["omega_a_next"]]
-            )
+            discrete_state.get_mutable_vector(self._omega_index).SetFromVector(k.tick["omega_a_next"])
 
 
 def AddClikIntegrator(builder, control_model: ControlModel, config: ClikConfig, q_d0, name: str = "clik"):
