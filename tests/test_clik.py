@@ -519,3 +519,81 @@ def test_non_finite_state_raises(model, q0):
     context.SetDiscreteState(0, q)
     with pytest.raises(RuntimeError, match=r"arm 1 joint 4.*not finite"):
         clik.GetOutputPort("qdot_d").Eval(context)
+
+
+# ----------------------------------------------------------------------------
+# the sigma_min output, EvalTaskJacobian, errors of the step
+
+
+@pytest.mark.parametrize("sigma_threshold", [0.05, 0.0])
+def test_sigma_min_output_against_svd(model, q0, sigma_threshold):
+    """The logged sigma_min at q_d along a path (certified ticks, where the tick evaluates no
+    sigma_min, and a far jump, where it does; or never damped) equals numpy's SVD of J built
+    here from ControlModel.calc's blocks; EvalTaskJacobian returns the same J, sigma_min, lambda^2."""
+    rng = np.random.default_rng(9)
+    clik = ClikIntegrator(model, ClikConfig(sigma_threshold=sigma_threshold), q0)
+    context = clik.CreateDefaultContext()
+    reference = stack_reference(CooperativeReference.from_state(state_at(model, q0)))
+    clik.GetInputPort("reference").FixValue(context, reference)
+    direction = rng.standard_normal(14)
+    path = [q0 + 1e-3 * s * direction for s in range(5)] + [q0 + 0.1 * rng.standard_normal(14)]
+    for q in path:
+        clik.set_q_d(context, q)
+        kin = grasp_poses(model, q)
+        J = np.block([[0.5 * kin.J_WG1, 0.5 * kin.J_WG2], [-kin.J_WG1, kin.J_WG2]])
+        sigma = np.linalg.svd(J, compute_uv=False)[-1]
+        np.testing.assert_allclose(clik.GetOutputPort("sigma_min").Eval(context), [sigma], rtol=1e-10)
+        J_out, sigma_out, lambda2 = clik.EvalTaskJacobian(context)
+        np.testing.assert_allclose(J_out, J, rtol=1e-15, atol=1e-16)
+        assert sigma_out == pytest.approx(sigma, rel=1e-10) and lambda2 == 0.0
+
+
+def test_damped_step_reports_lambda2(model, q0):
+    """With sigma_threshold above sigma_min(J): lambda^2 = (1 - (sigma/threshold)^2) lambda_max^2
+    and qdot_d the damped least-squares step, both against numpy."""
+    J = J_task(model, q0)
+    sigma = np.linalg.svd(J, compute_uv=False)[-1]
+    cfg = config(20.0, null_space_criterion="none", sigma_threshold=4.0 * sigma, lambda_max=0.2)
+    clik = ClikIntegrator(model, cfg, q0)
+    context = clik.CreateDefaultContext()
+    s = state_at(model, q0)
+    ref = CooperativeReference(p_ad=s.p_a + [0.01, 0, 0], R_ad=s.R_a, v_ad=[0, 0.1, 0, 0, 0, 0.2], p_rd_a=s.p_r_a,
+                               R_rd1=s.R_r1, pdot_rd_a=Z3, omega_rd1=Z3)
+    clik.GetInputPort("reference").FixValue(context, stack_reference(ref))
+    lambda2 = (1 - 1 / 16) * 0.04
+    assert clik.EvalTaskJacobian(context)[2] == pytest.approx(lambda2, rel=1e-9)
+    v_d = np.r_[ref.v_ad, np.cross(ref.v_ad[3:], s.R_a @ s.p_r_a), Z3]  # (3.27), (3.28), omega_a = omega_ad
+    x = v_d + 20.0 * clik.GetOutputPort("e").Eval(context)
+    np.testing.assert_allclose(clik.GetOutputPort("e").Eval(context)[:3], [0.01, 0, 0], atol=1e-15)
+    expected = J.T @ np.linalg.solve(J @ J.T + lambda2 * np.eye(12), x)
+    np.testing.assert_allclose(clik.GetOutputPort("qdot_d").Eval(context), expected, rtol=1e-9, atol=1e-12)
+
+
+def test_non_finite_reference_raises(model, q0):
+    clik = ClikIntegrator(model, ClikConfig(), q0)
+    context = clik.CreateDefaultContext()
+    reference = stack_reference(CooperativeReference.from_state(state_at(model, q0)))
+    reference[13] = np.nan  # v_ad
+    clik.GetInputPort("reference").FixValue(context, reference)
+    with pytest.raises(RuntimeError, match=r"CLIK: qdot of q_d\[\d+\].*not finite.*is the reference finite"):
+        clik.GetOutputPort("qdot_d").Eval(context)
+    with pytest.raises(RuntimeError, match="not finite"):
+        clik.EvalUniquePeriodicDiscreteUpdate(context)
+
+
+def test_step_out_of_limits_raises_only_for_the_update(model, q0):
+    """A q_d at a joint limit and a reference that pulls it out: the outputs still evaluate (for
+    logs), the update raises naming the joint and the side."""
+    q = q0.copy()
+    clik = ClikIntegrator(model, config(50.0, null_space_criterion="none"), q)
+    context = clik.CreateDefaultContext()
+    s = state_at(model, q0)
+    ref = CooperativeReference(p_ad=s.p_a + [0, 0, 0.5], R_ad=s.R_a, v_ad=[0, 0, 1e4, 0, 0, 0], p_rd_a=s.p_r_a,
+                               R_rd1=s.R_r1, pdot_rd_a=Z3, omega_rd1=Z3)
+    clik.GetInputPort("reference").FixValue(context, stack_reference(ref))
+    qdot = clik.GetOutputPort("qdot_d").Eval(context)
+    q_next = q + DT * qdot
+    bad = np.flatnonzero((q_next < model.q_lower) | (q_next > model.q_upper))
+    assert bad.size > 0
+    with pytest.raises(RuntimeError, match=rf"step at t = 0 s: q_d\[{bad[0]}\].*left its (upper|lower) joint limit"):
+        clik.EvalUniquePeriodicDiscreteUpdate(context)

@@ -3,7 +3,9 @@
 Every expected value is computed independently of the module: rotations are
 built from quaternions or an exponential map written here, the "halfway"
 rotation is checked against a quaternion midpoint and an eigen-decomposition
-square root, and velocities against central finite differences.
+square root, and velocities against central finite differences.  Both layers
+are tested: the validating public functions and the compiled laws they call
+(which the CLIK calls directly), and the compiled helpers of math/spatial.py.
 """
 
 import dataclasses
@@ -13,18 +15,26 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from dualarm_drake.math import spatial
 from dualarm_drake.math.cooperative import (
+    PI_MARGIN,
     CooperativeReference,
     CooperativeState,
     absolute_jacobian,
     absolute_pose,
+    axis_angle,
+    check_half_turn,
     desired_task_velocity,
+    desired_task_velocity_of,
     orientation_error,
     relative_jacobian,
     relative_pose,
     relative_rotation_axis_angle,
     task_error,
+    task_error_of,
     task_jacobian,
+    task_jacobian_from_drake,
+    task_pose,
 )
 
 # ----------------------------------------------------------------------------
@@ -633,3 +643,102 @@ def _random_rotation_for_inverse(rng, near=None):
     angle = rng.uniform(0, 2.5)
     K = np.array([[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]])
     return near @ (np.eye(3) + np.sin(angle) * K + (1 - np.cos(angle)) * K @ K)
+
+
+# ----------------------------------------------------------------------------
+# the compiled laws and spatial helpers (the layer the CLIK calls)
+
+
+
+@SETTINGS
+@given(vec3, vec3, rotations, rotations)
+def test_spatial_helpers_match_numpy(x, y, R, Q):
+    np.testing.assert_allclose(spatial.skew(x) @ y, np.cross(x, y), atol=1e-14)
+    np.testing.assert_allclose(spatial.skew(x), -spatial.skew(x).T, atol=0)
+    np.testing.assert_allclose(spatial.vee(spatial.skew(x)), x, atol=0)
+    M = R + 0.3 * np.outer(x, y)  # vee takes the skew part (M - M^T)/2
+    np.testing.assert_allclose(spatial.skew(spatial.vee(M)), 0.5 * (M - M.T), atol=1e-15)
+    np.testing.assert_allclose(spatial.rotate(R, x), R @ x, atol=1e-15)
+    np.testing.assert_allclose(spatial.rotate(R.T, x), R.T @ x, atol=1e-15)
+    np.testing.assert_allclose(spatial.compose(R, Q), R @ Q, atol=1e-15)
+    np.testing.assert_allclose(spatial.compose(R.T, Q), R.T @ Q, atol=1e-15)
+
+
+def test_drake_to_linear_first():
+    J = np.asfortranarray(np.arange(6 * 14, dtype=float).reshape(6, 14))  # Drake returns column-major
+    np.testing.assert_array_equal(spatial.drake_to_linear_first(J), np.vstack([J[3:6], J[0:3]]))
+    V = np.arange(6.0)
+    np.testing.assert_array_equal(spatial.drake_to_linear_first(V), [3, 4, 5, 0, 1, 2])
+
+
+def test_task_jacobian_from_drake():
+    """From Drake's layout (6x14, [w; v], each arm zero in the other's columns) to (3.17), (3.19)."""
+    rng = np.random.default_rng(11)
+    Jd1, Jd2 = np.zeros((6, 14)), np.zeros((6, 14))
+    Jd1[:, :7], Jd2[:, 7:] = rng.standard_normal((6, 7)), rng.standard_normal((6, 7))
+    J1, J2 = np.r_[Jd1[3:6, :7], Jd1[0:3, :7]], np.r_[Jd2[3:6, 7:], Jd2[0:3, 7:]]
+    expected = np.block([[0.5 * J1, 0.5 * J2], [-J1, J2]])
+    np.testing.assert_array_equal(task_jacobian_from_drake(np.asfortranarray(Jd1), np.asfortranarray(Jd2)), expected)
+    np.testing.assert_array_equal(task_jacobian(J1, J2), expected)
+
+
+@pytest.mark.parametrize("theta", [0.0, 1e-12, 1e-9, 1e-4, 0.5, 2.0, 3.1, np.pi - 1e-4])
+def test_task_pose_synthetic_relative_angles(theta):
+    """task_pose (3.1)-(3.5) with R_r^1 = Rot(u, theta): theta exactly, R_a halfway against the
+    quaternion midpoint, p_a, p_r, p_r^a, R_r^1."""
+    rng = np.random.default_rng(12)
+    qa = rng.standard_normal(4)
+    qa /= np.linalg.norm(qa)
+    u = rng.standard_normal(3)
+    R1 = quat_to_rot(qa)
+    R2 = R1 @ rot(u, theta)
+    p1, p2 = rng.standard_normal(3), rng.standard_normal(3)
+    p_a, R_a, p_r, p_r_a, R_r1, th = task_pose(p1, R1, p2, R2)
+    assert abs(th - theta) < 1e-12
+    qb = quat_mul(qa, axis_angle_quat(u, theta))
+    if qa @ qb < 0:
+        qb = -qb
+    np.testing.assert_allclose(R_a, quat_to_rot(qa + qb), atol=1e-12)
+    np.testing.assert_allclose(R1.T @ R_a, R_a.T @ R2, atol=1e-12)
+    np.testing.assert_allclose(p_a, 0.5 * (p1 + p2), atol=1e-15)
+    np.testing.assert_allclose(p_r, p2 - p1, atol=1e-15)
+    np.testing.assert_allclose(R_a @ p_r_a, p2 - p1, atol=1e-14)
+    np.testing.assert_allclose(R_r1, R1.T @ R2, atol=1e-15)
+
+
+@pytest.mark.parametrize("gap, raises", [(0.5 * PI_MARGIN, True), (2.0 * PI_MARGIN, False)])
+def test_half_turn_check(gap, raises):
+    """axis_angle returns the angle up to pi; check_half_turn rejects it within PI_MARGIN of pi."""
+    R = rot([0.3, -1.0, 0.2], np.pi - gap)
+    _, theta = axis_angle(R)
+    assert theta == pytest.approx(np.pi - gap, abs=1e-10)
+    if raises:
+        with pytest.raises(ValueError, match="^R_W1\\^T R_W2: relative rotation angle"):
+            check_half_turn(theta, "R_W1^T R_W2")
+    else:
+        assert check_half_turn(theta, "R_W1^T R_W2") == theta
+
+
+def test_laws_against_the_chapter_formulas():
+    """task_error_of, desired_task_velocity_of on arbitrary arrays (not from a state):
+    (3.24), (3.25), (3.27), (3.28) with e_O by columns and the cross product."""
+    rng = np.random.default_rng(13)
+    R_a, R_r1, R_1, R_ad, R_rd1 = (quat_to_rot(rng.standard_normal(4)) for _ in range(5))
+    p_a, p_r, p_ad, p_rd_a, pdot, w_rd, w_a = (rng.standard_normal(3) for _ in range(7))
+    v_ad = rng.standard_normal(6)
+    e = task_error_of(p_a, R_a, p_r, R_r1, R_1, p_ad, R_ad, p_rd_a, R_rd1)
+    np.testing.assert_allclose(e, np.r_[p_ad - p_a, e_O_by_columns(R_ad, R_a), R_a @ p_rd_a - p_r,
+                                        R_1 @ e_O_by_columns(R_rd1, R_r1)], atol=1e-14)
+    v = desired_task_velocity_of(R_a, R_1, v_ad, p_rd_a, pdot, w_rd, w_a)
+    np.testing.assert_allclose(v, np.r_[v_ad, R_a @ pdot + np.cross(w_a, R_a @ p_rd_a), R_1 @ w_rd], atol=1e-14)
+
+
+def test_laws_run_as_plain_numpy():
+    """Each compiled law's source is plain numpy: its .py_func gives the compiled result."""
+    rng = np.random.default_rng(14)
+    R1, R2 = quat_to_rot(rng.standard_normal(4)), quat_to_rot(rng.standard_normal(4))
+    p1, p2 = rng.standard_normal(3), rng.standard_normal(3)
+    for a, b in zip(task_pose(p1, R1, p2, R2), task_pose.py_func(p1, R1, p2, R2)):
+        np.testing.assert_allclose(a, b, atol=1e-15)
+    Jd1, Jd2 = rng.standard_normal((6, 14)), rng.standard_normal((6, 14))
+    np.testing.assert_allclose(task_jacobian_from_drake(Jd1, Jd2), task_jacobian_from_drake.py_func(Jd1, Jd2))

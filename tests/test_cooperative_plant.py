@@ -115,3 +115,38 @@ def test_grasp_jacobians_match_finite_differences(scene):
             np.testing.assert_allclose(v[:3], (Xp.translation() - Xm.translation()) / (2 * h), atol=1e-6)
             w = _vee_rate(Xp.rotation().matrix(), Xm.rotation().matrix(), X.rotation().matrix(), h)
             np.testing.assert_allclose(v[3:], w, atol=1e-6)
+
+
+def test_task_jacobian_and_pose_from_drake_on_the_arms():
+    """task_jacobian_from_drake and task_pose (the CLIK's path: Drake's 6x14 Jacobians and 3x4
+    poses) against the blocks of ControlModel.calc assembled here and Drake's AngleAxis."""
+    from pydrake.common.eigen_geometry import AngleAxis
+    from pydrake.math import RotationMatrix
+    from pydrake.multibody.tree import JacobianWrtVariable
+
+    from dualarm_drake.math.cooperative import task_jacobian_from_drake, task_pose
+
+    model = _model(None)
+    plant, W = model.plant, model.plant.world_frame()
+    context = model.CreateDefaultContext()
+    rng = np.random.default_rng(17)
+    for _ in range(4):
+        q = rng.uniform(0.8 * model.q_lower, 0.8 * model.q_upper)
+        plant.SetPositions(context, q)
+        kin = model.calc(context, with_dynamics=False)
+        Jd = [plant.CalcJacobianSpatialVelocity(context, JacobianWrtVariable.kV, G, np.zeros(3), W, W)
+              for G in (model.G1, model.G2)]
+        J1, J2 = kin.J_WG1, kin.J_WG2
+        np.testing.assert_allclose(task_jacobian_from_drake(*Jd), np.block([[0.5 * J1, 0.5 * J2], [-J1, J2]]),
+                                   rtol=1e-15, atol=0)
+        X1, X2 = (G.CalcPoseInWorld(context).GetAsMatrix34() for G in (model.G1, model.G2))
+        p_a, R_a, p_r, p_r_a, R_r1, theta = task_pose(X1[:, 3], X1[:, :3], X2[:, 3], X2[:, :3])
+        R1, R2 = kin.X_WG1.rotation().matrix(), kin.X_WG2.rotation().matrix()
+        aa = RotationMatrix(R1.T @ R2).ToAngleAxis()
+        assert abs(theta - aa.angle()) < 1e-12 and theta > 1e-3
+        np.testing.assert_allclose(R_a, R1 @ RotationMatrix(AngleAxis(0.5 * aa.angle(), aa.axis())).matrix(),
+                                   atol=1e-13)
+        np.testing.assert_allclose(p_a, 0.5 * (kin.X_WG1.translation() + kin.X_WG2.translation()), atol=1e-15)
+        np.testing.assert_allclose(p_r, kin.X_WG2.translation() - kin.X_WG1.translation(), atol=1e-15)
+        np.testing.assert_allclose(R_a @ p_r_a, p_r, atol=1e-14)
+        np.testing.assert_allclose(R_r1, R1.T @ R2, atol=1e-14)
