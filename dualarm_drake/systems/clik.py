@@ -67,6 +67,11 @@ from dualarm_drake.systems.reference_ports import REFERENCE_PORT, REFERENCE_SIZE
 NULL_SPACE_OPTIONS = NULL_SPACE_CRITERIA
 OMEGA_A_OPTIONS = ("desired", "previous")
 
+# The tick's statuses as plain ints for the 1 kHz path (an IntEnum attribute lookup costs ~0.1 us).
+_OK, _HALF_TURN, _SINGULAR, _NEXT_OUT_OF_LIMITS = (
+    s.value for s in (ClikStatus.OK, ClikStatus.HALF_TURN, ClikStatus.SINGULAR, ClikStatus.NEXT_OUT_OF_LIMITS)
+)
+
 
 @dataclass
 class ClikConfig:
@@ -170,7 +175,7 @@ class _ClikScratch:
     def __init__(self, plant_context):
         self.plant_context = plant_context
         self.tick = new_tick()
-        self.status = ClikStatus.OK
+        self.status = _OK
 
 
 def _joint_label(i: int) -> str:
@@ -359,16 +364,16 @@ class ClikIntegrator(LeafSystem):
         bad = first_outside(q, self._q_lower, self._q_upper)
         if bad >= 0:
             raise self._limit_error(q, bad, "state")
-        pc, kV, W, G1, G2, p_GoGo = k.plant_context, self._kV, self._W, self._G1, self._G2, self._p_GoGo
+        pc, kV, W, p_GoGo = k.plant_context, self._kV, self._W, self._p_GoGo
         self._set_positions(pc, q)
         omega_previous = context.get_discrete_state(self._omega_index).get_value() if self._use_previous_omega \
             else self._no_omega
         k.status = status = clik_tick(
-            self._jacobian(pc, kV, G1, p_GoGo, W, W), self._jacobian(pc, kV, G2, p_GoGo, W, W),
+            self._jacobian(pc, kV, self._G1, p_GoGo, W, W), self._jacobian(pc, kV, self._G2, p_GoGo, W, W),
             self._X_WG1(pc).GetAsMatrix34(), self._X_WG2(pc).GetAsMatrix34(),
             self._reference.Eval(context), omega_previous, q, self._law, k.tick,
         )
-        if status == ClikStatus.HALF_TURN:
+        if status == _HALF_TURN:
             check_half_turn(k.tick["theta"], "R_W1^T R_W2")  # raises: (3.2) is undefined there
 
     def _eval_tick(self, context, for_update=False) -> _ClikScratch:
@@ -376,13 +381,13 @@ class ClikIntegrator(LeafSystem):
         for the update, also if q_next leaves the joint limits."""
         k = self._tick.Eval(context)
         status = k.status
-        if status == ClikStatus.OK or (status == ClikStatus.NEXT_OUT_OF_LIMITS and not for_update):
+        if status == _OK or (status == _NEXT_OUT_OF_LIMITS and not for_update):
             return k
-        if status == ClikStatus.NEXT_OUT_OF_LIMITS:
+        if status == _NEXT_OUT_OF_LIMITS:
             when = f"step at t = {context.get_time():.6g} s"
             raise self._limit_error(k.tick["q_next"], int(k.tick["bad_joint"]), when)
         sigma, lambda2 = self._sigma_of(k), float(k.tick["lambda2"])
-        if status == ClikStatus.SINGULAR:
+        if status == _SINGULAR:
             raise RuntimeError(
                 f"CLIK: J J^T + lambda^2 I is singular at q_d (sigma_min = {sigma:.3g}, "
                 f"lambda^2 = {lambda2:.3g}); raise clik.lambda_max / sigma_threshold"
