@@ -8,8 +8,9 @@ Conventions (method.md):
   * twists are stacked linear part first, v = [pdot; omega];
   * ``J_WG1``, ``J_WG2`` are the 6x7 geometric Jacobians (linear rows first) of
     the grasp-frame origins p_W1, p_W2, whose rotations are R_W1, R_W2;
-    ``Jd_WG1``, ``Jd_WG2`` are the same as Drake returns them (6x14, angular
-    rows first, each zero in the other arm's columns).
+    ``Jq_WG1``, ``Jq_WG2`` the same wrt all of q = [q_1; q_2] (6x14, zero in
+    the other arm's columns) and ``Jd_WG1``, ``Jd_WG2`` these as Drake returns
+    them (angular rows first).
 
 Two layers:
   * the laws, each written once as array expressions over named float arrays
@@ -19,7 +20,8 @@ Two layers:
     `relative_position_of`, `task_pose`, `orientation_error_of`,
     `absolute_jacobian_of`, `relative_jacobian_of`, `task_jacobian_of`,
     `task_jacobian_from_drake`, `task_error_of`, `desired_task_velocity_of`.
-    They do not validate (a compiled function cannot format an error);
+    They do not validate (a compiled function cannot format an error); 3x3
+    products use spatial.rotate/compose (numba's `@` calls BLAS: 4x dearer);
   * the public functions and records below them, which validate their inputs
     (``ValueError`` naming the offending argument), reject the half turn of
     (3.2) (`check_half_turn`) and call the laws.

@@ -39,6 +39,10 @@ Data (numpy structured records, so one compiled call takes them by name):
              between ticks (`new_tick`)
 The stacked reference input is read through reference_ports.REFERENCE_SLICES.
 
+Cost: the whole compiled tick takes about 5 us (its ~60 small temporaries
+and a few BLAS/LAPACK calls; the hand-unrolled kernels it replaces took about
+2 us), the Drake queries around it about 10 us; see ClikIntegrator.
+
 Caveat of the compiled code (numba's cache=True): the machine code of
 `clik_tick` includes the functions of math/ it calls and the reference
 slices; numba re-compiles it when this file changes, not when only those
