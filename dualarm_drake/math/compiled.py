@@ -16,7 +16,40 @@ measured time); the machine code is cached on disk next to the sources
 second.
 """
 
+import hashlib
+from pathlib import Path
+
 from numba import njit
+
+_PACKAGE = Path(__file__).resolve().parents[1]
+
+
+def drop_stale_machine_code(package: Path = _PACKAGE) -> None:
+    """Deletes numba's cached machine code when any source of the package changed.
+
+    numba keys a cached function on its own file's time stamp only, so a law that
+    calls a compiled function of another module (clik_law -> math.cooperative)
+    would keep running the old machine code after that module is edited or
+    updated by a checkout.  The cache is therefore kept for one digest of all the
+    package's sources (a stamp in the package's __pycache__); a read-only
+    install, whose sources do not change, just keeps numba's own behaviour."""
+    digest = hashlib.sha256()
+    for source in sorted(package.rglob("*.py")):
+        digest.update(str(source.relative_to(package)).encode())
+        digest.update(source.read_bytes())
+    stamp = package / "__pycache__" / "compiled-sources.sha256"
+    try:
+        if stamp.is_file() and stamp.read_text() == digest.hexdigest():
+            return
+        for cached in package.rglob("__pycache__/*.nb[ci]"):
+            cached.unlink(missing_ok=True)
+        stamp.parent.mkdir(exist_ok=True)
+        stamp.write_text(digest.hexdigest())
+    except OSError:
+        pass  # not writable: numba then caches elsewhere, and these sources are fixed
+
+
+drop_stale_machine_code()
 
 
 def compiled(fn):
