@@ -1,63 +1,100 @@
-"""Smoke test of the benchmark entry point (quick mode: tiny horizons, few
-repetitions).  Benchmarks are not tests: nothing here asserts a time; it
-checks that every benchmark runs, that the report states the two headline
-figures in the form that can be read back, and the parts of the report that
-are computations rather than timings (peers solving the same problem, the
-Pinocchio model matching Drake's Jacobians, the linear fit)."""
+"""The benchmark entry point and its peers (quick mode: tiny horizons, few
+repetitions).  Benchmarks are not tests: nothing here asserts a time.  It
+checks that every benchmark runs, that the report states the headline figures
+in the form that can be read back, where the outputs go, and the parts that
+are computations rather than timings: the peers solve the same problem, the
+Drake built-ins loop tracks the same reference, the Pinocchio model matches
+Drake's Jacobians, the linear fit."""
 
 import importlib
 import json
 import math
+import os
+import subprocess
+import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
+from pydrake.math import RotationMatrix
 
 from dualarm_drake.tools import bench
+from dualarm_drake.tools.bench import cli, clik_peers, drake_peer
+from dualarm_drake.tools.bench.timing import time_diagram, transport_scenario
+
+ROOT = Path(__file__).resolve().parents[1]
 
 
 @pytest.fixture(scope="module")
 def quick_run(tmp_path_factory):
-    out = tmp_path_factory.mktemp("bench") / "BENCHMARKS.md"
+    # a folder that does not exist yet: the run creates it
+    out = tmp_path_factory.mktemp("bench") / "not" / "yet" / "BENCHMARKS.md"
     lines = []
-    assert bench.bench_main(out, quick=True, progress=lines.append) == 0
+    before = ROOT / "benchmarks" / "before.json"
+    assert bench.bench_main(out, quick=True, before_path=before, progress=lines.append) == 0
     return out, json.loads(out.with_suffix(".json").read_text()), lines
 
 
-def test_report_states_both_headlines_on_their_own_lines(quick_run):
+def test_report_states_every_headline_on_its_own_line(quick_run):
     out, results, lines = quick_run
     text = out.read_text()
     heads = bench.read_headlines(text)
-    assert set(heads) == {"closed loop / bare plant", "CLIK / DoDifferentialInverseKinematics"}
+    assert set(heads) == set(bench.HEADLINES) >= {
+        "closed loop / bare plant", "closed loop / Drake built-ins loop", "logging / closed loop",
+        "force-loop scenario / transport loop", "CLIK / DoDifferentialInverseKinematics", "CLIK update / floor"}
+    raw = bench.headline_values(results)
     for key, value in heads.items():
-        assert math.isfinite(value) and value > 0
+        assert math.isfinite(value)
         assert f"{key}: {value:.2f}" in text.splitlines()
-    # the same figures as the raw results, and as printed
-    np.testing.assert_allclose(heads["closed loop / bare plant"], results["closed_loop"]["ratio"]["median"], atol=5e-3)
-    assert any(line.startswith("CLIK / DoDifferentialInverseKinematics: ") for line in lines)
-    for section in ("## 1. Closed loop vs bare plant", "## 2. CLIK step vs peers", "## 3. Scaling", "## Machine"):
+        np.testing.assert_allclose(value, raw[key], atol=5e-3)  # the raw results, rounded
+        assert any(line.startswith(f"{key}: ") for line in lines)  # and as printed
+    for section in ("## Before / after", "## 1. Closed loop", "### Logging", "## 2. CLIK step vs peers",
+                    "## 3. Scaling", "## Machine"):
         assert section in text
+    # the before column holds the before run's figures
+    before = json.loads((ROOT / "benchmarks" / "before.json").read_text())
+    b_loop = bench.headline_values(before)["closed loop / bare plant"]
+    assert f"| closed loop / bare plant | {b_loop:.2f} | {heads['closed loop / bare plant']:.2f} |" in text
 
 
-def test_headline_ratio_is_loop_over_bare_of_the_same_repetitions(quick_run):
+def test_headline_ratios_are_within_the_bounds_of_their_runs(quick_run):
+    """Each ratio is taken within a repetition, so it lies between the ratios
+    of the extreme wall times of its two rows."""
     _, results, _ = quick_run
     cl = results["closed_loop"]
-    assert cl["ratio"]["n"] == cl["loop_wall_s"]["n"] == cl["bare_wall_s"]["n"] >= 2
-    assert cl["ratio"]["min"] <= cl["ratio"]["median"] <= cl["ratio"]["max"]
+    n = cl["ratio"]["n"]
+    assert n == cl["loop_wall_s"]["n"] == cl["bare_wall_s"]["n"] == cl["peer_wall_s"]["n"] >= 2
     assert cl["ticks"] == round(cl["duration_s"] / 0.001)
+    for ratio, num, den in (("ratio", "loop_wall_s", "bare_wall_s"), ("ratio_peer", "loop_wall_s", "peer_wall_s"),
+                            ("force_to_loop", "force_wall_s", "loop_wall_s")):
+        r, a, b = cl[ratio], cl[num], cl[den]
+        assert a["min"] / b["max"] - 1e-12 <= r["min"] <= r["median"] <= r["max"] <= a["max"] / b["min"] + 1e-12
+    share, a, b = cl["logging_share"], cl["loop_wall_s"], cl["no_log_wall_s"]
+    assert 1 - b["max"] / a["min"] - 1e-12 <= share["min"] <= share["max"] <= 1 - b["min"] / a["max"] + 1e-12
 
 
-def test_peers_solve_the_same_task(quick_run):
+def test_logging_breakdown_names_every_logged_signal(quick_run):
+    _, results, _ = quick_run
+    lg = results["logging"]
+    names = list(lg["per_sample_us"])
+    for signal in ("station.state", "station.h", "clik.q_d", "controller.actuation", "estimator.h_int",
+                   "lyapunov.V", "reference.p_ad"):
+        assert signal in names
+    assert lg["samples_per_tick"] == pytest.approx(0.001 / 0.005)
+    np.testing.assert_allclose(lg["total_per_sample_us"], sum(s["median"] for s in lg["per_sample_us"].values()))
+
+
+def test_clik_peers_solve_the_same_task(quick_run):
     """DoDifferentialInverseKinematics (an equality-constrained QP whose
     solution is J# V + (I - J# J) K (q_nom - q) when feasible) and the numpy
     floor return our qdot; the DifferentialInverseKinematicsSystem agrees to
     its QP solver's tolerance."""
     _, results, _ = quick_run
     agree = results["clik"]["agreement_rel"]
-    assert agree["floor: 2 Jacobians + damped 12x14 solve"] < 1e-10
-    assert agree["DoDifferentialInverseKinematics (J, V from the plant)"] < 1e-8
-    key = "DifferentialInverseKinematicsSystem, 2 goal frames"
-    if key in agree:
-        assert agree[key] < 1e-3
+    assert agree[clik_peers.FLOOR] < 1e-10
+    assert agree[clik_peers.DODIFFIK] < 1e-8
+    if clik_peers.DIKS in agree:
+        assert agree[clik_peers.DIKS] < 1e-3
 
 
 def test_pinocchio_is_optional_and_matches_drake_when_present(quick_run):
@@ -76,21 +113,151 @@ def test_memory_child_and_scaling_sections_ran(quick_run):
     assert "error" not in run, run
     assert run["samples"] == round(run["duration_s"] / run["log_period_s"]) + 1
     h = results["horizon"]
-    assert len(h["durations_s"]) == len(h["wall_s"]) >= 2
+    assert len(h["durations_s"]) == len(h["cpu_s"]) >= 2
     assert all("failure" not in row for row in results["time_step"]["rows"])
 
 
+@pytest.fixture(scope="module")
+def peer_run():
+    scenario = transport_scenario(0.4)
+    loop = drake_peer.build_drake_peer_loop(scenario)
+    simulators = []
+    time_diagram(loop.diagram, scenario.duration, prepare=loop.set_initial_state, keep=simulators)
+    return scenario, loop, simulators[0].get_context()
+
+
+def _control_model_poses(loop, q):
+    model = loop.station.control_model
+    context = model.CreateDefaultContext()
+    model.plant.SetPositions(context, q)
+    return [G.CalcPoseInWorld(context) for G in (model.G1, model.G2)]
+
+
+def test_drake_peer_tracks_its_reference(peer_run):
+    """0.4 s of the transport: the reference has moved the object by over
+    4 mm; the integrators' q_d put the grasp frames (through the control
+    model, not the integrators' own plants) within a step's lag of the
+    grasp-pose trajectory, and the simulated hands follow within the PD's lag."""
+    from dualarm_drake.math.cooperative import grasp_poses_from_task
+
+    scenario, loop, context = peer_run
+    t = context.get_time()
+    assert t == pytest.approx(0.4)
+    ref0, ref = loop.reference.reference_at(0.0), loop.reference.reference_at(t)
+    assert np.linalg.norm(ref.p_ad - ref0.p_ad) > 4e-3
+    q_d = np.concatenate([i.GetMyContextFromRoot(context).get_discrete_state(0).get_value() for i in loop.integrators])
+    targets = grasp_poses_from_task(ref.p_ad, ref.R_ad, ref.p_rd_a, ref.R_rd1)
+    for X, (p_d, R_d) in zip(_control_model_poses(loop, q_d), targets):
+        assert np.linalg.norm(X.translation() - p_d) < 2e-4  # speed (< 0.05 m/s here) x 1 ms, and the knots
+        assert np.linalg.norm(X.rotation().matrix() - R_d) < 1e-3
+    tracking = drake_peer.peer_tracking(loop, context)
+    assert tracking["samples"] == round(t / scenario.log_period) + 1
+    assert tracking["hand_position_error_max_m"] < 2e-3
+    assert tracking["absolute_position_error_max_m"] < 2e-3
+    assert tracking["relative_position_error_max_m"] < 1e-5  # the grasp holds
+
+
+def test_grasp_pose_trajectories_interpolate_the_task_reference(peer_run):
+    """Between the knots the PiecewisePose stays on the reference's own grasp
+    poses: positions (cubic) to 1 um; rotations (slerp, linear in time) to
+    h^2/8 max|alpha| = 4.3e-6 rad, h = 10 ms the knot period and alpha the
+    angular acceleration of the 30 deg quintic turn in 3 s (5.77 phi / T^2)."""
+    from dualarm_drake.math.cooperative import grasp_poses_from_task
+
+    _, loop, _ = peer_run
+    h = drake_peer.KNOT_PERIOD
+    bound = h**2 / 8 * 5.77 * math.radians(30) / 3.0**2
+    for t in np.linspace(0.0, 3.2, 37) + 0.5 * h:
+        ref = loop.reference.reference_at(t)
+        for trajectory, (p, R) in zip(loop.poses, grasp_poses_from_task(ref.p_ad, ref.R_ad, ref.p_rd_a, ref.R_rd1)):
+            X = trajectory.GetPose(t)
+            assert np.linalg.norm(X.translation() - p) < 1e-6
+            angle = X.rotation().InvertAndCompose(RotationMatrix(R)).ToAngleAxis().angle()
+            assert angle < 1.05 * bound
+
+
+def test_arm_plants_and_controller_plant_match_the_station(peer_run):
+    """Each arm's own plant puts its grasp frame where the two-arm control
+    model does; the controller's model is 14/14/14 and its gravity torques are
+    the arms' plus half the object's weight at its centre of mass on each
+    hand (J_v^T m g / 2 from the control model's point Jacobians)."""
+    from pydrake.multibody.tree import JacobianWrtVariable
+
+    _, loop, _ = peer_run
+    station, model = loop.station, loop.station.control_model
+    rng = np.random.default_rng(3)
+    q = station.q0 + 0.2 * rng.standard_normal(14)
+    for i, plant in enumerate(loop.arm_plants):
+        context = plant.CreateDefaultContext()
+        plant.SetPositions(context, q[7 * i: 7 * (i + 1)])
+        X = plant.GetFrameByName("grasp").CalcPoseInWorld(context)
+        X_ref = _control_model_poses(loop, q)[i]
+        np.testing.assert_allclose(X.GetAsMatrix4(), X_ref.GetAsMatrix4(), atol=1e-12)
+    plant = loop.controller_plant
+    assert plant.num_positions() == plant.num_velocities() == plant.num_actuated_dofs() == 14
+    context = plant.CreateDefaultContext()
+    plant.SetPositions(context, q)
+    tau_g = -plant.CalcGravityGeneralizedForces(context)
+    arms = model.CreateDefaultContext()
+    model.plant.SetPositions(arms, q)
+    expected = -model.plant.CalcGravityGeneralizedForces(arms)
+    obj = station.config.object
+    f = np.array([0.0, 0.0, 0.5 * obj.mass * 9.81])
+    for G, X_OG in zip((model.G1, model.G2), (station.X_OG1, station.X_OG2)):
+        p_GOcm = X_OG.inverse() @ np.asarray(obj.p_OoOcm_O, dtype=float)
+        Jv = model.plant.CalcJacobianTranslationalVelocity(arms, JacobianWrtVariable.kV, G, p_GOcm,
+                                                           model.plant.world_frame(), model.plant.world_frame())
+        expected = expected + Jv.T @ f
+    np.testing.assert_allclose(tau_g, expected, atol=1e-9)
+
+
+def test_quick_mode_never_overwrites_a_full_run(tmp_path):
+    full_md = tmp_path / "BENCHMARKS.md"
+    full_md.write_text("# Benchmarks\n\nclosed loop / bare plant: 3.00\n")
+    (tmp_path / "benchmarks").mkdir()
+    full_json = tmp_path / "benchmarks" / "latest.json"
+    full_json.write_text(json.dumps({"quick": False}))
+    said = []
+    out, raw = cli.output_paths(full_md, quick=True, json_path=full_json, progress=said.append)
+    assert out != full_md and raw != full_json
+    assert out.parent.is_dir() and raw.parent.is_dir()
+    assert len(said) == 2 and all("full run" in s for s in said)
+    # by default a quick run writes beside --out, never to benchmarks/latest.json
+    out2, raw2 = cli.output_paths(tmp_path / "quick.md", quick=True)
+    assert (out2, raw2) == (tmp_path / "quick.md", tmp_path / "quick.json")
+    # a quick report may be replaced by a quick run
+    out2.write_text("x " + cli.QUICK_MARKER)
+    assert cli.output_paths(out2, quick=True)[0] == out2
+    # a full run writes where it is told, creating folders, its raw results in benchmarks/ if there
+    assert cli.output_paths(full_md, quick=False) == (full_md, full_json)
+    deep = tmp_path / "a" / "b" / "R.md"
+    assert cli.output_paths(deep, quick=False) == (deep, deep.with_suffix(".json"))
+    assert deep.parent.is_dir()
+
+
+def test_quick_mode_defaults_to_a_temporary_folder():
+    out, raw = cli.output_paths(None, quick=True, progress=lambda s: None)
+    assert ROOT not in out.resolve().parents and ROOT not in raw.resolve().parents
+
+
 def test_read_headlines_parses_the_documented_form():
-    text = "x\nclosed loop / bare plant: 1.32\nCLIK / DoDifferentialInverseKinematics: 0.21\n"
+    text = ("x\nclosed loop / bare plant: 1.32\nCLIK / DoDifferentialInverseKinematics: 0.21\n"
+            "logging / closed loop: 0.09\nclosed loop / bare plant is 3\n")
     assert bench.read_headlines(text) == {
-        "closed loop / bare plant": 1.32, "CLIK / DoDifferentialInverseKinematics": 0.21}
+        "closed loop / bare plant": 1.32, "CLIK / DoDifferentialInverseKinematics": 0.21,
+        "logging / closed loop": 0.09}
 
 
 def test_summary_is_median_and_extremes():
     s = bench.summary([3.0, 1.0, 2.0, 10.0])
     assert (s["median"], s["min"], s["max"], s["n"]) == (2.5, 1.0, 10.0, 4)
+    with pytest.raises(ValueError, match="values"):
+        bench.summary([])
 
 
-def test_benchmarks_run_module_is_importable():
-    module = importlib.import_module("benchmarks.run")
-    assert module.bench_main is bench.bench_main
+def test_benchmarks_run_script_starts():
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")]))
+    proc = subprocess.run([sys.executable, str(ROOT / "benchmarks" / "run.py"), "--help"], capture_output=True,
+                          text=True, timeout=120, cwd=ROOT, env=env)
+    assert proc.returncode == 0, proc.stderr
+    assert "--quick" in proc.stdout and "--before" in proc.stdout

@@ -1,4 +1,4 @@
-"""The floor of a closed loop made of Python LeafSystems (for `dualarm bench`).
+"""The floor of a closed loop made of Python LeafSystems (`dualarm bench`, section 1).
 
 The closed loop's reference, CLIK and controller are Python LeafSystems that
 run every 1 ms tick.  What does that structure cost before any of their
@@ -29,8 +29,6 @@ from pydrake.common.value import AbstractValue
 from pydrake.multibody.tree import JacobianWrtVariable
 from pydrake.systems.framework import BasicVector, DiagramBuilder, LeafSystem, ValueProducer
 
-from dualarm_drake.systems.reference_ports import REFERENCE_PORT, REFERENCE_SIZE
-
 _ORIGIN = np.zeros(3)
 
 
@@ -41,13 +39,21 @@ class _Scratch:
 
 
 class SkeletonReference(LeafSystem):
-    """Output "reference" (36): a constant, computed by a Python callback (as TaskSpaceReference's)."""
+    """TaskSpaceReference's structure.
+
+    Output port: ``reference`` (the stacked reference's size): a constant,
+    computed by a Python callback at each new time (as TaskSpaceReference's).
+    """
 
     def __init__(self, value):
         super().__init__()
         self._value = np.asarray(value, dtype=float)
-        self.DeclareVectorOutputPort(REFERENCE_PORT, REFERENCE_SIZE, lambda c, out: out.SetFromVector(self._value),
-                                     prerequisites_of_calc={self.time_ticket()})
+        self._out = self.DeclareVectorOutputPort("reference", self._value.size,
+                                                 lambda c, out: out.SetFromVector(self._value),
+                                                 prerequisites_of_calc={self.time_ticket()})
+
+    def get_reference_output_port(self):
+        return self._out
 
 
 def _clik_queries(model, pc, q):
@@ -60,15 +66,18 @@ def _clik_queries(model, pc, q):
 
 
 class SkeletonClik(LeafSystem):
-    """ClikIntegrator's structure: state q_d, a periodic update, input
-    "reference", one cache entry, outputs "q_d" (state port) and "qdot_d" (zero)."""
+    """ClikIntegrator's structure: state q_d, a periodic update, one cache entry.
 
-    def __init__(self, model, q_d0, period, queries):
+    Input port: ``reference`` (reference_size).
+    Output ports: ``q_d`` (14, the state), ``qdot_d`` (14, zero).
+    """
+
+    def __init__(self, model, q_d0, period, queries, reference_size):
         super().__init__()
         self._model, self._queries = model, queries
         self._q = self.DeclareDiscreteState(BasicVector(np.asarray(q_d0, dtype=float)))
         self.DeclarePeriodicDiscreteUpdateEvent(period, 0.0, self._update)
-        self._reference = self.DeclareVectorInputPort(REFERENCE_PORT, REFERENCE_SIZE)
+        self._reference = self.DeclareVectorInputPort("reference", reference_size)
         self._tick = self.DeclareCacheEntry(
             description="clik tick",
             value_producer=ValueProducer(
@@ -76,9 +85,19 @@ class SkeletonClik(LeafSystem):
             ),
             prerequisites_of_calc={self.xd_ticket(), self.all_input_ports_ticket()},
         )
-        self.DeclareStateOutputPort("q_d", self._q)
-        self.DeclareVectorOutputPort("qdot_d", 14, lambda c, out: out.SetFromVector(self._tick.Eval(c).out),
-                                     prerequisites_of_calc={self._tick.ticket()})
+        self._q_d_out = self.DeclareStateOutputPort("q_d", self._q)
+        self._qdot_d_out = self.DeclareVectorOutputPort(
+            "qdot_d", 14, lambda c, out: out.SetFromVector(self._tick.Eval(c).out),
+            prerequisites_of_calc={self._tick.ticket()})
+
+    def get_reference_input_port(self):
+        return self._reference
+
+    def get_q_d_output_port(self):
+        return self._q_d_out
+
+    def get_qdot_d_output_port(self):
+        return self._qdot_d_out
 
     def _calc(self, context, value):
         k = value.get_mutable_value()
@@ -94,8 +113,11 @@ class SkeletonClik(LeafSystem):
 
 class SkeletonController(LeafSystem):
     """KinetostaticFilterController's structure (with the feed-forward's
-    per-tick update): inputs "state", "q_d", "qdot_d", "h"; one cache entry;
-    output "actuation" = the constant `tau`."""
+    per-tick update), one cache entry.
+
+    Input ports: ``state`` (28), ``q_d`` (14), ``qdot_d`` (14), ``h`` (12).
+    Output port: ``actuation`` (14, N m): the constant `tau`.
+    """
 
     def __init__(self, model, tau, period, queries):
         super().__init__()
@@ -103,7 +125,7 @@ class SkeletonController(LeafSystem):
         self._state = self.DeclareVectorInputPort("state", 28)
         self._q_d = self.DeclareVectorInputPort("q_d", 14)
         self._qdot_d = self.DeclareVectorInputPort("qdot_d", 14)
-        self.DeclareVectorInputPort("h", 12)
+        self._h = self.DeclareVectorInputPort("h", 12)
         self._prev = self.DeclareDiscreteState(15)
         self.DeclarePeriodicDiscreteUpdateEvent(period, 0.0, self._update)
         self._tick = self.DeclareCacheEntry(
@@ -113,7 +135,23 @@ class SkeletonController(LeafSystem):
             ),
             prerequisites_of_calc={self.xd_ticket(), self.all_input_ports_ticket()},
         )
-        self.DeclareVectorOutputPort("actuation", 14, lambda c, out: out.SetFromVector(self._tick.Eval(c).out))
+        self._actuation = self.DeclareVectorOutputPort(
+            "actuation", 14, lambda c, out: out.SetFromVector(self._tick.Eval(c).out))
+
+    def get_state_input_port(self):
+        return self._state
+
+    def get_q_d_input_port(self):
+        return self._q_d
+
+    def get_qdot_d_input_port(self):
+        return self._qdot_d
+
+    def get_h_input_port(self):
+        return self._h
+
+    def get_actuation_output_port(self):
+        return self._actuation
 
     def _calc(self, context, value):
         k = value.get_mutable_value()
@@ -140,39 +178,41 @@ class SkeletonController(LeafSystem):
 def build_skeleton_loop(scenario, queries: bool):
     """The transport station closed by the three stand-ins (see the module docstring)."""
     from dualarm_drake.app.simulation import initial_task_state
-    from dualarm_drake.math.cooperative import CooperativeReference
     from dualarm_drake.station.station import MakeDualArmStation
-    from dualarm_drake.systems.reference_ports import stack_reference
+    from dualarm_drake.systems.reference import TaskSpaceReference
+    from dualarm_drake.tools.bench.timing import station_gravity
 
     station = MakeDualArmStation(scenario.station)
-    context = station.plant.CreateDefaultContext()
-    station.plant.SetPositions(context, station.q0)
-    tau_gravity = -station.plant.CalcGravityGeneralizedForces(context)
     period = scenario.station.time_step
+    reference = TaskSpaceReference(initial_task_state(station), [])
+    held = np.array(reference.get_reference_output_port().Eval(reference.CreateDefaultContext()), copy=True)
     builder = DiagramBuilder()
-    st = builder.AddSystem(station.diagram)
-    ref = builder.AddSystem(SkeletonReference(stack_reference(CooperativeReference.from_state(
-        initial_task_state(station)))))
-    clik = builder.AddSystem(SkeletonClik(station.control_model, station.q0, period, queries))
-    ctrl = builder.AddSystem(SkeletonController(station.control_model, tau_gravity, period, queries))
-    builder.Connect(ref.get_output_port(0), clik.GetInputPort(REFERENCE_PORT))
-    builder.Connect(clik.GetOutputPort("q_d"), ctrl.GetInputPort("q_d"))
-    builder.Connect(clik.GetOutputPort("qdot_d"), ctrl.GetInputPort("qdot_d"))
-    builder.Connect(st.GetOutputPort("state"), ctrl.GetInputPort("state"))
-    builder.Connect(st.GetOutputPort("h"), ctrl.GetInputPort("h"))
-    builder.Connect(ctrl.GetOutputPort("actuation"), st.GetInputPort("actuation"))
+    builder.AddSystem(station.diagram)
+    ref = builder.AddSystem(SkeletonReference(held))
+    clik = builder.AddSystem(SkeletonClik(station.control_model, station.q0, period, queries, held.size))
+    ctrl = builder.AddSystem(SkeletonController(station.control_model, station_gravity(station), period, queries))
+    builder.Connect(ref.get_reference_output_port(), clik.get_reference_input_port())
+    builder.Connect(clik.get_q_d_output_port(), ctrl.get_q_d_input_port())
+    builder.Connect(clik.get_qdot_d_output_port(), ctrl.get_qdot_d_input_port())
+    builder.Connect(station.get_state_output_port(), ctrl.get_state_input_port())
+    builder.Connect(station.get_h_output_port(), ctrl.get_h_input_port())
+    builder.Connect(ctrl.get_actuation_output_port(), station.get_actuation_input_port())
     return builder.Build()
 
 
 class MergedSkeleton(LeafSystem):
-    """The three stand-ins in one system: inputs "state", "h"; state [q_d; qdot_d history] (29);
-    one cache entry, one periodic update; output "actuation" = the constant `tau`."""
+    """The three stand-ins in one system: state [q_d; qdot_d history] (29),
+    one cache entry, one periodic update.
+
+    Input ports: ``state`` (28), ``h`` (12).
+    Output port: ``actuation`` (14, N m): the constant `tau`.
+    """
 
     def __init__(self, model, q_d0, tau, period, queries):
         super().__init__()
         self._model, self._queries, self._tau = model, queries, np.asarray(tau, dtype=float)
         self._state = self.DeclareVectorInputPort("state", 28)
-        self.DeclareVectorInputPort("h", 12)
+        self._h = self.DeclareVectorInputPort("h", 12)
         self._x = self.DeclareDiscreteState(BasicVector(np.r_[np.asarray(q_d0, dtype=float), np.zeros(15)]))
         self.DeclarePeriodicDiscreteUpdateEvent(period, 0.0, self._update)
         self._tick = self.DeclareCacheEntry(
@@ -184,7 +224,17 @@ class MergedSkeleton(LeafSystem):
             ),
             prerequisites_of_calc={self.xd_ticket(), self.all_input_ports_ticket()},
         )
-        self.DeclareVectorOutputPort("actuation", 14, lambda c, out: out.SetFromVector(self._tick.Eval(c)[0].out))
+        self._actuation = self.DeclareVectorOutputPort(
+            "actuation", 14, lambda c, out: out.SetFromVector(self._tick.Eval(c)[0].out))
+
+    def get_state_input_port(self):
+        return self._state
+
+    def get_h_input_port(self):
+        return self._h
+
+    def get_actuation_output_port(self):
+        return self._actuation
 
     def _calc(self, context, value):
         control, clik = value.get_mutable_value()
@@ -208,16 +258,14 @@ class MergedSkeleton(LeafSystem):
 def build_merged_skeleton_loop(scenario, queries: bool):
     """The transport station closed by one MergedSkeleton (see the module docstring)."""
     from dualarm_drake.station.station import MakeDualArmStation
+    from dualarm_drake.tools.bench.timing import station_gravity
 
     station = MakeDualArmStation(scenario.station)
-    context = station.plant.CreateDefaultContext()
-    station.plant.SetPositions(context, station.q0)
-    tau_gravity = -station.plant.CalcGravityGeneralizedForces(context)
     builder = DiagramBuilder()
-    st = builder.AddSystem(station.diagram)
-    merged = builder.AddSystem(MergedSkeleton(station.control_model, station.q0, tau_gravity,
+    builder.AddSystem(station.diagram)
+    merged = builder.AddSystem(MergedSkeleton(station.control_model, station.q0, station_gravity(station),
                                               scenario.station.time_step, queries))
-    builder.Connect(st.GetOutputPort("state"), merged.GetInputPort("state"))
-    builder.Connect(st.GetOutputPort("h"), merged.GetInputPort("h"))
-    builder.Connect(merged.GetOutputPort("actuation"), st.GetInputPort("actuation"))
+    builder.Connect(station.get_state_output_port(), merged.get_state_input_port())
+    builder.Connect(station.get_h_output_port(), merged.get_h_input_port())
+    builder.Connect(merged.get_actuation_output_port(), station.get_actuation_input_port())
     return builder.Build()
