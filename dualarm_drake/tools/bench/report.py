@@ -64,6 +64,10 @@ def read_headlines(text: str) -> dict:
     return out
 
 
+def _library(env):
+    return env.get("library_commit") or env.get("git")
+
+
 def _fmt(x, digits=2):
     return "n/a" if x is None or (isinstance(x, float) and math.isnan(x)) else f"{x:.{digits}f}"
 
@@ -120,10 +124,11 @@ def render_markdown(results, before=None) -> str:
         b_heads = headline_values(before)
         L.append("## Before / after")
         L.append("")
-        L.append(f"Before: {b_env.get('git')} ({b_env.get('date')})"
+        L.append(f"Before: library at {_library(b_env)} ({b_env.get('date')})"
                  + (f", {before['note']}" if before.get("note") else "")
-                 + f"; after: {env.get('git')} ({env['date']}).  Both measured by this benchmark code on this "
-                 "machine; each column is its own run (the ratios are within a run).")
+                 + f"; after: library at {_library(env)} ({env['date']}); measured on this machine by the benchmark "
+                 f"code of {b_env.get('bench_commit')} (before) and {env.get('bench_commit')} (after); each column "
+                 "is its own run (the ratios are within a run).")
         L.append("")
         L.append("| figure | before | after | target |")
         L.append("| --- | ---: | ---: | ---: |")
@@ -138,7 +143,8 @@ def render_markdown(results, before=None) -> str:
              f"{', '.join(f'{x:.2f}' for x in env['load_average'])}, at end "
              f"{', '.join(f'{x:.2f}' for x in env.get('load_average_end', []))} (shared machine)")
     L.append(f"- Python {env['python']}, Drake {env['drake']}, numpy {env['numpy']}, Pinocchio "
-             f"{env['pinocchio'] or 'not installed'}; dualarm_drake {env.get('git')}; run {env['date']}, "
+             f"{env['pinocchio'] or 'not installed'}; dualarm_drake {env.get('git')} (library at {_library(env)}); "
+             f"run {env['date']}, "
              f"{results['elapsed_s']:.0f} s")
     L.append("")
     L.extend(render_sections(results, {name: target for name, (_, target, _) in HEADLINES.items()}))

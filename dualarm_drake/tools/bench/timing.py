@@ -83,20 +83,31 @@ def environment() -> dict:
         pass
     pin = pinocchio()
     info["pinocchio"] = pin.__version__ if pin is not None else None
-    info["git"] = _git_describe(Path(__file__).resolve().parents[3])
+    info["git"], info["library_commit"], info["bench_commit"] = _git_describe(Path(__file__).resolve().parents[3])
     return info
 
 
 def _git_describe(root: Path):
+    """(the checkout's commit, the last commit that changed anything but the
+    benchmark's own files (the library measured), the last commit that changed
+    the benchmark's code), each "-dirty" if its files differ from it; Nones
+    outside a git checkout."""
+    def git(*args):
+        return subprocess.run(["git", "-C", str(root), *args], capture_output=True, text=True,
+                              timeout=10).stdout.strip() or None
+
+    not_own = ["--", "."] + [f":!{path}" for path in OWN_FILES]
     try:
-        commit = subprocess.run(["git", "-C", str(root), "describe", "--always"], capture_output=True, text=True,
-                                timeout=10).stdout.strip() or None
-        changed = subprocess.run(["git", "-C", str(root), "status", "--porcelain", "--untracked-files=no", "--", "."]
-                                 + [f":!{path}" for path in OWN_FILES], capture_output=True, text=True,
-                                 timeout=10).stdout.strip()
+        commit = git("describe", "--always")
+        library = git("log", "-1", "--format=%h", *not_own)
+        changed = git("status", "--porcelain", "--untracked-files=no", *not_own)
+        bench = git("log", "-1", "--format=%h", "--", "dualarm_drake/tools/bench")
+        bench_changed = git("status", "--porcelain", "--", "dualarm_drake/tools/bench")
     except Exception:
-        return None
-    return None if commit is None else commit + ("-dirty" if changed else "")
+        return None, None, None
+    dirty = "-dirty" if changed else ""
+    return (None if commit is None else commit + dirty, None if library is None else library + dirty,
+            None if bench is None else bench + ("-dirty" if bench_changed else ""))
 
 
 @contextmanager
