@@ -59,17 +59,17 @@ def test_report_states_every_headline_on_its_own_line(quick_run):
 
 def test_headline_ratios_are_within_the_bounds_of_their_runs(quick_run):
     """Each ratio is taken within a repetition, so it lies between the ratios
-    of the extreme wall times of its two rows."""
+    of the extreme times of its two rows."""
     _, results, _ = quick_run
     cl = results["closed_loop"]
     n = cl["ratio"]["n"]
-    assert n == cl["loop_wall_s"]["n"] == cl["bare_wall_s"]["n"] == cl["peer_wall_s"]["n"] >= 2
+    assert n == cl["loop_s"]["n"] == cl["bare_s"]["n"] == cl["peer_s"]["n"] >= 2
     assert cl["ticks"] == round(cl["duration_s"] / 0.001)
-    for ratio, num, den in (("ratio", "loop_wall_s", "bare_wall_s"), ("ratio_peer", "loop_wall_s", "peer_wall_s"),
-                            ("force_to_loop", "force_wall_s", "loop_wall_s")):
+    for ratio, num, den in (("ratio", "loop_s", "bare_s"), ("ratio_peer", "loop_s", "peer_s"),
+                            ("force_to_loop", "force_s", "loop_s")):
         r, a, b = cl[ratio], cl[num], cl[den]
         assert a["min"] / b["max"] - 1e-12 <= r["min"] <= r["median"] <= r["max"] <= a["max"] / b["min"] + 1e-12
-    share, a, b = cl["logging_share"], cl["loop_wall_s"], cl["no_log_wall_s"]
+    share, a, b = cl["logging_share"], cl["loop_s"], cl["no_log_s"]
     assert 1 - b["max"] / a["min"] - 1e-12 <= share["min"] <= share["max"] <= 1 - b["min"] / a["max"] + 1e-12
 
 

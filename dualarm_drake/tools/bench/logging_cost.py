@@ -21,11 +21,9 @@ A hot loop: the caches are invalid but the CPU's are warm, so the sum is a
 little under the in-situ figure.
 """
 
-import time
-
 import numpy as np
 
-from dualarm_drake.tools.bench.timing import summary, transport_scenario
+from dualarm_drake.tools.bench.timing import CLOCK, summary, transport_scenario
 
 MUX_ROW = "Multiplexer (copies the signals into one vector)"
 SINK_ROW = "VectorLogSink (publish event: appends the sample)"
@@ -80,7 +78,7 @@ def bench_logging(pause_at, n, repeats, progress) -> dict:
         diagram.EvalUniquePeriodicDiscreteUpdate(root)  # the CLIK's and the controller's updates
         actuation.Eval(station_context)  # what the plant's step pulls
 
-    clock = time.perf_counter
+    clock = CLOCK
     names = [name for name, _, _ in signals] + [MUX_ROW, SINK_ROW]
     samples = {name: [] for name in names}
     sink_contexts = [(sink, sink.GetMyContextFromRoot(root), mux,

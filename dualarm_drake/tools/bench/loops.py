@@ -63,8 +63,8 @@ def time_peer(scenario, keep=None):
 
     peer = build_drake_peer_loop(scenario)
     simulators = []
-    wall = time_diagram(peer.diagram, scenario.duration, prepare=peer.set_initial_state, keep=simulators)
-    return wall, peer, simulators[0]
+    cpu = time_diagram(peer.diagram, scenario.duration, prepare=peer.set_initial_state, keep=simulators)
+    return cpu, peer, simulators[0]
 
 
 def bench_closed_loop(duration, repeats, progress) -> dict:
@@ -78,24 +78,24 @@ def bench_closed_loop(duration, repeats, progress) -> dict:
     T = scenario.duration
     no_log = transport_scenario(T, log_period=T)  # one sample at each end
     squeeze = force_loop_scenario(T)
-    walls = {name: [] for name in (BARE, LOOP, NO_LOG, PEER, FORCE)}
+    times = {name: [] for name in (BARE, LOOP, NO_LOG, PEER, FORCE)}
     peer_run = None
     for r in range(repeats):
-        for which in (list(walls) if r % 2 == 0 else list(reversed(walls))):
+        for which in (list(times) if r % 2 == 0 else list(reversed(times))):
             if which == BARE:
-                walls[BARE].append(time_diagram(build_bare_plant(scenario), T))
+                times[BARE].append(time_diagram(build_bare_plant(scenario), T))
             elif which == LOOP:
-                walls[LOOP].append(time_diagram(build_closed_loop(scenario).diagram, T))
+                times[LOOP].append(time_diagram(build_closed_loop(scenario).diagram, T))
             elif which == NO_LOG:
-                walls[NO_LOG].append(time_diagram(build_closed_loop(no_log).diagram, T))
+                times[NO_LOG].append(time_diagram(build_closed_loop(no_log).diagram, T))
             elif which == FORCE:
-                walls[FORCE].append(time_diagram(build_closed_loop(squeeze).diagram, T))
+                times[FORCE].append(time_diagram(build_closed_loop(squeeze).diagram, T))
             else:
-                wall, peer, simulator = time_peer(scenario)
-                walls[PEER].append(wall)
+                cpu, peer, simulator = time_peer(scenario)
+                times[PEER].append(cpu)
                 peer_run = (peer, simulator)
             gc.collect()  # outside the timed parts
-        w = {name: v[-1] for name, v in walls.items()}
+        w = {name: v[-1] for name, v in times.items()}
         progress(f"  closed loop {w[LOOP]:.3f} s, bare plant {w[BARE]:.3f} s, no logging {w[NO_LOG]:.3f} s, "
                  f"Drake built-ins {w[PEER]:.3f} s, force loop {w[FORCE]:.3f} s: loop / bare "
                  f"{w[LOOP] / w[BARE]:.2f}, loop / Drake {w[LOOP] / w[PEER]:.2f}")
@@ -106,7 +106,7 @@ def bench_closed_loop(duration, repeats, progress) -> dict:
               for _ in range(max(1, repeats // 2))]
     ticks = round(T / scenario.station.time_step)
 
-    reps = [dict(zip(walls, row)) for row in zip(*walls.values())]  # one {row: wall} per repetition
+    reps = [dict(zip(times, row)) for row in zip(*times.values())]  # one {row: time} per repetition
 
     def per_rep(f):
         return summary([f(w) for w in reps])
@@ -121,21 +121,22 @@ def bench_closed_loop(duration, repeats, progress) -> dict:
         "no_log_to_bare": per_rep(lambda w: w[NO_LOG] / w[BARE]),
         "logging_share": per_rep(lambda w: (w[LOOP] - w[NO_LOG]) / w[LOOP]),
         "logging_share_beyond_plant": per_rep(lambda w: (w[LOOP] - w[NO_LOG]) / (w[LOOP] - w[BARE])),
+        "logging_us_per_tick": per_rep(lambda w: 1e6 * (w[LOOP] - w[NO_LOG]) / ticks),
         "force_to_loop": per_rep(lambda w: w[FORCE] / w[LOOP]),
         "force_to_bare": per_rep(lambda w: w[FORCE] / w[BARE]),
-        "loop_wall_s": summary(walls[LOOP]),
+        "loop_s": summary(times[LOOP]),
         "run_closed_loop_wall_s": run_wall,
         "run_closed_loop_total_s": run_total,
         "build_s": build,
-        "bare_wall_s": summary(walls[BARE]),
-        "no_log_wall_s": summary(walls[NO_LOG]),
-        "peer_wall_s": summary(walls[PEER]),
-        "force_wall_s": summary(walls[FORCE]),
-        "bare_replay_wall_s": summary(replay),
-        "real_time_factor": summary([T / w for w in walls[LOOP]]),
-        "us_per_tick": {name: 1e6 * float(np.median(v)) / ticks for name, v in walls.items()},
-        "loop_us_per_tick": 1e6 * float(np.median(walls[LOOP])) / ticks,
-        "bare_us_per_tick": 1e6 * float(np.median(walls[BARE])) / ticks,
+        "bare_s": summary(times[BARE]),
+        "no_log_s": summary(times[NO_LOG]),
+        "peer_s": summary(times[PEER]),
+        "force_s": summary(times[FORCE]),
+        "bare_replay_s": summary(replay),
+        "real_time_factor": summary([T / w for w in times[LOOP]]),
+        "us_per_tick": {name: 1e6 * float(np.median(v)) / ticks for name, v in times.items()},
+        "loop_us_per_tick": 1e6 * float(np.median(times[LOOP])) / ticks,
+        "bare_us_per_tick": 1e6 * float(np.median(times[BARE])) / ticks,
         "metrics": {k: v for k, v in result.metrics.items() if isinstance(v, (int, float))},
         "peer_tracking": peer_tracking(peer_run[0], peer_run[1].get_context()),
     }
@@ -186,7 +187,7 @@ def build_partial_loop(scenario, stage):
 
 
 def bench_build_up(duration, repeats, progress) -> dict:
-    """Per-tick wall time of the loop built up one system at a time, in the
+    """Per-tick CPU time of the loop built up one system at a time, in the
     running simulation (so each increment is that system's in-situ cost), of
     the Python-LeafSystem skeletons of `skeleton` (the floor of this
     structure) and of the Drake built-ins loop; every row's ratio to the bare
@@ -219,19 +220,19 @@ def bench_build_up(duration, repeats, progress) -> dict:
         PEER_ROW: peer,
     }
     ticks = round(duration / scenario.station.time_step)
-    walls = {name: [] for name in stages}
+    times = {name: [] for name in stages}
     for r in range(repeats):
         for name in (list(stages) if r % 2 == 0 else list(reversed(stages))):
             diagram, prepare = stages[name]()
-            walls[name].append(time_diagram(diagram, duration, warmup=BUILD_UP_WARMUP, prepare=prepare))
+            times[name].append(time_diagram(diagram, duration, warmup=BUILD_UP_WARMUP, prepare=prepare))
             gc.collect()  # the previous diagram's memory, outside the timed part
-    per_tick = {name: 1e6 * float(np.median(w)) / ticks for name, w in walls.items()}
-    ratios = {name: summary([a / b for a, b in zip(w, walls[PLANT])]) for name, w in walls.items()}
+    per_tick = {name: 1e6 * float(np.median(w)) / ticks for name, w in times.items()}
+    ratios = {name: summary([a / b for a, b in zip(w, times[PLANT])]) for name, w in times.items()}
     increments = {CHAIN[i]: per_tick[CHAIN[i]] - per_tick[CHAIN[i - 1]] for i in range(1, len(CHAIN))}
     progress("  " + ", ".join(f"{n.split(' (')[0]} {per_tick[n]:.0f} us ({ratios[n]['median']:.2f})" for n in stages))
     return {"duration_s": duration, "warmup_s": BUILD_UP_WARMUP, "us_per_tick": per_tick, "increment_us": increments,
             "ratio_to_plant": ratios,
-            "spread_us_per_tick": {n: [1e6 * min(w) / ticks, 1e6 * max(w) / ticks] for n, w in walls.items()}}
+            "spread_us_per_tick": {n: [1e6 * min(w) / ticks, 1e6 * max(w) / ticks] for n, w in times.items()}}
 
 
 def bench_systems_isolated(pause_at, n, repeats, progress) -> dict:

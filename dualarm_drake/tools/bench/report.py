@@ -19,12 +19,12 @@ HEADLINE_FLOOR = "CLIK update / floor"
 # figure: (where in the results, target (an upper bound), what it is)
 HEADLINES = {
     HEADLINE_LOOP: (("closed_loop", "ratio"), 1.5,
-                    "wall time of the shipped transport loop over the bare plant's (its gravity torques at q0)"),
+                    "CPU time of the shipped transport loop over the bare plant's (its gravity torques at q0)"),
     HEADLINE_PEER: (("closed_loop", "ratio_peer"), 0.8,
                     "over the same station driven by Drake's own systems (two DifferentialInverseKinematicsIntegrator "
                     "+ JointStiffnessController, section 1)"),
     HEADLINE_LOGGING: (("closed_loop", "logging_share"), 0.10,
-                       "share of the shipped loop's wall time that its logging takes (with vs without the logger, "
+                       "share of the shipped loop's time that its logging takes (with vs without the logger, "
                        "log period 5 ms)"),
     HEADLINE_FORCE: (("closed_loop", "force_to_loop"), 1.15,
                      "the squeeze scenario (force loop (3.61): the wrist sensor every tick) over the transport loop, "

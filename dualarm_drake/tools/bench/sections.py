@@ -51,15 +51,15 @@ def _closed_loop(results, targets) -> list:
         ("logging / (closed loop - bare plant)", spread(cl["logging_share_beyond_plant"])),
         ("force-loop scenario / transport loop", spread(cl["force_to_loop"])),
         ("force-loop scenario / bare plant", spread(cl["force_to_bare"])),
-        ("closed loop, s", spread(cl["loop_wall_s"], 3)),
+        ("closed loop, s", spread(cl["loop_s"], 3)),
         ("one run_closed_loop: its simulation, wall s", f"{cl['run_closed_loop_wall_s']:.3f}"),
         ("one run_closed_loop incl. logs and metrics, wall s", f"{cl['run_closed_loop_total_s']:.3f}"),
         ("build_closed_loop, wall s", f"{cl['build_s']:.3f}"),
-        ("bare plant (gravity torques at q0), s", spread(cl["bare_wall_s"], 3)),
-        ("bare plant replaying the loop's torques, s", spread(cl["bare_replay_wall_s"], 3)),
-        ("closed loop without logging, s", spread(cl["no_log_wall_s"], 3)),
-        ("Drake built-ins loop, s", spread(cl["peer_wall_s"], 3)),
-        ("force-loop (squeeze) scenario, s", spread(cl["force_wall_s"], 3)),
+        ("bare plant (gravity torques at q0), s", spread(cl["bare_s"], 3)),
+        ("bare plant replaying the loop's torques, s", spread(cl["bare_replay_s"], 3)),
+        ("closed loop without logging, s", spread(cl["no_log_s"], 3)),
+        ("Drake built-ins loop, s", spread(cl["peer_s"], 3)),
+        ("force-loop (squeeze) scenario, s", spread(cl["force_s"], 3)),
         ("real-time factor (simulated / CPU time)", spread(cl["real_time_factor"])),
     ]
     rows += [(f"{name}, us per tick", f"{v:.0f}") for name, v in cl["us_per_tick"].items()]
@@ -98,9 +98,9 @@ def _logging(results, targets) -> list:
     cl, lg = results["closed_loop"], results.get("logging")
     share = cl["logging_share"]["median"]
     ticks = cl["ticks"]
-    in_situ_tick = share * cl["loop_us_per_tick"]
+    in_situ_tick = cl["logging_us_per_tick"]["median"]
     L = ["### Logging", ""]
-    L.append(f"In the running loop logging takes {share:.0%} of the shipped loop's wall time (target <= "
+    L.append(f"In the running loop logging takes {share:.0%} of the shipped loop's time (target <= "
              f"{targets['logging / closed loop']:.0%}): {in_situ_tick:.0f} us per 1 ms tick, the loop with its logger "
              f"against the same loop whose logger records one sample at each end ({ticks} ticks, same repetitions); "
              f"{cl['logging_share_beyond_plant']['median']:.0%} of what the loop costs beyond the bare plant.")
@@ -112,8 +112,9 @@ def _logging(results, targets) -> list:
                  f"t = {lg['paused_at_s']} s, after the next tick's own work (the CLIK's and the controller's "
                  "updates, the actuation): each row is what evaluating that port adds, in the order the "
                  "logger's Multiplexer pulls them (a port sharing a cache with an earlier one is charged only what "
-                 f"is left); hot loop, so the sum ({lg['total_per_sample_us']:.0f} us per sample) is near the "
-                 "in-situ figure, not equal to it.")
+                 f"is left); a hot loop. These rows sum to {lg['total_per_sample_us']:.0f} us per sample, "
+                 f"{lg['total_per_sample_us'] / in_situ_sample:.0%} of the in-situ figure: the rest of what logging "
+                 "costs in the running loop is in no single signal's evaluation here.")
         L.append("")
         loop_tick = cl["loop_us_per_tick"]
         L.append("| logged signal | us per sample | us per tick | share of the loop |")

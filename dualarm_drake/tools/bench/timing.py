@@ -5,11 +5,11 @@ Every figure is a ratio within one process, over repetitions interleaved
 with their baseline (the machine is shared and noisy): `summary` gives the
 median and the spread of the per-repetition values.
 
-Simulations (seconds each) are timed in CPU time of this process
-(`SIM_CLOCK`, time.process_time): on a shared machine other processes
-preempt a run of seconds many times, and wall time would count their share.
-Short calls (microseconds, batched) are timed with time.perf_counter, whose
-own cost is lower; a batch that was preempted is an outlier the median drops.
+Everything is timed in CPU time of this process (`CLOCK`,
+time.process_time): on a shared machine other processes preempt a run many
+times, and wall time would count their share.  (Reading this clock costs
+about 0.3 us more than time.perf_counter: negligible against what is timed,
+except the 1-3 us rows, which it inflates by that much.)
 """
 
 import os
@@ -22,7 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
-SIM_CLOCK = time.process_time
+CLOCK = time.process_time
 
 # The benchmark's own files: a checkout that differs from its commit only in
 # these is not reported "-dirty" (so a "before" run of older library code,
@@ -129,7 +129,7 @@ def per_call_us(fn, n, repeats, setup=None):
     """Per-call wall times (us) of `fn`, one median-able value per batch of n
     calls; `setup` (e.g. the cache invalidation that makes each call do its
     work) runs before each call, outside the timed region."""
-    clock = time.perf_counter
+    clock = CLOCK
     out = []
     for _ in range(repeats):
         total = 0.0
@@ -198,7 +198,7 @@ def build_bare_plant(scenario, actuation=None):
 
 
 def time_diagram(diagram, duration, warmup=0.0, prepare=None, keep=None) -> float:
-    """CPU time (s, SIM_CLOCK) of simulating `duration` s after Initialize and an untimed
+    """CPU time (s, CLOCK) of simulating `duration` s after Initialize and an untimed
     `warmup` s (the first ticks of a fresh loop cost more: first calls, log
     buffers growing).  `prepare(root_context)` runs before Initialize (initial
     conditions); `keep`, a list, receives the simulator."""
@@ -210,9 +210,9 @@ def time_diagram(diagram, duration, warmup=0.0, prepare=None, keep=None) -> floa
     simulator.Initialize()
     if warmup > 0.0:
         simulator.AdvanceTo(warmup)
-    t0 = SIM_CLOCK()
+    t0 = CLOCK()
     simulator.AdvanceTo(warmup + duration)
-    cpu = SIM_CLOCK() - t0
+    cpu = CLOCK() - t0
     if keep is not None:
         keep.append(simulator)
     return cpu
