@@ -19,7 +19,7 @@ import pytest
 from pydrake.math import RotationMatrix
 
 from dualarm_drake.tools import bench
-from dualarm_drake.tools.bench import cli, clik_peers, drake_peer
+from dualarm_drake.tools.bench import cli, clik_peers, drake_peer, logging_cost
 from dualarm_drake.tools.bench.timing import time_diagram, transport_scenario
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -82,6 +82,11 @@ def test_logging_breakdown_names_every_logged_signal(quick_run):
         assert signal in names
     assert lg["samples_per_tick"] == pytest.approx(0.001 / 0.005)
     np.testing.assert_allclose(lg["total_per_sample_us"], sum(s["median"] for s in lg["per_sample_us"].values()))
+    # the in-situ breakdown groups the same signals by system, in the same order
+    situ = lg["in_situ"]
+    grouped = [f"{system}.{port}" for system, ports in situ["groups"].items() for port in ports]
+    assert grouped == [name for name in names if name not in (logging_cost.MUX_ROW, logging_cost.SINK_ROW)]
+    assert list(situ["per_sample_us"]) == list(situ["groups"])
 
 
 def test_clik_peers_solve_the_same_task(quick_run):

@@ -17,8 +17,15 @@ paused in a running simulation:
   (a signal sharing a cache with an earlier one is charged only what is left),
   then the Multiplexer's copy and the VectorLogSink's publish (its append).
 
-A hot loop: the caches are invalid but the CPU's are warm, so the sum is a
-little under the in-situ figure.
+A hot loop: Drake's caches are invalid but the CPU's are warm, so the sum is
+under the in-situ figure.  `bench_logging_in_situ` measures the same
+evaluations in the running loop, system by system: the loop without logging,
+and a Simulator monitor that after every tick (where a log sample comes, right
+after the plant's step) evaluates the logged ports of the first k systems (in
+the Multiplexer's order); each system's increment is its in-situ cost per
+sample, and all of them together against a monitor that evaluates nothing is
+what the signals cost in situ (the logger adds its Multiplexer, its append and
+its event on top).
 """
 
 import numpy as np
@@ -115,4 +122,95 @@ def bench_logging(pause_at, n, repeats, progress) -> dict:
         "per_sample_us": per_sample,
         "total_per_sample_us": total,
         "total_per_tick_us": total * per_tick_factor,
+    }
+
+
+def _signal_groups(names):
+    """[(system name, [port names])] in the order of the signals."""
+    groups = {}
+    for name in names:
+        system, port = name.split(".", 1)
+        groups.setdefault(system, []).append(port)
+    return list(groups.items())
+
+
+def _time_with_monitor(scenario, groups, every, warmup, duration):
+    """CPU time of `duration` s of the loop (after `warmup` s) with a monitor
+    that evaluates the ports of `groups` every `every` steps (None: no monitor)."""
+    from pydrake.systems.analysis import Simulator
+    from pydrake.systems.framework import EventStatus
+
+    from dualarm_drake.app.simulation import build_closed_loop
+
+    diagram = build_closed_loop(scenario).diagram
+    simulator = Simulator(diagram)
+    root = simulator.get_context()
+    evals = []
+    for system_name, ports in groups or []:
+        system = diagram.GetSubsystemByName(system_name)
+        context = system.GetMyContextFromRoot(root)
+        evals += [(system.GetOutputPort(port), context) for port in ports]
+    steps = [0]
+
+    def monitor(_):
+        steps[0] += 1
+        if steps[0] % every == 0:
+            for port, context in evals:
+                port.Eval(context)
+        return EventStatus.Succeeded()
+
+    if groups is not None:
+        simulator.set_monitor(monitor)
+    simulator.Initialize()
+    simulator.AdvanceTo(warmup)
+    t0 = CLOCK()
+    simulator.AdvanceTo(warmup + duration)
+    return CLOCK() - t0
+
+
+def bench_logging_in_situ(duration, repeats, progress, warmup=0.25) -> dict:
+    """In-situ cost of the logged signals, system by system (see the module
+    docstring): interleaved repetitions of the loop without logging, with a
+    monitor evaluating nothing, and with it evaluating the signals of the
+    first k systems, k = 1 .. all, at every tick (five times as often as the
+    logger, for five times the signal over the machine's noise: each tick's
+    evaluation is what a log sample's is, right after a plant step).  Per log
+    sample: the per-tick increment; per tick at the log period: times
+    time_step / log_period."""
+    import gc
+
+    from dualarm_drake.app.simulation import build_closed_loop
+
+    shipped = transport_scenario(warmup + duration)
+    signals, _ = logged_signals(build_closed_loop(shipped).diagram)
+    groups = _signal_groups([name for name, _, _ in signals])
+    no_log = transport_scenario(warmup + duration, log_period=warmup + duration)
+    variants = {"no monitor": None, "monitor, no signals": []}
+    for k, (system_name, _) in enumerate(groups):
+        variants["+ " + system_name] = groups[: k + 1]
+    times = {name: [] for name in variants}
+    for r in range(repeats):
+        for name in (list(variants) if r % 2 == 0 else list(reversed(variants))):
+            times[name].append(_time_with_monitor(no_log, variants[name], 1, warmup, duration))
+            gc.collect()
+    ticks = round(duration / shipped.station.time_step)
+    names = list(variants)
+
+    def increments(i, j):  # median over repetitions of the paired difference, us per evaluation
+        return float(np.median([1e6 * (a - b) / ticks for a, b in zip(times[names[i]], times[names[j]])]))
+
+    per_sample = {names[i][2:]: increments(i, i - 1) for i in range(2, len(names))}
+    all_signals = increments(len(names) - 1, 1)
+    factor = shipped.station.time_step / shipped.log_period
+    progress(f"  in situ: the logged signals {all_signals:.0f} us per sample ({all_signals * factor:.0f} us per tick): "
+             + ", ".join(f"{k} {v:.0f}" for k, v in per_sample.items()))
+    return {
+        "duration_s": duration,
+        "warmup_s": warmup,
+        "samples_per_tick": factor,
+        "groups": {name: ports for name, ports in groups},
+        "us_per_tick": {name: 1e6 * float(np.median(v)) / ticks for name, v in times.items()},
+        "per_sample_us": per_sample,
+        "all_signals_per_sample_us": all_signals,
+        "monitor_us_per_tick": increments(1, 0),
     }

@@ -112,9 +112,9 @@ def _logging(results, targets) -> list:
                  f"t = {lg['paused_at_s']} s, after the next tick's own work (the CLIK's and the controller's "
                  "updates, the actuation): each row is what evaluating that port adds, in the order the "
                  "logger's Multiplexer pulls them (a port sharing a cache with an earlier one is charged only what "
-                 f"is left); a hot loop. These rows sum to {lg['total_per_sample_us']:.0f} us per sample, "
-                 f"{lg['total_per_sample_us'] / in_situ_sample:.0%} of the in-situ figure: the rest of what logging "
-                 "costs in the running loop is in no single signal's evaluation here.")
+                 f"is left); a hot loop (warm CPU caches). These rows sum to {lg['total_per_sample_us']:.0f} us "
+                 f"per sample, {lg['total_per_sample_us'] / in_situ_sample:.0%} of the in-situ figure; the in-situ "
+                 "breakdown by system follows the table.")
         L.append("")
         loop_tick = cl["loop_us_per_tick"]
         L.append("| logged signal | us per sample | us per tick | share of the loop |")
@@ -124,6 +124,28 @@ def _logging(results, targets) -> list:
             L.append(f"| {name} | {spread(s, 1)} | {tick:.1f} | {tick / loop_tick:.1%} |")
         total_tick = lg["total_per_tick_us"]
         L.append(f"| all | {lg['total_per_sample_us']:.0f} | {total_tick:.0f} | {total_tick / loop_tick:.1%} |")
+        situ = lg.get("in_situ")
+        if situ:
+            f = situ["samples_per_tick"]
+            L.append("")
+            L.append("The same evaluations in the running loop, system by system: the loop without logging, with a "
+                     "Simulator monitor that after every tick (right after the plant's step, where a log sample "
+                     "comes; five times as often as the logger, for five times the signal) evaluates the logged "
+                     "ports of the first k systems below, in the Multiplexer's order; each row is that system's "
+                     f"increment per evaluation ({situ['duration_s']} s timed after {situ['warmup_s']} s, median "
+                     "over interleaved repetitions of the paired differences), and per tick at the log period. "
+                     f"All the signals together: {situ['all_signals_per_sample_us']:.0f} us per sample, "
+                     f"{situ['all_signals_per_sample_us'] * f:.0f} us per tick, against the logger's "
+                     f"{in_situ_tick:.0f} (the monitor's own callback, {situ['monitor_us_per_tick']:.0f} us per tick, "
+                     "is subtracted; the logger adds its Multiplexer, its append and its event).")
+            L.append("")
+            L.append("| system (its logged ports) | in situ, us per sample | us per tick | share of the loop |")
+            L.append("| --- | ---: | ---: | ---: |")
+            for name, us in situ["per_sample_us"].items():
+                ports = ", ".join(situ["groups"].get(name, []))
+                L.append(f"| {name} ({ports}) | {us:.0f} | {us * f:.1f} | {us * f / loop_tick:.1%} |")
+            us = situ["all_signals_per_sample_us"]
+            L.append(f"| all | {us:.0f} | {us * f:.0f} | {us * f / loop_tick:.1%} |")
     L.append("")
     return L
 
