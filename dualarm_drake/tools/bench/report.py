@@ -87,6 +87,13 @@ def _before_after_rows(results, before):
     if lg:
         rows.append(("logging, us per log sample (hot loop, all signals)", blg.get("total_per_sample_us"),
                      lg["total_per_sample_us"], 0))
+        situ, bsitu = lg.get("in_situ", {}), blg.get("in_situ", {})
+        if situ:
+            rows.append(("logged signals in situ, us per log sample", bsitu.get("all_signals_per_sample_us"),
+                         situ["all_signals_per_sample_us"], 0))
+            for name, us in situ["per_sample_us"].items():
+                rows.append((f"logged signals of {name} in situ, us per log sample",
+                             _lookup(bsitu, ("per_sample_us", name)), us, 0))
     bu, bb = results["build_up"]["increment_us"], before.get("build_up", {}).get("increment_us", {})
     for name in bu:
         rows.append((f"in-loop cost of {name.lstrip('+ ')}, us per tick", bb.get(name), bu[name], 0))
