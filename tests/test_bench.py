@@ -227,6 +227,10 @@ def test_quick_mode_never_overwrites_a_full_run(tmp_path):
     assert out != full_md and raw != full_json
     assert out.parent.is_dir() and raw.parent.is_dir()
     assert len(said) == 2 and all("full run" in s for s in said)
+    said.clear()
+    # redirected, the raw results go with the report (the CLI's default --out is BENCHMARKS.md)
+    out1, raw1 = cli.output_paths(full_md, quick=True, progress=said.append)
+    assert out1 != full_md and raw1 == out1.with_suffix(".json")
     # by default a quick run writes beside --out, never to benchmarks/latest.json
     out2, raw2 = cli.output_paths(tmp_path / "quick.md", quick=True)
     assert (out2, raw2) == (tmp_path / "quick.md", tmp_path / "quick.json")

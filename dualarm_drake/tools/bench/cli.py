@@ -91,14 +91,14 @@ def output_paths(out_path=None, quick=False, json_path=None, progress=print):
     if out_path is None:
         out_path = quick_dir / "BENCHMARKS.md" if quick else Path("BENCHMARKS.md")
     out_path = Path(out_path)
+    if quick and _holds_full_run(out_path):
+        progress(f"{out_path} holds a full run's report: the quick run writes {quick_dir / out_path.name} instead")
+        out_path = quick_dir / out_path.name
     if json_path is None:
         bench_dir = out_path.resolve().parent / "benchmarks"
         json_path = bench_dir / "latest.json" if not quick and bench_dir.is_dir() else out_path.with_suffix(".json")
     json_path = Path(json_path)
     if quick:
-        if _holds_full_run(out_path):
-            progress(f"{out_path} holds a full run's report: the quick run writes {quick_dir / out_path.name} instead")
-            out_path = quick_dir / out_path.name
         if _holds_full_run(json_path):
             progress(f"{json_path} holds a full run's results: the quick run writes "
                      f"{quick_dir / json_path.name} instead")
@@ -130,8 +130,10 @@ def bench_main(out_path=None, quick=False, *, json_path=None, before_path=None, 
     try:
         json_path.write_text(raw)
     except OSError as e:
-        fallback = Path(tempfile.mkstemp(prefix="dualarm_bench_", suffix=".json")[1])
-        fallback.write_text(raw)
+        fd, name = tempfile.mkstemp(prefix="dualarm_bench_", suffix=".json")
+        with os.fdopen(fd, "w") as f:
+            f.write(raw)
+        fallback = Path(name)
         raise OSError(f"cannot write {json_path} ({e}); the raw results are in {fallback}") from None
     out_path.write_text(render_markdown(results, before))
     heads = headline_values(results)
