@@ -78,8 +78,12 @@ def test_logging_breakdown_names_every_logged_signal(quick_run):
     lg = results["logging"]
     names = list(lg["per_sample_us"])
     for signal in ("station.state", "station.h", "clik.q_d", "controller.actuation", "estimator.h_int",
-                   "lyapunov.V", "reference.p_ad"):
+                   "lyapunov.V"):
         assert signal in names
+    assert any(name.startswith("reference.") for name in names)
+    # the signals found cover what the logger records, entry by entry
+    assert sum(lg["signal_sizes"].values()) == lg["logged_size"] > 100
+    assert list(lg["signal_sizes"]) == names[:-2]
     assert lg["samples_per_tick"] == pytest.approx(0.001 / 0.005)
     np.testing.assert_allclose(lg["total_per_sample_us"], sum(s["median"] for s in lg["per_sample_us"].values()))
     # the in-situ breakdown groups the same signals by system, in the same order

@@ -118,6 +118,8 @@ def bench_logging(pause_at, n, repeats, progress) -> dict:
     return {
         "paused_at_s": pause_at,
         "log_period_s": scenario.log_period,
+        "signal_sizes": {name: port.size() for name, _, port in signals},
+        "logged_size": sum(sink.get_input_port().size() for sink, _ in sinks),
         "samples_per_tick": per_tick_factor,
         "per_sample_us": per_sample,
         "total_per_sample_us": total,
