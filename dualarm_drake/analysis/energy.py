@@ -59,11 +59,8 @@ class _Potentials:
         plant = station_plant
         if not plant.HasBodyNamed(object_body_name):
             raise ValueError(f"object_body_name: the station plant has no body named '{object_body_name}'")
-        p = np.asarray(object_estimate.p_G1Ocm_G1, dtype=float)
-        if p.shape != (3,) or not np.all(np.isfinite(p)):
-            raise ValueError(f"object_estimate.p_G1Ocm_G1 must be 3 finite numbers, got {object_estimate.p_G1Ocm_G1}")
-        for name, v in (("object_estimate.mass", object_estimate.mass), ("object_mass_factor", object_mass_factor),
-                        ("arm_gravity_factor", arm_gravity_factor)):
+        _, p = object_estimate.checked()
+        for name, v in (("object_mass_factor", object_mass_factor), ("arm_gravity_factor", arm_gravity_factor)):
             if not np.isfinite(v):
                 raise ValueError(f"{name} must be finite, got {v}")
         self.plant = plant

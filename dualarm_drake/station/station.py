@@ -222,6 +222,15 @@ class ObjectEstimate:
     mass: float
     p_G1Ocm_G1: np.ndarray
 
+    def checked(self) -> tuple[float, np.ndarray]:
+        """(mass, p_G1Ocm_G1 as a float 3-vector), or ValueError naming the bad field."""
+        p = np.asarray(self.p_G1Ocm_G1, dtype=float)
+        if p.shape != (3,) or not np.all(np.isfinite(p)):
+            raise ValueError(f"object_estimate.p_G1Ocm_G1 must be 3 finite numbers, got {self.p_G1Ocm_G1}")
+        if not np.isfinite(self.mass):
+            raise ValueError(f"object_estimate.mass must be finite, got {self.mass}")
+        return float(self.mass), p
+
 
 def object_estimate_from_station(parts: StationParts) -> ObjectEstimate:
     """The exact object model, as the controller sees it (mass, and the centre
