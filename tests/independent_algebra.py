@@ -1,6 +1,7 @@
 """Independent numpy reference for the tests: J, M, g and the grasp matrices
 W, W#, V, V# of method.md sections 4-5, built from the arms' plant with
-explicit matrices (nothing from dualarm_drake.math.grasp, controller or kernels)."""
+explicit matrices, and (J^T)# by explicit inverses.  Imports nothing from
+dualarm_drake (not math.grasp, the controller, its law or kernels)."""
 
 import numpy as np
 from pydrake.multibody.tree import JacobianWrtVariable
@@ -11,6 +12,26 @@ def S(x):
 
 
 I3, O3 = np.eye(3), np.zeros((3, 3))
+
+
+def grasp_matrices(p1, p2, p_o):
+    """W, W# (3.34), V and V# = the last six rows of inv([W# V]) (3.60) as explicit
+    block matrices of the grasp points p1, p2 and the centre of mass p_o."""
+    r1, r2 = p1 - p_o, p2 - p_o
+    W = np.block([[I3, O3, I3, O3], [S(r1), I3, S(r2), I3]])
+    Wp = np.block([[I3 / 2, O3], [-S(r1) / 2, I3 / 2], [I3 / 2, O3], [-S(r2) / 2, I3 / 2]])
+    V = np.block([[I3, O3], [O3, I3], [-I3, O3], [S(p2 - p1), -I3]])
+    Vd = np.linalg.inv(np.hstack([Wp, V]))[6:]
+    return W, Wp, V, Vd
+
+
+def jt_pinv(J, M=None):
+    """(J^T)# = (J J^T)^-1 J, or with M the dynamically consistent (J M^-1 J^T)^-1 J M^-1,
+    by explicit inverses."""
+    if M is None:
+        return np.linalg.inv(J @ J.T) @ J
+    Minv = np.linalg.inv(M)
+    return np.linalg.inv(J @ Minv @ J.T) @ J @ Minv
 
 
 def grasp_algebra(model, q, p_G1Ocm_G1):
@@ -30,15 +51,11 @@ def grasp_algebra(model, q, p_G1Ocm_G1):
     X2 = plant.CalcRelativeTransform(ctx, Wf, model.G2)
     p1, p2 = X1.translation(), X2.translation()
     p_o = p1 + X1.rotation().matrix() @ np.asarray(p_G1Ocm_G1)
-    r1, r2 = p1 - p_o, p2 - p_o
-    W = np.block([[I3, O3, I3, O3], [S(r1), I3, S(r2), I3]])
-    Wp = np.block([[I3 / 2, O3], [-S(r1) / 2, I3 / 2], [I3 / 2, O3], [-S(r2) / 2, I3 / 2]])
-    V = np.block([[I3, O3], [O3, I3], [-I3, O3], [S(p2 - p1), -I3]])
-    Vd = np.linalg.inv(np.hstack([Wp, V]))[6:]
+    W, Wp, V, Vd = grasp_matrices(p1, p2, p_o)
     M = plant.CalcMassMatrix(ctx)
     Minv = np.linalg.inv(M)
-    JtT_E = np.linalg.inv(J @ J.T) @ J
-    JtT_M = np.linalg.inv(J @ Minv @ J.T) @ J @ Minv
+    JtT_E = jt_pinv(J)
+    JtT_M = jt_pinv(J, M)
     return dict(J=J, M=M, Minv=Minv, g=-plant.CalcGravityGeneralizedForces(ctx), W=W, Wp=Wp, V=V, Vd=Vd,
                 JtT_E=JtT_E, JtT_M=JtT_M, N_E=np.eye(14) - J.T @ JtT_E, N_M=np.eye(14) - J.T @ JtT_M,
                 p1=p1, p2=p2, p_o=p_o, Z=np.linalg.svd(J)[2][12:].T)

@@ -1,13 +1,22 @@
-"""Tests of the grasp algebra (method.md section 4, (3.31)-(3.34), (3.60))."""
+"""Tests of the grasp algebra (method.md section 4, (3.31)-(3.34), (3.60)) and of
+the transpose pseudo-inverses of section 5, against the explicit block matrices
+and inverses of tests/independent_algebra.py, identities and physics."""
 
 import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
+from independent_algebra import grasp_matrices, jt_pinv
 
 from dualarm_drake.math.grasp import (
     GraspGeometry,
+    V_dual_times,
+    V_times,
+    W_pinv_times,
+    W_times,
+    centre_of_mass_in_world,
+    dynamically_consistent_transpose_pinv_times,
     external_wrench,
     grasp_matrix,
     grasp_matrix_pinv,
@@ -15,6 +24,7 @@ from dualarm_drake.math.grasp import (
     internal_force_basis_dual,
     internal_force_basis_dual_closed_form,
     internal_wrench,
+    transpose_pinv_times,
 )
 
 G = 9.81
@@ -43,6 +53,96 @@ def _close(actual, expected, scale=1.0):
 
 def _split(h):
     return h[0:3], h[3:6], h[6:9], h[9:12]
+
+
+@pytest.fixture(scope="module", autouse=True)
+def _load_compiled():
+    """Loads (or compiles) the compiled maps once, outside hypothesis's per-example deadline."""
+    GraspGeometry.from_points(*_GOOD)
+    internal_force_basis_dual_closed_form(*_GOOD[:2])
+
+
+# ------------------------------------------- the code against explicit matrices
+
+@settings(max_examples=200)
+@given(grasp_geometries())
+def test_matrices_equal_the_block_formulas(geom):
+    """W, W# (3.34), V and V# (3.60) against the block matrices of method.md section 4
+    (independent_algebra: explicit S(r) blocks, V# = last rows of inv([W# V]))."""
+    p1, p2, po = geom
+    W, Wp, V, Vd = grasp_matrices(p1, p2, po)
+    _close(grasp_matrix(p1, p2, po), W)
+    _close(grasp_matrix_pinv(p1, p2, po), Wp)
+    _close(internal_force_basis(p1, p2), V)
+    _close(internal_force_basis_dual(p1, p2, po), Vd)
+    _close(internal_force_basis_dual_closed_form(p1, p2), Vd)
+
+
+@settings(max_examples=200)
+@given(grasp_geometries(), arrays(np.float64, 12, elements=_value), arrays(np.float64, 6, elements=_value))
+def test_products_equal_matrix_times_vector(geom, h, x):
+    """The compiled products of the hot path, and their numpy source (.py_func),
+    against the independent block matrices."""
+    p1, p2, po = geom
+    W, Wp, V, Vd = grasp_matrices(p1, p2, po)
+    for impl in (lambda f: f, lambda f: f.py_func):
+        _close(impl(W_times)(p1, p2, po, h), W @ h, 10)
+        _close(impl(W_pinv_times)(p1, p2, po, x), Wp @ x, 10)
+        _close(impl(V_times)(p1, p2, x), V @ x, 10)
+        _close(impl(V_dual_times)(p1, p2, h), Vd @ h, 10)
+
+
+def _pose34(R, p):
+    """[R | p] (3x4) laid out like RigidTransform.GetAsMatrix34() (column-major)."""
+    return np.asfortranarray(np.column_stack([R, p]))
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_centre_of_mass_in_world(seed):
+    rng = np.random.default_rng(seed)
+    R, _ = np.linalg.qr(rng.standard_normal((3, 3)))
+    p1, p_G1Ocm_G1 = rng.standard_normal(3), rng.standard_normal(3)
+    expected = p1 + R @ p_G1Ocm_G1
+    np.testing.assert_allclose(centre_of_mass_in_world(_pose34(R, p1), p_G1Ocm_G1), expected, rtol=0, atol=1e-14)
+    np.testing.assert_allclose(centre_of_mass_in_world(np.column_stack([R, p1]), p_G1Ocm_G1), expected,
+                               rtol=0, atol=1e-14)  # C order too
+
+
+def _random_spd(rng, n):
+    A = rng.standard_normal((n, n))
+    return A @ A.T + n * np.eye(n)
+
+
+@pytest.mark.parametrize("seed", range(5))
+def test_transpose_pinvs_match_explicit_inverses(seed):
+    """(J J^T)^-1 J t and (J M^-1 J^T)^-1 J M^-1 t (method.md section 5) against explicit
+    inverses, and the defining identity J^T (J^T)# = projector onto the range of J^T:
+    (J^T)# J^T = I."""
+    rng = np.random.default_rng(seed)
+    J, M, t = rng.standard_normal((6, 7)), _random_spd(rng, 7), rng.standard_normal(7)
+    np.testing.assert_allclose(transpose_pinv_times(J, t), jt_pinv(J) @ t, rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(dynamically_consistent_transpose_pinv_times(J, M, t), jt_pinv(J, M) @ t,
+                               rtol=1e-12, atol=1e-12)
+    w = rng.standard_normal(6)  # a torque J^T w in the range of J^T is inverted exactly by both
+    np.testing.assert_allclose(transpose_pinv_times(J, J.T @ w), w, rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(dynamically_consistent_transpose_pinv_times(J, M, J.T @ w), w, rtol=1e-12,
+                               atol=1e-12)
+    # The Euclidean one is the least-squares inverse: (J^T)# t = argmin |J^T y - t|.
+    np.testing.assert_allclose(transpose_pinv_times(J, t), np.linalg.lstsq(J.T, t, rcond=None)[0], rtol=1e-12,
+                               atol=1e-12)
+
+
+def test_transpose_pinvs_reject_singular_matrices():
+    rng = np.random.default_rng(0)
+    J = rng.standard_normal((6, 7))
+    J[5] = 0.0  # lost rank
+    t = rng.standard_normal(7)
+    with pytest.raises(np.linalg.LinAlgError):
+        transpose_pinv_times(J, t)
+    with pytest.raises(np.linalg.LinAlgError):
+        dynamically_consistent_transpose_pinv_times(J, _random_spd(rng, 7), t)
+    with pytest.raises(np.linalg.LinAlgError):
+        dynamically_consistent_transpose_pinv_times(rng.standard_normal((6, 7)), np.zeros((7, 7)), t)
 
 
 # ----------------------------------------------------------------- identities

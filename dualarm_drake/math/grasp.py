@@ -1,4 +1,4 @@
-"""Grasp algebra of two arms holding one rigid object (method.md section 4).
+"""Grasp algebra of two arms holding one rigid object (method.md sections 4-5).
 
 Frames and conventions
 ----------------------
@@ -17,20 +17,201 @@ Frames and conventions
 
 ``W_pinv`` is the non-squeezing right inverse (3.34), not the Moore-Penrose
 inverse; ``V_dual`` is the dual of the basis ``[W_pinv V]``, i.e. the last six
-rows of ``inv([W_pinv V])``.  Pure numpy.
+rows of ``inv([W_pinv V])``.
+
+One source
+----------
+Each of W, W_pinv, V, V_dual is written once, as the compiled product of the
+matrix with a vector (`W_times`, `W_pinv_times`, `V_times`, `V_dual_times`:
+the 1 kHz controller and the estimator call these).  The matrices of the
+validating public functions (`grasp_matrix`, ...) are those same maps applied
+to the unit vectors, so a matrix and its product cannot disagree.
+`internal_force_basis_dual` derives V_dual from ``inv([W_pinv V])``; the closed
+form `V_dual_times` is tested against it.
+
+The transpose pseudo-inverses of section 5, (J^T)# = (J J^T)^-1 J and the
+dynamically consistent (J M^-1 J^T)^-1 J M^-1, are here too
+(`transpose_pinv_times`, `dynamically_consistent_transpose_pinv_times`), with
+the few small linear-algebra primitives they and the controller need
+(`matvec`, `cholesky_factor`, `cholesky_solve_in_place`; why these are loops:
+see their section).
 """
 
 from dataclasses import dataclass
 
 import numpy as np
 
-from dualarm_drake.math.spatial import skew
-
-_I3 = np.eye(3)
-_O3 = np.zeros((3, 3))
+from dualarm_drake.math.compiled import compiled
 
 # Grasp points closer than this are treated as coincident.
 DEGENERATE_GRASP_TOL = 1e-9
+
+
+# ---------------------------------------------------------------------------
+# Small dense linear algebra without BLAS/LAPACK.  The controller solves 6x6 and
+# 7x7 symmetric positive-definite systems and multiplies 6x7 and 14x14 matrices
+# by vectors every 1 ms tick.  Through numba, each np.linalg.solve or `@` call
+# costs about a microsecond there (the libraries' per-call overhead, with the
+# caches cold after the plant's queries), many times its arithmetic: measured on
+# the filtered controller's tick, np.linalg.solve for (J^T)# cost about 3 us
+# more than `cholesky_factor`/`cholesky_solve_in_place`, and `@` for the four
+# matrix-vector products about 3 us more than `matvec`.  So these few
+# primitives are written as loops, once; the maps below and the law in
+# systems/controller_law.py are array expressions over them.
+
+
+@compiled
+def matvec(A, x):
+    """A x for a small matrix A (m x n) and vector x (n), without a BLAS call."""
+    m, n = A.shape
+    y = np.empty(m)
+    for i in range(m):
+        s = 0.0
+        for k in range(n):
+            s += A[i, k] * x[k]
+        y[i] = s
+    return y
+
+
+@compiled
+def cholesky_factor(A):
+    """L, lower triangular, with A = L L^T (A symmetric positive definite, n x n;
+    only its lower triangle is read).  Raises numpy.linalg.LinAlgError if A is
+    not (numerically) positive definite."""
+    n = A.shape[0]
+    L = np.zeros((n, n))
+    for j in range(n):
+        d = A[j, j]
+        for k in range(j):
+            d -= L[j, k] * L[j, k]
+        if not d > 0.0:  # also NaN
+            raise np.linalg.LinAlgError("matrix is not positive definite")
+        L[j, j] = np.sqrt(d)
+        for i in range(j + 1, n):
+            s = A[i, j]
+            for k in range(j):
+                s -= L[i, k] * L[j, k]
+            L[i, j] = s / L[j, j]
+    return L
+
+
+@compiled
+def cholesky_solve_in_place(L, b):
+    """b <- A^-1 b for A = L L^T (`cholesky_factor`), b a vector: L z = b, then L^T x = z."""
+    n = b.shape[0]
+    for i in range(n):  # forward substitution
+        s = b[i]
+        for j in range(i):
+            s -= L[i, j] * b[j]
+        b[i] = s / L[i, i]
+    for i in range(n - 1, -1, -1):  # back substitution
+        s = b[i]
+        for j in range(i + 1, n):
+            s -= L[j, i] * b[j]
+        b[i] = s / L[i, i]
+
+
+@compiled
+def _solve_normal_equations(J, X):
+    """y = G^-1 b for [G | b] = J X^T with X = [A J^T | A t]^T (m + 1 rows): the
+    normal equations (J A J^T) y = J A t of (J^T)# t with the weight A (I or M^-1)."""
+    m, n = J.shape
+    G_b = np.empty((m, m + 1))
+    for i in range(m):
+        for j in range(m + 1):
+            s = 0.0
+            for k in range(n):
+                s += J[i, k] * X[j, k]
+            G_b[i, j] = s
+    y = G_b[:, m].copy()
+    cholesky_solve_in_place(cholesky_factor(G_b), y)  # G = G_b[:, :m]: only its lower triangle is read
+    return y
+
+
+@compiled
+def _rows_and(J, t):
+    """[J; t^T] ((m + 1) x n): the rows of J, then t."""
+    X = np.empty((J.shape[0] + 1, J.shape[1]))
+    X[:-1] = J
+    X[-1] = t
+    return X
+
+
+# ---------------------------------------------------------------------------
+# The maps, once (compiled; `.py_func` is the plain numpy source).
+
+
+@compiled
+def W_times(p_W1, p_W2, p_Wo, h):
+    """h_ext = W h (3.31): the resultant [f; mu] about p_o of h = [f1; mu1; f2; mu2],
+
+      W = [ I      O  I      O ]      W h = [ f1 + f2                         ]
+          [ S(r1)  I  S(r2)  I ],           [ mu1 + mu2 + r1 x f1 + r2 x f2 ],  r_i = p_i - p_o.
+    """
+    f1, mu1, f2, mu2 = h[0:3], h[3:6], h[6:9], h[9:12]
+    return np.concatenate((f1 + f2, mu1 + mu2 + np.cross(p_W1 - p_Wo, f1) + np.cross(p_W2 - p_Wo, f2)))
+
+
+@compiled
+def W_pinv_times(p_W1, p_W2, p_Wo, h_ext):
+    """W_pinv h_ext (3.34): each hand takes half of h_ext = [f; mu], referred to p_o,
+
+      W_pinv = [ I/2 O; -S(r1)/2 I/2; I/2 O; -S(r2)/2 I/2 ],
+      W_pinv h_ext = [ f/2; (mu - r1 x f)/2; f/2; (mu - r2 x f)/2 ]    (no internal part).
+    """
+    f, mu = 0.5 * h_ext[0:3], 0.5 * h_ext[3:6]
+    return np.concatenate((f, mu - np.cross(p_W1 - p_Wo, f), f, mu - np.cross(p_W2 - p_Wo, f)))
+
+
+@compiled
+def V_times(p_W1, p_W2, h_int):
+    """V h_int: the hand wrenches of the internal wrench h_int = [f; mu] (3.32), (3.61),
+
+      V = [ I O; O I; -I O; S(p2 - p1) -I ],   V h_int = [ f; mu; -f; (p2 - p1) x f - mu ]   (W V = O).
+    """
+    f, mu = h_int[0:3], h_int[3:6]
+    return np.concatenate((f, mu, -f, np.cross(p_W2 - p_W1, f) - mu))
+
+
+@compiled
+def V_dual_times(p_W1, p_W2, h):
+    """h_int = V_dual h (3.60), the closed form of the last six rows of inv([W_pinv V]),
+
+      V_dual = [ I/2 O -I/2 O; O I/2 S(p1 - p2)/2 -I/2 ],
+      V_dual h = [ (f1 - f2)/2; (mu1 + (p1 - p2) x f2 - mu2)/2 ]    (independent of p_o).
+    """
+    f1, mu1, f2, mu2 = h[0:3], h[3:6], h[6:9], h[9:12]
+    return 0.5 * np.concatenate((f1 - f2, mu1 + np.cross(p_W1 - p_W2, f2) - mu2))
+
+
+@compiled
+def centre_of_mass_in_world(X_WG1, p_G1Ocm_G1):
+    """p_Wo = p_W1 + R_WG1 p_G1Ocm_G1: the (estimated) centre of mass fixed in grasp
+    frame 1, from the pose X_WG1 = [R_WG1 | p_W1] (3x4, RigidTransform.GetAsMatrix34())."""
+    return X_WG1[:, 3] + matvec(X_WG1[:, :3], p_G1Ocm_G1)
+
+
+@compiled
+def transpose_pinv_times(J, t):
+    """(J^T)# t = (J J^T)^-1 J t (method.md section 5), for a full-row-rank J (one
+    arm's J_i, 6x7).  Raises numpy.linalg.LinAlgError if J J^T is not positive definite."""
+    return _solve_normal_equations(J, _rows_and(J, t))
+
+
+@compiled
+def dynamically_consistent_transpose_pinv_times(J, M, t):
+    """(J^T)#_M t = (J M^-1 J^T)^-1 J M^-1 t (method.md section 5), M symmetric
+    positive definite (one arm's M_i, 7x7).  Raises numpy.linalg.LinAlgError if M
+    or J M^-1 J^T is not positive definite."""
+    X = _rows_and(J, t)
+    L = cholesky_factor(M)
+    for r in range(X.shape[0]):
+        cholesky_solve_in_place(L, X[r])  # X = [M^-1 J^T | M^-1 t]^T
+    return _solve_normal_equations(J, X)
+
+
+# ---------------------------------------------------------------------------
+# Validating public functions (not hot).
 
 
 def _point(x, name):
@@ -65,48 +246,35 @@ def _array(x, shape, name):
     return a
 
 
-def grasp_matrix(p_W1, p_W2, p_Wo):
-    """W (6x12) of (3.31): h_ext = W h, with r_i = p_i - p_o.
+def _matrix(linear_map, n):
+    """The matrix of `linear_map` on R^n: its columns are the images of the unit vectors."""
+    return np.column_stack([linear_map(e) for e in np.eye(n)])
 
-    W = [ I      O  I      O ]
-        [ S(r1)  I  S(r2)  I ]
-    """
+
+def grasp_matrix(p_W1, p_W2, p_Wo):
+    """W (6x12) of (3.31): h_ext = W h, with r_i = p_i - p_o (see `W_times`)."""
     p1, p2 = _grasp_points(p_W1, p_W2)
     po = _point(p_Wo, "p_Wo")
-    r1, r2 = p1 - po, p2 - po
-    return np.block([[_I3, _O3, _I3, _O3],
-                     [skew(r1), _I3, skew(r2), _I3]])
+    return _matrix(lambda h: W_times(p1, p2, po, h), 12)
 
 
 def grasp_matrix_pinv(p_W1, p_W2, p_Wo):
-    """W_pinv (12x6) of (3.34): the non-squeezing right inverse of W.
-
-    W_pinv = [ I/2 O; -S(r1)/2 I/2; I/2 O; -S(r2)/2 I/2 ] (not Moore-Penrose);
-    each hand carries half of h_ext referred to p_o, so V_dual W_pinv = O.
-    """
+    """W_pinv (12x6) of (3.34): the non-squeezing right inverse of W (see
+    `W_pinv_times`; not Moore-Penrose): V_dual W_pinv = O."""
     p1, p2 = _grasp_points(p_W1, p_W2)
     po = _point(p_Wo, "p_Wo")
-    r1, r2 = p1 - po, p2 - po
-    return np.block([[0.5 * _I3, _O3],
-                     [-0.5 * skew(r1), 0.5 * _I3],
-                     [0.5 * _I3, _O3],
-                     [-0.5 * skew(r2), 0.5 * _I3]])
+    return _matrix(lambda h_ext: W_pinv_times(p1, p2, po, h_ext), 6)
 
 
 def internal_force_basis(p_W1, p_W2):
-    """V (12x6): the basis of the null space of W chosen in method.md section 4.
-
-    V = [ I O; O I; -I O; S(p2 - p1) -I ], so W V = O (3.32).
-    """
+    """V (12x6): the basis of the null space of W chosen in method.md section 4
+    (see `V_times`), so W V = O (3.32)."""
     p1, p2 = _grasp_points(p_W1, p_W2)
-    return np.block([[_I3, _O3],
-                     [_O3, _I3],
-                     [-_I3, _O3],
-                     [skew(p2 - p1), -_I3]])
+    return _matrix(lambda h_int: V_times(p1, p2, h_int), 6)
 
 
 def internal_force_basis_dual(p_W1, p_W2, p_Wo):
-    """V_dual (6x12) of (3.60): the last six rows of inv([W_pinv V]).
+    """V_dual (6x12) of (3.60), derived: the last six rows of inv([W_pinv V]).
 
     Being the dual of the basis [W_pinv V], it satisfies V_dual V = I and
     V_dual W_pinv = O.  (It does not depend on p_Wo; the argument is needed
@@ -118,13 +286,10 @@ def internal_force_basis_dual(p_W1, p_W2, p_Wo):
 
 
 def internal_force_basis_dual_closed_form(p_W1, p_W2):
-    """V_dual (6x12) in the closed form of method.md section 4 (3.60).
-
-    V_dual = [ I/2 O -I/2 O; O I/2 S(p1 - p2)/2 -I/2 ], so f_int = (f1 - f2)/2.
-    """
+    """V_dual (6x12) in the closed form of method.md section 4 (3.60) (see
+    `V_dual_times`): f_int = (f1 - f2)/2."""
     p1, p2 = _grasp_points(p_W1, p_W2)
-    return np.block([[0.5 * _I3, _O3, -0.5 * _I3, _O3],
-                     [_O3, 0.5 * _I3, 0.5 * skew(p1 - p2), -0.5 * _I3]])
+    return _matrix(lambda h: V_dual_times(p1, p2, h), 12)
 
 
 def external_wrench(h, W):
