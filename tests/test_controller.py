@@ -1,12 +1,13 @@
 """KinetostaticFilterController: the torque against an independent numpy
-evaluation of (3.38), (3.40) + null-space extension and (3.61); the filtering
-identities of method.md section 5; saturation; the force loop on the station."""
+evaluation of (3.38), (3.40) + null-space extension, (3.61) and the inertia
+feed-forward over consecutive ticks; the filtering identities of method.md
+section 5; saturation; the force loop on the station."""
 
 import dataclasses
 
 import numpy as np
 import pytest
-from independent_algebra import grasp_algebra
+from independent_algebra import grasp_algebra, jt_pinv
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import ConstantVectorSource, VectorLogSink
@@ -35,13 +36,6 @@ def parts():
 def grasp_quantities(model, q, p_G1Ocm_G1):
     """J (12x14), M, g, and W, W#, V, V# (numpy, method.md section 4) at q."""
     return grasp_algebra(model, q, p_G1Ocm_G1)
-
-
-def jt_pinv(J, M=None):
-    if M is None:
-        return np.linalg.inv(J @ J.T) @ J
-    Minv = np.linalg.inv(M)
-    return np.linalg.inv(J @ Minv @ J.T) @ J @ Minv
 
 
 def reference_tau(model, cfg, est, q, v, q_d, qdot_d, h, h_f_state=None, z=None, primed=True):
@@ -165,6 +159,72 @@ def test_force_state_update(parts):
     np.testing.assert_allclose(x[6:12], T * (hd - hf), rtol=1e-12, atol=1e-12)
     # It is an unrestricted update (as the plant's step), not a discrete update.
     assert ctrl.GetUniquePeriodicDiscreteUpdateAttribute() is None
+
+
+# ---------------------------------------------------------------------------
+# [extension] inertia feed-forward M(q) qddot_d + C(q, qdot_d) qdot_d, at controller level.
+
+
+def independent_dynamics(model, q, qdot):
+    """M(q) and C(q, qdot) qdot from the control model's plant, on a fresh context."""
+    plant = model.plant
+    ctx = plant.CreateDefaultContext()
+    plant.SetPositions(ctx, q)
+    plant.SetVelocities(ctx, qdot)
+    return plant.CalcMassMatrix(ctx), plant.CalcBiasTerm(ctx)
+
+
+@pytest.mark.parametrize("mode", ["pd", "filtered"])
+def test_inertia_feedforward_over_consecutive_ticks(parts, mode):
+    """tau = law + M(q) qddot_d + C(q, qdot_d) qdot_d with qddot_d = (qdot_d - qdot_d[k-1]) / T,
+    qdot_d[k-1] the desired velocity the previous tick's update stored (0 before the first
+    update).  The measured v differs from every qdot_d: differencing against v, or evaluating
+    C at v, gives a torque far outside the tolerance (checked below)."""
+    T = 0.002
+    cfg = ControllerConfig(mode=mode, inertia_feedforward=True, period=T)
+    q, v, q_d, _, h = random_inputs(parts, 5)
+    rng = np.random.default_rng(55)
+    history = [rng.normal(scale=0.3, size=14) for _ in range(3)]  # qdot_d at the ticks t = 0, T, 2T
+    model = parts.control_model
+    ctrl, ctx, out = eval_controller(parts, cfg, EST, q, v, q_d, history[0], h)
+    M, C = independent_dynamics(model, q, history[0])
+    expected = reference_tau(model, cfg, EST, q, v, q_d, history[0], h) + C  # first tick: qddot_d = 0
+    np.testing.assert_allclose(out["tau_commanded"], expected, rtol=1e-9, atol=1e-8)
+    simulator = Simulator(ctrl, ctx)
+    for k in (1, 2):
+        simulator.AdvanceTo((k - 0.5) * T)  # the update at t = (k - 1) T stores history[k - 1]
+        ctrl.get_qdot_d_input_port().FixValue(ctx, history[k])
+        tau = ctrl.get_tau_commanded_output_port().Eval(ctx)
+        _, C = independent_dynamics(model, q, history[k])
+        without = reference_tau(model, cfg, EST, q, v, q_d, history[k], h)
+        expected = without + M @ (history[k] - history[k - 1]) / T + C
+        np.testing.assert_allclose(tau, expected, rtol=1e-9, atol=1e-8)
+        # The wrong histories and velocities are far outside that tolerance:
+        _, C_at_v = independent_dynamics(model, q, v)
+        for wrong in (without + M @ (history[k] - v) / T + C,  # differenced against the measured v
+                      without + M @ (history[k] - history[0 if k == 2 else 1]) / T + C,  # not the previous tick
+                      without + M @ (history[k] - history[k - 1]) / T + C_at_v):  # C at v
+            assert np.abs(wrong - expected).max() > 1e3 * (1e-8 + 1e-9 * np.abs(expected).max())
+
+
+@pytest.mark.parametrize("mode", ["pd", "filtered"])
+def test_inertia_feedforward_vanishes_for_a_constant_set_point(parts, mode):
+    """qdot_d = 0 at consecutive ticks: M (0 - 0)/T + C(q, 0) 0 = 0 whatever the measured v,
+    so the equilibria and (3.48) are those of the law without the feed-forward."""
+    T = 0.001
+    q, v, q_d, _, h = random_inputs(parts, 9)
+    zero = np.zeros(14)
+    tau = {}
+    for feedforward in (False, True):
+        cfg = ControllerConfig(mode=mode, inertia_feedforward=feedforward, period=T)
+        ctrl, ctx, _ = eval_controller(parts, cfg, EST, q, v, q_d, zero, h)
+        Simulator(ctrl, ctx).AdvanceTo(2.5 * T)  # updates at t = 0, T, 2T stored qdot_d = 0
+        tau[feedforward] = ctrl.get_tau_commanded_output_port().Eval(ctx)
+    scale = np.abs(tau[False]).max()
+    np.testing.assert_allclose(tau[True], tau[False], rtol=0, atol=1e-12 * scale)
+    M, C_at_v = independent_dynamics(parts.control_model, q, v)
+    assert np.abs(C_at_v).max() > 1e-6 * scale  # C evaluated at v would show
+    assert np.abs(M @ v / T).max() > scale  # so would differencing against v
 
 
 def _stiffness_part(parts, cfg, q, q_d):

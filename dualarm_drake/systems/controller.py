@@ -10,6 +10,9 @@ J below is blockdiag(J_WG1, J_WG2) (12x14, method.md section 4), q~ = q_d - q.
              the same filter J^T W# W (J^T)# + N                        [extension]
   force loop (optional, either mode):
              tau += J^T V (h_int,d + K_F (h_int,d - h_f) + K_I z)              (3.61)
+  feed-forward (optional, inertia_feedforward):                       [extension]
+             tau += M(q) qddot_d + C(q, qdot_d) qdot_d,
+             qddot_d = (qdot_d - qdot_d[k-1]) / period  (0 at the first tick)
 
 The damping acts on the velocity error qdot_d - qdot; for a constant set point
 (qdot_d = 0, the case of the stability results (3.48)) it is the chapter's
@@ -49,24 +52,17 @@ limits; the limited torque is "actuation", the unlimited one "tau_commanded",
 and "saturated" flags the limited joints (the energy argument of (3.48) holds
 only without saturation).
 
-Implementation.  One cache entry per context holds a plant context of the
-control model and everything one tick computes; the law itself is the
-compiled kernels.controller_torque ((J^T)# per arm by Cholesky solves, no
-pseudo-inverse formed).  A grasp Jacobian that loses rank at the measured q
-makes (J^T)# undefined: the evaluation raises RuntimeError saying so.
-
-Ports:
-  input  "state"          [q; v] (28) of the plant
-  input  "q_d", "qdot_d"  desired joint positions / velocities (14 each)
-  input  "h"              measured hand wrenches (12, world, at the grasp
-                          points); used only by the force loop
-  output "actuation"      tau applied (14), within the effort limits
-  output "tau_commanded"  tau before limiting (14)
-  output "saturated"      14 flags: 1.0 where |tau_commanded| > effort limit
+Implementation.  The law is written once, in systems/controller_law.py
+(compiled), over the grasp maps of math/grasp.py.  One cache entry per context
+holds a plant context of the control model and everything one tick computes
+(the Drake queries at the measured q, h_f, the torques), shared by the outputs
+and the updates.  A grasp Jacobian that loses rank at the measured q makes
+(J^T)# undefined: the evaluation raises RuntimeError saying so.
 
 Discrete state (only with force_loop = True): one group of 13 numbers
   [h_f (6); z (6); primed (1)]   (primed = 0 until the first update);
-see `SetForceLoopState`.
+see `SetForceLoopState`.  With inertia_feedforward: one group of 15 numbers,
+[qdot_d at the previous tick (14); valid (1)], updated every `period`.
 """
 
 import copy
@@ -78,12 +74,17 @@ from pydrake.common.value import AbstractValue
 from pydrake.multibody.tree import JacobianWrtVariable
 from pydrake.systems.framework import BasicVector, LeafSystem, ValueProducer
 
-from dualarm_drake import kernels
 from dualarm_drake.station.control_model import ControlModel
 from dualarm_drake.station.station import ObjectEstimate
+from dualarm_drake.systems.controller_law import (
+    PROJECTORS,
+    ControllerLaw,
+    filtered_internal_force,
+    internal_force_command,
+)
 
 MODES = ("pd", "filtered")
-NULL_SPACE = ("dynamic", "euclidean", "none")
+NULL_SPACE = PROJECTORS  # which (J^T)# and null-space projector (controller_law)
 
 # Layout of the force-loop discrete state.
 _HF = slice(0, 6)
@@ -131,7 +132,8 @@ class ControllerConfig:
         if self.mode not in MODES:
             raise ValueError(f"controller.mode must be one of {MODES}, got '{self.mode}'")
         if self.null_space_projector not in NULL_SPACE:
-            raise ValueError(f"controller.null_space_projector must be one of {NULL_SPACE}, got '{self.null_space_projector}'")
+            raise ValueError(f"controller.null_space_projector must be one of {NULL_SPACE}, "
+                             f"got '{self.null_space_projector}'")
         for name in ("kp", "kd"):
             v = np.asarray(getattr(self, name), dtype=float)
             if v.shape != (14,) or not np.all(np.isfinite(v)) or np.any(v < 0):
@@ -157,38 +159,42 @@ class ControllerConfig:
         return self
 
 
-def _cross(a, b):
-    """a x b for 3-vectors (np.cross costs ~40 us per call; this ~2 us)."""
-    a0, a1, a2 = a.tolist()
-    b0, b1, b2 = b.tolist()
-    return np.array([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0])
-
-
-def _cross_l(a, b):
-    """a x b for 3-sequences of floats, as a list."""
-    return [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]]
-
-
-# Closed forms of the grasp matrices of method.md section 4 applied to vectors
-# (no 12x12 inverse, no matrix built per tick), on Python floats (a tick's
-# handful of 3-vectors costs less so than as numpy arrays).  r_i = p_i - p_o.
-
-def _V_times(p21, x):
-    """V x with V = [I O; O I; -I O; S(p2 - p1) -I] as a 12-list (p21 = p2 - p1, x: 6 floats)."""
-    f, mu = x[:3], x[3:]
-    c = _cross_l(p21, f)
-    return f + mu + [-fk for fk in f] + [c[k] - mu[k] for k in range(3)]
-
-
-def _V_dual_times(p1, p2, h):
-    """V# h (3.60) = [ (f1 - f2)/2; (mu1 + S(p1 - p2) f2 - mu2)/2 ]."""
-    f1, mu1, f2, mu2 = h[0:3], h[3:6], h[6:9], h[9:12]
-    return 0.5 * np.concatenate([f1 - f2, mu1 + _cross(p1 - p2, f2) - mu2])
-
-
 class KinetostaticFilterController(LeafSystem):
     """PD / kinetostatic-filtering joint controller with an optional
-    internal-force loop (see the module docstring for the laws and ports)."""
+    internal-force loop (the laws: see the module docstring).
+
+    .. pydrake_system::
+
+        name: KinetostaticFilterController
+        input_ports:
+        - state
+        - q_d
+        - qdot_d
+        - h
+        output_ports:
+        - actuation
+        - tau_commanded
+        - saturated
+
+    Ports (W = world frame; joints in the plant's order, arm 1 then arm 2):
+
+    ============== ==== ==================================================== ===== ============
+    name           size meaning                                              frame units
+    ============== ==== ==================================================== ===== ============
+    state (in)     28   plant state [q; v]: joint positions, velocities       --    rad, rad/s
+    q_d (in)       14   desired joint positions                              --    rad
+    qdot_d (in)    14   desired joint velocities                             --    rad/s
+    h (in)         12   measured hand wrenches [f1; mu1; f2; mu2] the hands  W     N, N m
+                        exert on the object, at the grasp points; read only
+                        by the force loop
+    actuation      14   joint torque applied: tau_commanded limited to the   --    N m
+    (out)               effort limits
+    tau_commanded  14   joint torque of the law, before limiting             --    N m
+    (out)
+    saturated      14   1.0 where |tau_commanded| > effort limit, else 0.0   --    1
+    (out)
+    ============== ==== ==================================================== ===== ============
+    """
 
     def __init__(self, control_model: ControlModel, config: ControllerConfig, object_estimate: ObjectEstimate):
         super().__init__()
@@ -208,9 +214,15 @@ class KinetostaticFilterController(LeafSystem):
         self._g_o_hat = np.r_[-config.object_mass_factor * object_estimate.mass * g_vec, np.zeros(3)]
         self._h_int_d = np.asarray(config.h_int_d, dtype=float)
         self._limits = np.asarray(control_model.effort_limits, dtype=float)
-        self._dynamic = config.mode == "filtered" and config.null_space_projector == "dynamic"
+        self._law = ControllerLaw(
+            kp=self._kp, kd=self._kd, p_G1Ocm_G1=self._p_G1Ocm, g_o_hat=self._g_o_hat,
+            arm_gravity_factor=config.arm_gravity_factor, effort_limits=self._limits,
+            filtered=config.mode == "filtered", projector=config.null_space_projector,
+            filter_damping=config.filter_damping, feedforward=config.inertia_feedforward, period=config.period,
+        )
+        self._dynamic = self._law.dynamically_consistent
         if self._dynamic:
-            # The per-arm solves (kernels._transpose_pinv_arm) need M block-diagonal:
+            # The per-arm (J_i^T)# (controller_law.transpose_pinv_per_arm) needs M block-diagonal:
             # the arms share no body (structural, so one configuration tells).
             M = control_model.plant.CalcMassMatrix(control_model.CreateDefaultContext())
             if np.any(M[:7, 7:]) or np.any(M[7:, :7]):
@@ -223,10 +235,6 @@ class KinetostaticFilterController(LeafSystem):
         self._W = self._plant.world_frame()
         self._G1, self._G2 = control_model.G1, control_model.G2
         self._need_M = self._dynamic or config.inertia_feedforward
-        self._params = kernels.controller_parameters(
-            self._kp, self._kd, self._p_G1Ocm, self._g_o_hat, self._limits, config.period,
-            config.mode == "filtered", config.filter_damping, config.null_space_projector, config.inertia_feedforward,
-        )
         self._qdot_prev = None
         if config.inertia_feedforward:
             # [qdot_d at the previous tick (14); valid (1)]
@@ -314,9 +322,9 @@ class KinetostaticFilterController(LeafSystem):
 
     def _calc_tick(self, context, value):
         """The control model at q (J_WG1, J_WG2 as Drake returns them, the grasp
-        poses, g, M and, with the feed-forward, C(q, qdot_d) qdot_d), h_f, and
-        [tau_commanded; actuation] (2x14) from kernels.controller_torque (the
-        laws of the module docstring), in this context's scratch."""
+        poses, Drake's gravity force, M and, with the feed-forward, C(q, qdot_d)
+        qdot_d), h_f, and [tau_commanded; actuation] (2x14) from
+        controller_law.ControllerLaw.torque, in this context's scratch."""
         k = value.get_mutable_value()
         plant, pc, W, cfg = self._plant, k.plant_context, self._W, self._config
         x = self._state.Eval(context)
@@ -324,39 +332,40 @@ class KinetostaticFilterController(LeafSystem):
         plant.SetPositions(pc, x[:14])
         if self._qdot_prev is not None:
             plant.SetVelocities(pc, qdot_d)
-            k.bias = plant.CalcBiasTerm(pc)
+            k.bias = plant.CalcBiasTerm(pc)  # C(q, qdot_d) qdot_d
         kV = JacobianWrtVariable.kV
         k.Jd1 = plant.CalcJacobianSpatialVelocity(pc, kV, self._G1, _ORIGIN, W, W)
         k.Jd2 = plant.CalcJacobianSpatialVelocity(pc, kV, self._G2, _ORIGIN, W, W)
         k.X_WG1 = self._G1.CalcPoseInWorld(pc).GetAsMatrix34()
         k.X_WG2 = self._G2.CalcPoseInWorld(pc).GetAsMatrix34()
-        k.g = plant.CalcGravityGeneralizedForces(pc)
-        k.g *= -cfg.arm_gravity_factor  # g^ = factor * g, g = -tau_g (method.md section 7)
+        k.tau_g = plant.CalcGravityGeneralizedForces(pc)
         if self._need_M:
             k.M = plant.CalcMassMatrix(pc)
-        w_extra = _ZERO12
+        h_int_command = None
         if self._force_state is not None:
             xd = context.get_discrete_state(self._force_state).get_value()
             if xd[_PRIMED] == 0.0:
                 k.h_f = xd[_HF].copy()  # no measurement yet: the stored initial value
             else:
-                # h_f = a h_f[k-1] + (1 - a) V# h  (3.60)
-                h_int = _V_dual_times(k.X_WG1[:, 3], k.X_WG2[:, 3], self._h.Eval(context))
-                a = cfg.force_filter_a
-                k.h_f = a * xd[_HF] + (1.0 - a) * h_int
-            x_int = self._h_int_d + cfg.k_f * (self._h_int_d - k.h_f) + cfg.integral_gain * xd[_Z]
-            w_extra = np.array(_V_times((k.X_WG2[:, 3] - k.X_WG1[:, 3]).tolist(), x_int.tolist()))  # (3.61)
-        qdot_prev = _NO_PREV if self._qdot_prev is None else context.get_discrete_state(self._qdot_prev).get_value()
-        ok = kernels.controller_torque(
-            x, self._q_d.Eval(context), qdot_d, k.Jd1, k.Jd2, k.X_WG1, k.X_WG2, k.M, k.g, qdot_prev, k.bias,
-            w_extra, self._params, k.out,
-        )
-        if not ok:
+                k.h_f = filtered_internal_force(xd[_HF], self._h.Eval(context), k.X_WG1, k.X_WG2,
+                                                cfg.force_filter_a)  # a h_f[k-1] + (1 - a) V# h  (3.60)
+            h_int_command = internal_force_command(self._h_int_d, k.h_f, xd[_Z], cfg.k_f, cfg.integral_gain)  # (3.61)
+        qdot_d_previous, has_previous = _ZERO14, False
+        if self._qdot_prev is not None:
+            xq = context.get_discrete_state(self._qdot_prev).get_value()
+            qdot_d_previous, has_previous = xq[:14], xq[14] != 0.0
+        try:
+            k.out = self._law.torque(
+                state=x, q_d=self._q_d.Eval(context), qdot_d=qdot_d, Jd_WG1=k.Jd1, Jd_WG2=k.Jd2,
+                X_WG1=k.X_WG1, X_WG2=k.X_WG2, tau_g=k.tau_g, M=k.M, h_int_command=h_int_command,
+                C_qdot_d=k.bias, qdot_d_previous=qdot_d_previous, has_previous=has_previous,
+            )
+        except np.linalg.LinAlgError as e:
             raise RuntimeError(
                 f"controller at t = {context.get_time():.6g} s: "
                 + ("J_i M_i^-1 J_i^T" if self._dynamic else "J_i J_i^T")
                 + " is singular at the measured q (a grasp Jacobian lost rank); (J^T)# of (3.40) is undefined there"
-            )
+            ) from e
 
 
 class _ControllerScratch:
@@ -364,11 +373,11 @@ class _ControllerScratch:
     tick" cache entry): a control-model plant context and what one tick
     computes (see `_calc_tick`)."""
 
-    __slots__ = ("plant_context", "Jd1", "Jd2", "X_WG1", "X_WG2", "g", "M", "bias", "h_f", "out")
+    __slots__ = ("plant_context", "Jd1", "Jd2", "X_WG1", "X_WG2", "tau_g", "M", "bias", "h_f", "out")
 
     def __init__(self, plant_context):
         self.plant_context = plant_context
-        self.Jd1 = self.Jd2 = self.X_WG1 = self.X_WG2 = self.g = None
+        self.Jd1 = self.Jd2 = self.X_WG1 = self.X_WG2 = self.tau_g = None
         self.M = _EMPTY_M
         self.bias = _ZERO14
         self.h_f = np.zeros(6)
@@ -376,11 +385,9 @@ class _ControllerScratch:
 
 
 _ORIGIN = np.zeros(3)
-_ZERO12 = np.zeros(12)
 _ZERO14 = np.zeros(14)
-_NO_PREV = np.zeros(15)
 _EMPTY_M = np.zeros((14, 14))
-for _a in (_ORIGIN, _ZERO12, _ZERO14, _NO_PREV, _EMPTY_M):
+for _a in (_ORIGIN, _ZERO14, _EMPTY_M):
     _a.flags.writeable = False
 
 
@@ -396,7 +403,7 @@ def AddKinetostaticFilterController(
     controller = builder.AddSystem(KinetostaticFilterController(control_model, config, object_estimate))
     controller.set_name(name)
     if station is not None:
-        builder.Connect(station.GetOutputPort("state"), controller.GetInputPort("state"))
-        builder.Connect(station.GetOutputPort("h"), controller.GetInputPort("h"))
-        builder.Connect(controller.GetOutputPort("actuation"), station.GetInputPort("actuation"))
+        builder.Connect(station.GetOutputPort("state"), controller.get_state_input_port())
+        builder.Connect(station.GetOutputPort("h"), controller.get_h_input_port())
+        builder.Connect(controller.get_actuation_output_port(), station.GetInputPort("actuation"))
     return controller

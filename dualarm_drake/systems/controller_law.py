@@ -1,0 +1,204 @@
+"""The joint torque of the controller, once (method.md section 5).
+
+J = blockdiag(J_WG1, J_WG2) (12x14, linear rows first), q~ = q_d - q, and W#,
+W, V, V# the grasp maps of dualarm_drake.math.grasp at the grasp points p_1,
+p_2 and the estimated centre of mass p_o = p_1 + R_1 p_G1Ocm_G1:
+
+  pd:        tau = Kp q~ + Kd (qdot_d - qdot) + g^ + J^T W# g^_o                     (3.38)
+  filtered:  tau = J^T W# W y + N tau_j + Kd (qdot_d - qdot) + g^ + J^T W# g^_o,     (3.40)
+             y = (J^T)# tau_j, tau_j = Kp q~, N tau_j = tau_j - J^T y
+             [extension: the null-space term N tau_j; projector "none" drops it]
+             [extension filter_damping: tau_j = Kp q~ + Kd (qdot_d - qdot), the
+              damping then not added again]
+  then       tau += J^T V x,  x = h_int,d + K_F (h_int,d - h_f) + K_I z             (3.61)
+             tau += M(q) qddot_d + C(q, qdot_d) qdot_d     [extension: feed-forward]
+
+(J^T)# is taken per arm: the Euclidean (J_i J_i^T)^-1 J_i, or the dynamically
+consistent (J_i M_i^-1 J_i^T)^-1 J_i M_i^-1 (projector "dynamic"; M
+block-diagonal over the arms, which the controller checks).  qddot_d is the
+backward difference (qdot_d - qdot_d[k-1]) / period of the desired velocity
+against its value at the previous tick (zero at the first tick); both
+feed-forward terms vanish for a constant set point (qdot_d = 0 at consecutive
+ticks), as (3.48) needs.  The torque is then limited to the effort limits.
+
+`ControllerLaw` holds the constants of one controller (gains, estimates,
+limits, switches); its `torque` evaluates the law at one tick from the control
+model's quantities.  The arithmetic is compiled (dualarm_drake.math.compiled):
+`joint_torque` and the force-loop helpers.  A singular J_i J_i^T (or J_i M_i^-1
+J_i^T) raises numpy.linalg.LinAlgError.
+"""
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from dualarm_drake.math.compiled import compiled
+from dualarm_drake.math.grasp import (
+    V_dual_times,
+    V_times,
+    W_pinv_times,
+    W_times,
+    centre_of_mass_in_world,
+    dynamically_consistent_transpose_pinv_times,
+    matvec,
+    transpose_pinv_times,
+)
+from dualarm_drake.math.spatial import LINEAR_FIRST_ROWS
+
+PROJECTORS = ("dynamic", "euclidean", "none")
+
+
+@compiled
+def arm_jacobian(Jd_WGi, arm):
+    """J_WGi (6x7, linear rows first): arm `arm`'s (0 or 1) columns of the grasp
+    frame's Jacobian as Drake returns it (6x14, rows [w; v])."""
+    return Jd_WGi[LINEAR_FIRST_ROWS, 7 * arm:7 * arm + 7]
+
+
+@compiled
+def blockdiag_transpose_times(J_WG1, J_WG2, w):
+    """J^T w (14) for J = blockdiag(J_WG1, J_WG2) and w = [w_1; w_2] (12)."""
+    return np.concatenate((matvec(J_WG1.T, w[0:6]), matvec(J_WG2.T, w[6:12])))
+
+
+@compiled
+def transpose_pinv_per_arm(J_WG1, J_WG2, M, tau, dynamically_consistent):
+    """y = (J^T)# tau (12), arm by arm: Euclidean, or dynamically consistent with the
+    arms' diagonal blocks of M (method.md section 5)."""
+    if dynamically_consistent:
+        return np.concatenate((dynamically_consistent_transpose_pinv_times(J_WG1, M[0:7, 0:7], tau[0:7]),
+                               dynamically_consistent_transpose_pinv_times(J_WG2, M[7:14, 7:14], tau[7:14])))
+    return np.concatenate((transpose_pinv_times(J_WG1, tau[0:7]), transpose_pinv_times(J_WG2, tau[7:14])))
+
+
+@compiled
+def inertia_feedforward(M, C_qdot_d, qdot_d, qdot_d_previous, has_previous, period):
+    """[extension] M(q) qddot_d + C(q, qdot_d) qdot_d with qddot_d the backward
+    difference (qdot_d - qdot_d_previous) / period of the desired velocity
+    (qddot_d = 0 when there is no previous tick, has_previous false).  C_qdot_d is
+    C(q, qdot_d) qdot_d (the plant's bias term at the velocities qdot_d)."""
+    if not has_previous:
+        return C_qdot_d.copy()
+    return matvec(M, (qdot_d - qdot_d_previous) / period) + C_qdot_d
+
+
+@compiled
+def filtered_internal_force(h_f_previous, h, X_WG1, X_WG2, a):
+    """h_f = a h_f[k-1] + (1 - a) V# h: the measured internal force (3.60) through a
+    first-order low-pass (a = 0: h_f = V# h); X_WGi the grasp poses (3x4)."""
+    return a * h_f_previous + (1.0 - a) * V_dual_times(X_WG1[:, 3], X_WG2[:, 3], h)
+
+
+@compiled
+def internal_force_command(h_int_d, h_f, z, k_f, k_i):
+    """x = h_int,d + K_F (h_int,d - h_f) + K_I z, the internal wrench the force loop
+    asks for (3.61), z the integral of h_int,d - h_f [extension K_I]."""
+    return h_int_d + k_f * (h_int_d - h_f) + k_i * z
+
+
+@compiled
+def joint_torque(state, q_d, qdot_d, Jd_WG1, Jd_WG2, X_WG1, X_WG2, tau_g, M, h_int_command, C_qdot_d,
+                 qdot_d_previous, has_previous, kp, kd, p_G1Ocm_G1, g_o_hat, arm_gravity_factor, effort_limits,
+                 filtered, dynamically_consistent, null_space_term, filter_damping, feedforward, period):
+    """[tau_commanded; tau limited to +-effort_limits] (2x14) of the module
+    docstring.  The arguments are those of `ControllerLaw.torque` and the fields
+    of `ControllerLaw`, in this order (the record calls this positionally)."""
+    q, v = state[0:14], state[14:28]
+    stiffness = kp * (q_d - q)  # Kp q~
+    damping = kd * (qdot_d - v)  # Kd (qdot_d - qdot)
+    J_WG1, J_WG2 = arm_jacobian(Jd_WG1, 0), arm_jacobian(Jd_WG2, 1)
+    p_W1, p_W2 = X_WG1[:, 3], X_WG2[:, 3]
+    p_Wo = centre_of_mass_in_world(X_WG1, p_G1Ocm_G1)
+    # tau = tau_joint + J^T w: the joint-space terms, and the hand wrenches w (12) that act through J^T.
+    if filtered:
+        tau_j = stiffness + damping if filter_damping else stiffness
+        y = transpose_pinv_per_arm(J_WG1, J_WG2, M, tau_j, dynamically_consistent)  # (J^T)# tau_j
+        # (3.40) kinetostatic filtering J^T W# W y, with the object weight J^T W# g^_o.
+        w = W_pinv_times(p_W1, p_W2, p_Wo, W_times(p_W1, p_W2, p_Wo, y) + g_o_hat)
+        if null_space_term:  # + N tau_j = tau_j - J^T (J^T)# tau_j
+            tau_joint = tau_j.copy()
+            w -= y
+        else:
+            tau_joint = np.zeros(14)
+        if not filter_damping:
+            tau_joint += damping
+    else:
+        w = W_pinv_times(p_W1, p_W2, p_Wo, g_o_hat)  # J^T W# g^_o
+        tau_joint = stiffness + damping  # (3.38)
+    if h_int_command is not None:
+        w += V_times(p_W1, p_W2, h_int_command)  # (3.61) J^T V x
+    tau = tau_joint + blockdiag_transpose_times(J_WG1, J_WG2, w) - arm_gravity_factor * tau_g  # g^ = -factor tau_g
+    if feedforward:
+        tau += inertia_feedforward(M, C_qdot_d, qdot_d, qdot_d_previous, has_previous, period)
+    out = np.empty((2, 14))
+    out[0] = tau
+    out[1] = np.minimum(np.maximum(tau, -effort_limits), effort_limits)  # effort limits
+    return out
+
+
+@dataclass(frozen=True, eq=False)
+class ControllerLaw:
+    """The constants of one controller's law (module docstring); `torque` evaluates it.
+
+    kp, kd: joint gains (14); p_G1Ocm_G1: the estimated centre of mass in grasp
+    frame 1 (3, m); g_o_hat: the object weight estimate [-m^ g_vec; 0] (6, N, in
+    W); arm_gravity_factor: g^ = factor g; effort_limits (14, N m); filtered:
+    (3.40), else (3.38); projector: "dynamic", "euclidean" or "none" (which
+    (J^T)# and whether N tau_j is added); filter_damping; feedforward: add the
+    inertia feed-forward; period: the tick (s) of qddot_d's backward difference.
+    dynamically_consistent (derived): the filtered law with projector "dynamic".
+    """
+
+    kp: np.ndarray
+    kd: np.ndarray
+    p_G1Ocm_G1: np.ndarray
+    g_o_hat: np.ndarray
+    arm_gravity_factor: float
+    effort_limits: np.ndarray
+    filtered: bool
+    projector: str
+    filter_damping: bool
+    feedforward: bool
+    period: float
+
+    def __post_init__(self):
+        if self.projector not in PROJECTORS:
+            raise ValueError(f"projector must be one of {PROJECTORS}, got '{self.projector}'")
+        for name, size in (("kp", 14), ("kd", 14), ("p_G1Ocm_G1", 3), ("g_o_hat", 6), ("effort_limits", 14)):
+            a = np.array(getattr(self, name), dtype=float)
+            if a.shape != (size,) or not np.all(np.isfinite(a)):
+                raise ValueError(f"{name} must be {size} finite numbers, got {getattr(self, name)}")
+            a.flags.writeable = False
+            object.__setattr__(self, name, a)
+        object.__setattr__(self, "dynamically_consistent", bool(self.filtered and self.projector == "dynamic"))
+        # The constant arguments of joint_torque, in its order (passed positionally: keyword
+        # arguments cost about a microsecond per call through numba's dispatcher).
+        object.__setattr__(self, "_constants", (
+            self.kp, self.kd, self.p_G1Ocm_G1, self.g_o_hat, float(self.arm_gravity_factor), self.effort_limits,
+            bool(self.filtered), self.dynamically_consistent, self.projector != "none", bool(self.filter_damping),
+            bool(self.feedforward), float(self.period)))
+
+    def torque(self, *, state, q_d, qdot_d, Jd_WG1, Jd_WG2, X_WG1, X_WG2, tau_g, M, h_int_command=None,
+               C_qdot_d=None, qdot_d_previous=None, has_previous=False):
+        """[tau_commanded; tau limited] (2x14, N m) at one tick.
+
+        state = [q; v] (28, rad, rad/s); q_d, qdot_d: desired (14 each); Jd_WG1,
+        Jd_WG2: the grasp frames' Jacobians as Drake returns them (6x14, rows
+        [w; v], in W); X_WG1, X_WG2: the grasp poses (3x4 [R | p], W); tau_g:
+        Drake's gravity generalized force (g = -tau_g, method.md section 7); M:
+        the mass matrix (14x14; read only with the dynamic projector or the
+        feed-forward).  h_int_command: x of (3.61) (6, `internal_force_command`),
+        None without the force loop.  With the feed-forward: C_qdot_d = C(q,
+        qdot_d) qdot_d, qdot_d_previous (14) and has_previous (a previous tick
+        exists)."""
+        if C_qdot_d is None:
+            if self.feedforward:
+                raise ValueError("ControllerLaw.torque: the feed-forward needs C_qdot_d, qdot_d_previous and "
+                                 "has_previous")
+            C_qdot_d = qdot_d_previous = _ZERO14
+        return joint_torque(state, q_d, qdot_d, Jd_WG1, Jd_WG2, X_WG1, X_WG2, tau_g, M, h_int_command, C_qdot_d,
+                            qdot_d_previous, has_previous, *self._constants)
+
+
+_ZERO14 = np.zeros(14)
+_ZERO14.flags.writeable = False
