@@ -1,15 +1,17 @@
 """InternalForceEstimator: W h and V# h against numpy from the grasp points, the
-decomposition (3.32), and a squeezing hold on the rotated, off-centre station."""
+decomposition (3.32), the compiled split itself on random poses, and a
+squeezing hold on the rotated, off-centre station."""
 
 import numpy as np
 import pytest
+from independent_algebra import grasp_matrices
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import ConstantVectorSource, VectorLogSink
 
 from dualarm_drake.station.station import MakeDualArmStation, ObjectConfig, ObjectEstimate, StationConfig
 from dualarm_drake.systems.controller import AddKinetostaticFilterController, ControllerConfig
-from dualarm_drake.systems.estimator import AddInternalForceEstimator, InternalForceEstimator
+from dualarm_drake.systems.estimator import AddInternalForceEstimator, InternalForceEstimator, split_measured_wrench
 
 ROTATED_SCENE = "package://dualarm_drake/dual_iiwa_rotated.dmd.yaml"
 OFF_CENTRE = [0.06, 0.05, -0.04]
@@ -69,6 +71,24 @@ def test_outputs_match_numpy_and_reconstruct_h(parts, seed):
     np.testing.assert_allclose(h_ext, W @ h, rtol=1e-12, atol=1e-10)
     np.testing.assert_allclose(h_int, Vd @ h, rtol=1e-12, atol=1e-10)
     np.testing.assert_allclose(Wp @ h_ext + V @ h_int, h, rtol=1e-12, atol=1e-10)  # (3.32)
+
+
+@pytest.mark.parametrize("seed", range(4))
+@pytest.mark.parametrize("order", ["F", "C"])
+def test_split_measured_wrench(seed, order):
+    """[W h; V# h] at random grasp poses (3x4, column-major as GetAsMatrix34() returns
+    them, and row-major), p_o = p_1 + R_1 p_G1Ocm_G1, against the explicit matrices."""
+    rng = np.random.default_rng(1400 + seed)
+    R1, R2 = (np.linalg.qr(rng.standard_normal((3, 3)))[0] for _ in range(2))
+    p1, p2 = rng.standard_normal(3), rng.standard_normal(3)
+    p_G1Ocm_G1 = np.array([0.12, -0.04, 0.07])
+    h = 10 * rng.standard_normal(12)
+    X1, X2 = (np.asarray(np.column_stack([R, p]), order=order) for R, p in ((R1, p1), (R2, p2)))
+    out = split_measured_wrench(X1, X2, p_G1Ocm_G1, h)
+    W, Wp, V, Vd = grasp_matrices(p1, p2, p1 + R1 @ p_G1Ocm_G1)
+    np.testing.assert_allclose(out[:6], W @ h, rtol=0, atol=1e-12)  # (3.31)
+    np.testing.assert_allclose(out[6:], Vd @ h, rtol=0, atol=1e-12)  # (3.60)
+    np.testing.assert_allclose(Wp @ out[:6] + V @ out[6:], h, rtol=0, atol=1e-12)  # (3.32)
 
 
 def test_h_ext_is_the_moment_about_the_centre_of_mass(parts):

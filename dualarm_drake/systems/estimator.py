@@ -9,19 +9,26 @@ control model computes from the measured joint positions (so h = W# h_ext +
 V h_int (3.32) recovers h).  V# does not depend on p_o; h_ext does, through
 the moment arms r_i = p_i - p_o.
 
-InternalForceEstimator ports:
-  input  "h"      measured hand wrenches [f1; mu1; f2; mu2] (12), world, at the grasp points
-  input  "state"  plant state [q; v] (28); only q is used
-  output "h_ext"  W h (6) = [f; mu] about p_o, world
-  output "h_int"  V# h (6) = [f_int; mu_int], world
+Both outputs come from one compiled evaluation (`split_measured_wrench`) of
+the grasp maps of math/grasp.py, cached per context.
 """
 
 import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import LeafSystem, ValueProducer
 
-from dualarm_drake import kernels
+from dualarm_drake.math.compiled import compiled
+from dualarm_drake.math.grasp import V_dual_times, W_times, centre_of_mass_in_world
 from dualarm_drake.station.control_model import ControlModel
+
+
+@compiled
+def split_measured_wrench(X_WG1, X_WG2, p_G1Ocm_G1, h):
+    """[h_ext; h_int] = [W h; V# h] (12) at the grasp poses X_WG1, X_WG2 (3x4),
+    h_ext about p_o = p_1 + R_1 p_G1Ocm_G1 (3.31), h_int by (3.60)."""
+    p_W1, p_W2 = X_WG1[:, 3].copy(), X_WG2[:, 3].copy()
+    p_Wo = centre_of_mass_in_world(X_WG1, p_G1Ocm_G1)
+    return np.concatenate((W_times(p_W1, p_W2, p_Wo, h), V_dual_times(p_W1, p_W2, h)))
 
 
 class _Scratch:
@@ -35,7 +42,32 @@ class _Scratch:
 
 
 class InternalForceEstimator(LeafSystem):
-    """h_ext = W h and h_int = V# h from the measured wrenches (see the module docstring)."""
+    """h_ext = W h and h_int = V# h from the measured wrenches (see the module docstring).
+
+    .. pydrake_system::
+
+        name: InternalForceEstimator
+        input_ports:
+        - h
+        - state
+        output_ports:
+        - h_ext
+        - h_int
+
+    Ports (W = world frame):
+
+    ============ ==== ===================================================== ===== ===========
+    name         size meaning                                               frame units
+    ============ ==== ===================================================== ===== ===========
+    h (in)       12   measured hand wrenches [f1; mu1; f2; mu2] the hands   W     N, N m
+                      exert on the object, at the grasp points
+    state (in)   28   plant state [q; v]; only q is used                    --    rad, rad/s
+    h_ext (out)  6    W h = [f; mu], the resultant on the object about its  W     N, N m
+                      estimated centre of mass p_o (3.31)
+    h_int (out)  6    V# h = [f_int; mu_int], the internal (squeeze)        W     N, N m
+                      wrench (3.60)
+    ============ ==== ===================================================== ===== ===========
+    """
 
     def __init__(self, control_model: ControlModel, object_estimate):
         super().__init__()
@@ -47,7 +79,7 @@ class InternalForceEstimator(LeafSystem):
         self._G1, self._G2 = control_model.G1, control_model.G2
         self._h = self.DeclareVectorInputPort("h", 12)
         self._state = self.DeclareVectorInputPort("state", 28)
-        # Both outputs from one evaluation: the grasp poses at q and kernels.split_wrench.
+        # Both outputs from one evaluation: the grasp poses at q and split_measured_wrench.
         self._values = self.DeclareCacheEntry(
             description="h_ext and h_int",
             value_producer=ValueProducer(
@@ -82,9 +114,9 @@ class InternalForceEstimator(LeafSystem):
         k = value.get_mutable_value()
         pc = k.plant_context
         self._plant.SetPositions(pc, self._state.Eval(context)[:14])
-        kernels.split_wrench(  # (3.31), (3.60)
+        k.values = split_measured_wrench(  # (3.31), (3.60)
             self._G1.CalcPoseInWorld(pc).GetAsMatrix34(), self._G2.CalcPoseInWorld(pc).GetAsMatrix34(),
-            self._p_G1Ocm_G1, self._h.Eval(context), k.values,
+            self._p_G1Ocm_G1, self._h.Eval(context),
         )
 
 
@@ -96,6 +128,6 @@ def AddInternalForceEstimator(
     estimator = builder.AddSystem(InternalForceEstimator(control_model, object_estimate))
     estimator.set_name(name)
     if station is not None:
-        builder.Connect(station.GetOutputPort("h"), estimator.GetInputPort("h"))
-        builder.Connect(station.GetOutputPort("state"), estimator.GetInputPort("state"))
+        builder.Connect(station.GetOutputPort("h"), estimator.get_h_input_port())
+        builder.Connect(station.GetOutputPort("state"), estimator.get_state_input_port())
     return estimator
