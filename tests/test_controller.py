@@ -315,6 +315,28 @@ def test_bad_config_names_the_field(parts, change, field):
         KinetostaticFilterController(parts.control_model, cfg, EST)
 
 
+@pytest.mark.parametrize("null_space", ["dynamic", "euclidean"])
+def test_singular_transpose_pinv_is_reported(parts, monkeypatch, null_space):
+    """Where J_i J_i^T (or J_i M_i^-1 J_i^T) is singular the law raises LinAlgError
+    (test_controller_law); the controller reports it as a RuntimeError naming the time
+    and the matrix."""
+    import dualarm_drake.systems.controller_law as law
+
+    def singular(*args):
+        raise np.linalg.LinAlgError("matrix is not positive definite")
+
+    monkeypatch.setattr(law, "joint_torque", singular)
+    ctrl = KinetostaticFilterController(parts.control_model, ControllerConfig(null_space_projector=null_space), EST)
+    ctx = ctrl.CreateDefaultContext()
+    q, v, q_d, qdot_d, h = random_inputs(parts, 0)
+    for port, value in ((ctrl.get_state_input_port(), np.r_[q, v]), (ctrl.get_q_d_input_port(), q_d),
+                        (ctrl.get_qdot_d_input_port(), qdot_d), (ctrl.get_h_input_port(), h)):
+        port.FixValue(ctx, value)
+    matrix = r"J_i M_i\^-1 J_i\^T" if null_space == "dynamic" else r"J_i J_i\^T"
+    with pytest.raises(RuntimeError, match=f"controller at t = 0 s: {matrix} is singular at the measured q"):
+        ctrl.get_actuation_output_port().Eval(ctx)
+
+
 def test_force_loop_state_needs_force_loop(parts):
     ctrl = KinetostaticFilterController(parts.control_model, ControllerConfig(), EST)
     with pytest.raises(ValueError, match="force_loop"):
