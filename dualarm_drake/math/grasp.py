@@ -51,13 +51,13 @@ DEGENERATE_GRASP_TOL = 1e-9
 # Small dense linear algebra without BLAS/LAPACK.  The controller solves 6x6 and
 # 7x7 symmetric positive-definite systems and multiplies 6x7 and 14x14 matrices
 # by vectors every 1 ms tick.  Through numba, each np.linalg.solve or `@` call
-# costs about a microsecond there (the libraries' per-call overhead, with the
-# caches cold after the plant's queries), many times its arithmetic: measured on
-# the filtered controller's tick, np.linalg.solve for (J^T)# cost about 3 us
-# more than `cholesky_factor`/`cholesky_solve_in_place`, and `@` for the four
-# matrix-vector products about 3 us more than `matvec`.  So these few
-# primitives are written as loops, once; the maps below and the law in
-# systems/controller_law.py are array expressions over them.
+# there costs about a microsecond (the libraries' per-call overhead, with the
+# caches cold after the plant's queries), many times its arithmetic.  Measured
+# on the controller tick (filtered, dynamic projector, feed-forward), against
+# the hand-unrolled kernels this replaces: +13 us with np.linalg.solve and `@`,
+# +4 to +5 us with these loops.  So these few primitives are written as loops,
+# once; the maps below and the law in systems/controller_law.py are array
+# expressions over them.
 
 
 @compiled

@@ -101,8 +101,8 @@ def joint_torque(state, q_d, qdot_d, Jd_WG1, Jd_WG2, X_WG1, X_WG2, tau_g, M, h_i
                  qdot_d_previous, has_previous, kp, kd, p_G1Ocm_G1, g_o_hat, arm_gravity_factor, effort_limits,
                  filtered, dynamically_consistent, null_space_term, filter_damping, feedforward, period):
     """[tau_commanded; tau limited to +-effort_limits] (2x14) of the module
-    docstring.  The arguments are those of `ControllerLaw.torque` and the fields
-    of `ControllerLaw`, in this order (the record calls this positionally)."""
+    docstring.  The arguments are those of `ControllerLaw.torque`, then the
+    fields of `ControllerLaw` (which calls this)."""
     q, v = state[0:14], state[14:28]
     stiffness = kp * (q_d - q)  # Kp q~
     damping = kd * (qdot_d - v)  # Kd (qdot_d - qdot)
@@ -146,7 +146,8 @@ class ControllerLaw:
     (3.40), else (3.38); projector: "dynamic", "euclidean" or "none" (which
     (J^T)# and whether N tau_j is added); filter_damping; feedforward: add the
     inertia feed-forward; period: the tick (s) of qddot_d's backward difference.
-    dynamically_consistent (derived): the filtered law with projector "dynamic".
+    Derived: dynamically_consistent (the filtered law with projector "dynamic")
+    and null_space_term (projector other than "none").
     """
 
     kp: np.ndarray
@@ -170,13 +171,11 @@ class ControllerLaw:
                 raise ValueError(f"{name} must be {size} finite numbers, got {getattr(self, name)}")
             a.flags.writeable = False
             object.__setattr__(self, name, a)
-        object.__setattr__(self, "dynamically_consistent", bool(self.filtered and self.projector == "dynamic"))
-        # The constant arguments of joint_torque, in its order (passed positionally: keyword
-        # arguments cost about a microsecond per call through numba's dispatcher).
-        object.__setattr__(self, "_constants", (
-            self.kp, self.kd, self.p_G1Ocm_G1, self.g_o_hat, float(self.arm_gravity_factor), self.effort_limits,
-            bool(self.filtered), self.dynamically_consistent, self.projector != "none", bool(self.filter_damping),
-            bool(self.feedforward), float(self.period)))
+        for name, kind in (("arm_gravity_factor", float), ("filtered", bool), ("filter_damping", bool),
+                           ("feedforward", bool), ("period", float)):
+            object.__setattr__(self, name, kind(getattr(self, name)))
+        object.__setattr__(self, "dynamically_consistent", self.filtered and self.projector == "dynamic")
+        object.__setattr__(self, "null_space_term", self.projector != "none")
 
     def torque(self, *, state, q_d, qdot_d, Jd_WG1, Jd_WG2, X_WG1, X_WG2, tau_g, M, h_int_command=None,
                C_qdot_d=None, qdot_d_previous=None, has_previous=False):
@@ -196,8 +195,11 @@ class ControllerLaw:
                 raise ValueError("ControllerLaw.torque: the feed-forward needs C_qdot_d, qdot_d_previous and "
                                  "has_previous")
             C_qdot_d = qdot_d_previous = _ZERO14
+        # Positional: through numba's dispatcher keyword arguments cost about a microsecond per call.
         return joint_torque(state, q_d, qdot_d, Jd_WG1, Jd_WG2, X_WG1, X_WG2, tau_g, M, h_int_command, C_qdot_d,
-                            qdot_d_previous, has_previous, *self._constants)
+                            qdot_d_previous, has_previous, self.kp, self.kd, self.p_G1Ocm_G1, self.g_o_hat,
+                            self.arm_gravity_factor, self.effort_limits, self.filtered, self.dynamically_consistent,
+                            self.null_space_term, self.filter_damping, self.feedforward, self.period)
 
 
 _ZERO14 = np.zeros(14)
