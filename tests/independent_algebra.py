@@ -1,5 +1,5 @@
 """Independent numpy reference for the tests: J, M, g and the grasp matrices
-W, W#, V, V# of method.md sections 4-5, built from the arms' plant with
+W, W#, V, V# of docs/method.md sections 4-5, built from the arms' plant with
 explicit matrices, and (J^T)# by explicit inverses.  Imports nothing from
 dualarm_drake (not math.grasp, the controller, its law or kernels)."""
 

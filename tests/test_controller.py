@@ -1,6 +1,6 @@
 """KinetostaticFilterController: the torque against an independent numpy
 evaluation of (3.38), (3.40) + null-space extension, (3.61) and the inertia
-feed-forward over consecutive ticks; the filtering identities of method.md
+feed-forward over consecutive ticks; the filtering identities of docs/method.md
 section 5; saturation; the force loop on the station."""
 
 import dataclasses
@@ -34,12 +34,12 @@ def parts():
 
 
 def grasp_quantities(model, q, p_G1Ocm_G1):
-    """J (12x14), M, g, and W, W#, V, V# (numpy, method.md section 4) at q."""
+    """J (12x14), M, g, and W, W#, V, V# (numpy, docs/method.md section 4) at q."""
     return grasp_algebra(model, q, p_G1Ocm_G1)
 
 
 def reference_tau(model, cfg, est, q, v, q_d, qdot_d, h, h_f_state=None, z=None, primed=True):
-    """tau_commanded of method.md section 5, evaluated from scratch."""
+    """tau_commanded of docs/method.md section 5, evaluated from scratch."""
     k = grasp_quantities(model, q, est.p_G1Ocm_G1)
     J, Wm, Wp, V, Vd = k["J"], k["W"], k["Wp"], k["V"], k["Vd"]
     x = np.asarray(cfg.kp) * (q_d - q)
@@ -239,7 +239,7 @@ def _stiffness_part(parts, cfg, q, q_d):
 @pytest.mark.parametrize("seed", RNG_SEEDS)
 @pytest.mark.parametrize("null_space", ["dynamic", "euclidean"])
 def test_filter_identities(parts, null_space, seed):
-    """Filtered law, qdot = 0, s = its Kp q~ part (method.md section 5):
+    """Filtered law, qdot = 0, s = its Kp q~ part (docs/method.md section 5):
     W (J^T)# s = W (J^T)# Kp q~ (external part kept), V# (J^T)# s = 0 (no
     internal force), N s = N Kp q~ (null-space part kept), (J^T)# N Kp q~ = 0;
     with the dynamically consistent pair also J M^-1 N Kp q~ = 0."""
@@ -418,7 +418,7 @@ def test_force_loop_diverges_beyond_the_bound(k_f, a):
 
 def test_integral_action_removes_the_arm_gravity_bias(parts):
     """With g^ = 0.95 g the proportional loop leaves the bias
-    (1 + K_F)^-1 V# (J^T)#_M (g^ - g) (method.md (3.59), (3.61)); K_I removes it."""
+    (1 + K_F)^-1 V# (J^T)#_M (g^ - g) (docs/method.md (3.59), (3.61)); K_I removes it."""
     k_f, factor = 0.5, 0.95
     t, h_int, _, h_int_d, X, est = run_force_loop(k_f, 0.0, duration=0.6, arm_gravity_factor=factor)
     k = grasp_quantities(parts.control_model, X[-1, :14], est.p_G1Ocm_G1)

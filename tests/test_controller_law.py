@@ -85,7 +85,7 @@ class Case:
 
 
 def expected_torque(c, mode, projector, filter_damping, feedforward, has_previous, force_loop):
-    """The laws of method.md section 5 with explicit matrices (linear rows first)."""
+    """The laws of docs/method.md section 5 with explicit matrices (linear rows first)."""
     J = np.zeros((12, 14))
     J[:6, :7], J[6:, 7:] = c.Jd1[LIN_FIRST, :7], c.Jd2[LIN_FIRST, 7:]  # blockdiag(J_WG1, J_WG2)
     p1, R1, p2 = c.X_WG1[:, 3], c.X_WG1[:, :3], c.X_WG2[:, 3]

@@ -1,4 +1,4 @@
-"""Tests of dualarm_drake.math.cooperative (method.md sections 1-3, eqs (3.1)-(3.28)).
+"""Tests of dualarm_drake.math.cooperative (docs/method.md sections 1-3, eqs (3.1)-(3.28)).
 
 Every expected value is computed independently of the module: rotations are
 built from quaternions or an exponential map written here, the "halfway"
@@ -406,7 +406,7 @@ def test_relative_position_rate_identity_3_12(args):
 
 
 def test_omega_a_is_not_the_rate_of_R_a_when_the_relative_axis_moves():
-    """method.md section 2 caveat: with a relative axis k varying in frame 1,
+    """docs/method.md section 2 caveat: with a relative axis k varying in frame 1,
     (omega1 + omega2)/2 is the chapter's definition, not the angular velocity
     of R_a in (3.2).  Documents the size of the discrepancy."""
     R1_0, R2_0 = rot([1, 0, 0], 0.3), rot([0, 1, 0], 1.2)

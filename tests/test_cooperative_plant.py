@@ -1,4 +1,4 @@
-"""J_a and J_r of the real arms against finite differences of the task variables (method.md section 2)."""
+"""J_a and J_r of the real arms against finite differences of the task variables (docs/method.md section 2)."""
 
 import numpy as np
 import pytest
@@ -76,7 +76,7 @@ def test_task_jacobians_match_finite_differences(seed, scene, null_relative):
 
 def test_omega_a_caveat_on_the_arms():
     """Away from rigid-grasp motions, (omega_1 + omega_2)/2 is the chapter's
-    definition, not the rate of R_a (method.md section 2): measure the gap."""
+    definition, not the rate of R_a (docs/method.md section 2): measure the gap."""
     model = _model(None)
     context = model.CreateDefaultContext()
     rng = np.random.default_rng(11)

@@ -1,6 +1,6 @@
 """docs/method.md against the code's citations of it.
 
-The code cites the method page as "method.md section N" (also "sections 1-3",
+The code cites the method page as "docs/method.md section N" (also "sections 1-3",
 "sections 3, 5 and 6"), by topic ("(docs/method.md, the force loop)") and by the
 chapter's equation numbers "(3.x)".  Every cited section must be a numbered
 heading "## N. ..." of docs/method.md, every cited topic must appear in one of
@@ -16,10 +16,10 @@ ROOT = Path(__file__).resolve().parents[1]
 DOC = ROOT / "docs" / "method.md"
 THIS_FILE = Path(__file__).resolve()
 
-# "method.md section 4", "method.md sections 1-3", "method.md sections 3, 5 and 6",
-# also across a line break inside a comment ("method.md\n    # section 2").
+# "docs/method.md section 4", "docs/method.md sections 1-3", "docs/method.md sections 3, 5 and 6",
+# also across a line break inside a comment ("docs/method.md\n    # section 2").
 SECTION_CITATION = re.compile(r"method\.md(?:'s)?[\s#]+sections?\s+(\d+(?:\s*(?:-|,|and)\s*\d+)*)")
-# "(docs/method.md, the force loop)", "(method.md, torque limits)"
+# "(docs/method.md, the force loop)", "(docs/method.md, torque limits)"
 TOPIC_CITATION = re.compile(r"method\.md, (?:the )?([A-Za-z][A-Za-z -]*[A-Za-z])\)")
 EQUATION = re.compile(r"\(3\.([1-9]\d*)\)")  # the chapter numbers its equations from (3.1)
 SECTION_HEADING = re.compile(r"^## (\d+)\. \S", re.MULTILINE)
@@ -83,10 +83,10 @@ def test_the_citation_patterns_see_the_known_citations():
     texts = sources()
     sections = set(cited_sections(texts))
     # One of each form, read by eye from the code.
-    assert ("dualarm_drake/math/grasp.py", 4) in sections  # "method.md section 4"
+    assert ("dualarm_drake/math/grasp.py", 4) in sections  # "docs/method.md section 4"
     assert {("dualarm_drake/math/cooperative.py", n) for n in (1, 2, 3)} <= sections  # "sections 1-3"
     assert {("dualarm_drake/analysis/reproduce/__init__.py", n) for n in (3, 5, 6)} <= sections  # "sections 3, 5 and 6"
-    assert ("tests/test_reference.py", 2) in sections  # "method.md\n    # section 2"
+    assert ("tests/test_reference.py", 2) in sections  # "docs/method.md\n    # section 2"
     assert ("dualarm_drake/app/scenario.py", "force loop") in cited_topics(texts)
     equations = set(cited_equations(texts))
     assert ("dualarm_drake/systems/controller.py", "(3.40)") in equations
@@ -95,7 +95,7 @@ def test_the_citation_patterns_see_the_known_citations():
 
 def test_every_cited_section_is_a_heading():
     missing = missing_sections(sources(), DOC.read_text(encoding="utf-8"))
-    assert not missing, f"cited 'method.md section N' without a '## N.' heading in docs/method.md: {missing}"
+    assert not missing, f"cited 'docs/method.md section N' without a '## N.' heading in docs/method.md: {missing}"
 
 
 def test_every_cited_equation_number_appears():
@@ -105,7 +105,7 @@ def test_every_cited_equation_number_appears():
 
 def test_every_cited_topic_is_in_a_heading():
     missing = missing_topics(sources(), DOC.read_text(encoding="utf-8"))
-    assert not missing, f"'(method.md, topic)' citations without a heading naming the topic: {missing}"
+    assert not missing, f"'(docs/method.md, topic)' citations without a heading naming the topic: {missing}"
 
 
 def anchor(heading: str) -> str:

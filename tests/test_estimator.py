@@ -38,7 +38,7 @@ def exact_estimate(parts):
 def numpy_grasp(parts, q):
     """p1, p2 from the control model; p_o from the station plant's object body
     (welded to hand 1, so it follows q); then W, W#, V, V# by the formulas of
-    method.md section 4, V# as the last rows of inv([W# V])."""
+    docs/method.md section 4, V# as the last rows of inv([W# V])."""
     plant = parts.control_model.plant
     ctx = plant.CreateDefaultContext()
     plant.SetPositions(ctx, q)

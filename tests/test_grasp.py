@@ -1,4 +1,4 @@
-"""Tests of the grasp algebra (method.md section 4, (3.31)-(3.34), (3.60)) and of
+"""Tests of the grasp algebra (docs/method.md section 4, (3.31)-(3.34), (3.60)) and of
 the transpose pseudo-inverses of section 5, against the explicit block matrices
 and inverses of tests/independent_algebra.py, identities and physics."""
 
@@ -67,7 +67,7 @@ def _load_compiled():
 @settings(max_examples=200)
 @given(grasp_geometries())
 def test_matrices_equal_the_block_formulas(geom):
-    """W, W# (3.34), V and V# (3.60) against the block matrices of method.md section 4
+    """W, W# (3.34), V and V# (3.60) against the block matrices of docs/method.md section 4
     (independent_algebra: explicit S(r) blocks, V# = last rows of inv([W# V]))."""
     p1, p2, po = geom
     W, Wp, V, Vd = grasp_matrices(p1, p2, po)
@@ -115,7 +115,7 @@ def _random_spd(rng, n):
 
 @pytest.mark.parametrize("seed", range(5))
 def test_transpose_pinvs_match_explicit_inverses(seed):
-    """(J J^T)^-1 J t and (J M^-1 J^T)^-1 J M^-1 t (method.md section 5) against explicit
+    """(J J^T)^-1 J t and (J M^-1 J^T)^-1 J M^-1 t (docs/method.md section 5) against explicit
     inverses, and the defining identity J^T (J^T)# = projector onto the range of J^T:
     (J^T)# J^T = I."""
     rng = np.random.default_rng(seed)

@@ -1,4 +1,4 @@
-"""Tests of the task-space reference generator (method.md section 3, (3.24)-(3.28)).
+"""Tests of the task-space reference generator (docs/method.md section 3, (3.24)-(3.28)).
 (Over 500 lines: every check of the one system, the former sampler kernel's included.)
 
 Every expected value is computed independently of dualarm_drake.systems.reference:
@@ -399,7 +399,7 @@ def test_relative_twist_of_following_grasp_frames_is_v_rd(reference, t):
 
 @pytest.mark.parametrize("t", [START + 0.5, START + 2.7, START + 3.3])
 def test_absolute_twist_of_grasp_frames_when_relative_axis_is_fixed(reference, t):
-    # "move", "transport", "wait" keep R_r1 (hence its axis) fixed; method.md
+    # "move", "transport", "wait" keep R_r1 (hence its axis) fixed; docs/method.md
     # section 2: only then is (omega_1 + omega_2)/2 the angular velocity of R_a.
     _, v1, v2 = grasp_twists(reference, t)
     np.testing.assert_allclose(0.5 * (v1 + v2), reference.reference_at(t).v_ad, atol=2e-8)

@@ -5,7 +5,7 @@ wrist reading, the logs) and re-derives the prediction here, with numpy and
 the plants' own Jacobians (nothing from dualarm_drake.math.grasp / analysis /
 controller), then asserts measured against predicted with the row's stated
 tolerance.  Rows that document a disagreement with the chapter (or with
-method.md) assert that the disagreement is reproduced, and the explanation
+docs/method.md) assert that the disagreement is reproduced, and the explanation
 found for it.
 
 The runs are shared through one module-scoped `Measurements`; every
@@ -45,7 +45,7 @@ def model(m):
 
 
 # ---------------------------------------------------------------------------
-# Independent numpy algebra (method.md sections 4-5), from the arms' plant
+# Independent numpy algebra (docs/method.md sections 4-5), from the arms' plant
 
 
 P_G1OCM = np.array([0.12, 0.0, 0.0])  # the box's centre of mass in grasp frame 1 (box 0.24 m wide, centred)
@@ -284,7 +284,7 @@ def test_7_arm_gravity_error_internal_force(m, model):
     report(row)
     d = row.data
     a = algebra(model, d["x"][:14])
-    predicted = -a["Vd"] @ a["JtT_M"] @ ((1 - d["factor"]) * a["g"])  # method.md's sign
+    predicted = -a["Vd"] @ a["JtT_M"] @ ((1 - d["factor"]) * a["g"])  # docs/method.md's sign
     measured = a["Vd"] @ d["h"]
     assert np.linalg.norm(predicted[:3]) > 0.5
     np.testing.assert_allclose(measured, predicted, atol=1e-3 * np.abs(predicted).max())
@@ -398,7 +398,7 @@ def test_10_local_asymptotic_stability_certified(m):
 
 
 def test_11a_pure_law_has_two_eigenvalues_at_one(m):
-    """Documented disagreement with the chapter (square-J theorem): method.md's
+    """Documented disagreement with the chapter (square-J theorem): docs/method.md's
     prediction of two eigenvalues at 1 holds, everything else is inside."""
     row = CLAIM["11a"](m)
     report(row)
@@ -457,7 +457,7 @@ def test_11d_euclidean_projector_couples_at_once(m, model):
     predicted = _rigid_step_internal_force(model, d["q"], d["tau_n"])
     assert np.linalg.norm(predicted[:3]) > 0.3
     np.testing.assert_allclose(d["dh_int"], predicted, atol=0.02 * np.abs(predicted).max())
-    # method.md's ~20 N is out of reach: the largest |f_int| any 10 N m torque in null(J) builds at once
+    # docs/method.md's ~20 N is out of reach: the largest |f_int| any 10 N m torque in null(J) builds at once
     Z = a["Z"]
     H = a["J"] @ a["Minv"] @ a["J"].T + a["W"].T @ np.linalg.solve(box_mass_matrix(), a["W"])
     K_f = (a["Vd"] @ np.linalg.solve(H, a["J"] @ a["Minv"]))[:3]
@@ -479,7 +479,7 @@ def test_11e_dynamic_projector_does_not(m, model):
 
 
 def test_11f_transient_coupling_remains_documented(m):
-    """Documented disagreement with method.md: over the following 200 ms the
+    """Documented disagreement with docs/method.md: over the following 200 ms the
     dynamically consistent law builds about as much internal force as the
     Euclidean one; the rigid-body split of the law's terms explains it."""
     row = CLAIM["11f"](m)

@@ -1,4 +1,4 @@
-"""The Lyapunov certificate of a linearised discrete-time loop (method.md
+"""The Lyapunov certificate of a linearised discrete-time loop (docs/method.md
 section 6): spectral radius < 1 and P = P^T > 0 solving A^T P A - P + Q = 0
 (`pydrake.math.RealDiscreteLyapunovEquation`), in balanced coordinates.
 """

@@ -1,5 +1,5 @@
 """V of (3.44), V_o of (3.56) and the power balance (3.48) along logs
-(method.md section 6).
+(docs/method.md section 6).
 
   V   = 1/2 qdot^T M qdot + 1/2 v_o^T M_o v_o + 1/2 q~^T Kp q~               (3.44)
   V_o = V + U_o(q) - U^_o(q) + (1 - arm_gravity_factor) U_arms(q)           (3.56)

@@ -1,5 +1,5 @@
 """Linearisation of the regulation loop about a rest state, as the
-discrete-time system it is (method.md section 6).
+discrete-time system it is (docs/method.md section 6).
 
 Drake's `Linearize` needs every LeafSystem of the loop to support AutoDiffXd
 and the plant built with use_sampled_output_ports=False; the station's wrist

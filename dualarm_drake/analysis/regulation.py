@@ -1,6 +1,6 @@
 """The regulation loop: station + KinetostaticFilterController + a constant
 set point q_d (qdot_d = 0), the setting of the chapter's equilibrium and
-stability results (method.md sections 5, 6).
+stability results (docs/method.md sections 5, 6).
 
 Built with `dualarm_drake.diagram.loop.AddDualArmLoop` (constant q_d, an
 offset in the measurement path for the linearisation, no estimator or

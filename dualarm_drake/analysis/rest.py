@@ -1,5 +1,5 @@
 """Grasp algebra at a configuration and the rest-state conditions of the
-joint controllers (method.md sections 4-5).
+joint controllers (docs/method.md sections 4-5).
 
 `grasp_algebra(control_model, q, p_G1Ocm_G1)` gives every matrix of the
 sections at one q (J, M, g, W, W#, V, V#, both (J^T)#, the projectors, a basis
@@ -25,7 +25,7 @@ from dualarm_drake.systems.controller import ControllerConfig
 
 @dataclass
 class GraspAlgebra:
-    """Every matrix of method.md sections 4-5 at one configuration q.
+    """Every matrix of docs/method.md sections 4-5 at one configuration q.
 
     J = blockdiag(J_WG1, J_WG2) (12x14), M, g of the arms (control model, no
     object), the grasp matrices about the (estimated) centre of mass p_o, the
@@ -157,7 +157,7 @@ class RestReport:
 
 def rest_conditions(control_model, config: ControllerConfig, object_estimate: ObjectEstimate, x, h, q_d,
                     object_mass, w_ext=None, p_Wo_true=None) -> RestReport:
-    """The rest-state conditions of method.md section 5 at the state x = [q; v]
+    """The rest-state conditions of docs/method.md section 5 at the state x = [q; v]
     with the measured hand wrenches h (12) and the constant set point q_d.
 
     object_mass: the true mass (the station's), for g_o; w_ext: a constant

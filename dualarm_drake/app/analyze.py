@@ -1,5 +1,5 @@
 """`dualarm analyze SCENARIO`: the Lyapunov tooling of dualarm_drake.analysis
-applied to a scenario's run (method.md sections 5, 6).
+applied to a scenario's run (docs/method.md sections 5, 6).
 
 * V (3.44), V_o (3.56) and their power balance (3.48) on the segment where the
   reference holds still (`analysis.energy`);

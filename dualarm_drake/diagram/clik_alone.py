@@ -1,7 +1,7 @@
 """The ClikIntegrator alone, driven by a reference given as a function of time.
 
 The CLIK (3.20) is a kinematic integrator: it reads the reference, not the
-plant, so its claims (method.md section 3) and its tests run it by itself:
+plant, so its claims (docs/method.md section 3) and its tests run it by itself:
 
   FunctionReferenceSource --(reference 36)--> ClikIntegrator --> loggers (every step)
 """

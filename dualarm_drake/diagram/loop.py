@@ -1,4 +1,4 @@
-"""One wiring of the chapter's closed loop (method.md sections 3, 5, 6).
+"""One wiring of the chapter's closed loop (docs/method.md sections 3, 5, 6).
 
   reference --(reference 36)--> ClikIntegrator --(q_d, qdot_d)--> KinetostaticFilterController
   KinetostaticFilterController --(actuation)--> station --(state, h)--> controller

@@ -1,8 +1,8 @@
 """Cooperative task variables, Jacobians and CLIK errors of a dual-arm system.
 
-Implements method.md sections 1-3 (chapter equations (3.1)-(3.28)).
+Implements docs/method.md sections 1-3 (chapter equations (3.1)-(3.28)).
 
-Conventions (method.md):
+Conventions (docs/method.md):
   * every vector is expressed in the world/base frame W unless its name says
     otherwise (``p_r_a``: absolute frame a, ``R_r1``/``omega_rd1``: frame 1);
   * twists are stacked linear part first, v = [pdot; omega];
@@ -232,7 +232,7 @@ def relative_rotation_axis_angle(R_12, pi_margin=PI_MARGIN):
     ``R_12`` is normally R_1^T R_2 = R_r^1 (3.4), so k is expressed in frame 1.
     Returns a unit 3-vector k and theta in [0, pi).  For theta ~ 0 the axis is
     arbitrary and [1, 0, 0] is returned (theta is then ~0, so Rot(k, theta)
-    is still R_12).  Raises ValueError if theta > pi - pi_margin: method.md
+    is still R_12).  Raises ValueError if theta > pi - pi_margin: docs/method.md
     restricts theta to [0, pi), because at pi the half angle used by (3.2) is
     ill-defined (both k and -k represent R_12).
     """
@@ -489,7 +489,7 @@ def desired_task_velocity(state, ref, omega_a):
 
     ``omega_a`` (3, world) must be supplied by the caller, because (3.28)
     needs the absolute angular velocity while the joint velocity that
-    produces it is still being computed.  method.md allows either the
+    produces it is still being computed.  docs/method.md allows either the
     desired omega_ad (``ref.v_ad[3:]``) or the previous CLIK step's
     omega_a = (omega_1 + omega_2)/2 = (J_a qdot)[3:]; the caller should state
     which one it uses.

@@ -1,4 +1,4 @@
-"""Grasp algebra of two arms holding one rigid object (method.md sections 4-5).
+"""Grasp algebra of two arms holding one rigid object (docs/method.md sections 4-5).
 
 Frames and conventions
 ----------------------
@@ -11,7 +11,7 @@ Frames and conventions
   ``h = [h1; h2]`` (12).
 * ``h_ext = W h`` (6) is the resultant wrench on the object about its centre of
   mass p_o (3.31), with ``r_i = p_i - p_o``.  At rest ``h_ext = g_o``, which
-  points up (method.md: g_o = [-m_o g_vec; 0]).
+  points up (docs/method.md: g_o = [-m_o g_vec; 0]).
 * ``h = W_pinv h_ext + V h_int`` (3.32) splits h into the part that moves the
   object and the internal (squeeze) part; ``h_int = V_dual h`` (3.60).
 
@@ -193,14 +193,14 @@ def centre_of_mass_in_world(X_WG1, p_G1Ocm_G1):
 
 @compiled
 def transpose_pinv_times(J, t):
-    """(J^T)# t = (J J^T)^-1 J t (method.md section 5), for a full-row-rank J (one
+    """(J^T)# t = (J J^T)^-1 J t (docs/method.md section 5), for a full-row-rank J (one
     arm's J_i, 6x7).  Raises numpy.linalg.LinAlgError if J J^T is not positive definite."""
     return _solve_normal_equations(J, _rows_and(J, t))
 
 
 @compiled
 def dynamically_consistent_transpose_pinv_times(J, M, t):
-    """(J^T)#_M t = (J M^-1 J^T)^-1 J M^-1 t (method.md section 5), M symmetric
+    """(J^T)#_M t = (J M^-1 J^T)^-1 J M^-1 t (docs/method.md section 5), M symmetric
     positive definite (one arm's M_i, 7x7).  Raises numpy.linalg.LinAlgError if M
     or J M^-1 J^T is not positive definite."""
     X = _rows_and(J, t)
@@ -267,7 +267,7 @@ def grasp_matrix_pinv(p_W1, p_W2, p_Wo):
 
 
 def internal_force_basis(p_W1, p_W2):
-    """V (12x6): the basis of the null space of W chosen in method.md section 4
+    """V (12x6): the basis of the null space of W chosen in docs/method.md section 4
     (see `V_times`), so W V = O (3.32)."""
     p1, p2 = _grasp_points(p_W1, p_W2)
     return _matrix(lambda h_int: V_times(p1, p2, h_int), 6)
@@ -286,7 +286,7 @@ def internal_force_basis_dual(p_W1, p_W2, p_Wo):
 
 
 def internal_force_basis_dual_closed_form(p_W1, p_W2):
-    """V_dual (6x12) in the closed form of method.md section 4 (3.60) (see
+    """V_dual (6x12) in the closed form of docs/method.md section 4 (3.60) (see
     `V_dual_times`): f_int = (f1 - f2)/2."""
     p1, p2 = _grasp_points(p_W1, p_W2)
     return _matrix(lambda h: V_dual_times(p1, p2, h), 12)

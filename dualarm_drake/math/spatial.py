@@ -1,6 +1,6 @@
 """Small spatial-algebra helpers shared by every module, compiled (math/compiled.py).
 
-Convention (method.md): twists and wrenches are stacked linear part first,
+Convention (docs/method.md): twists and wrenches are stacked linear part first,
 v = [pdot; omega], h = [f; mu].  Drake's spatial vectors are angular first;
 `LINEAR_FIRST_ROWS` (the row permutation) and `drake_to_linear_first` are the
 only places where that order is swapped.

@@ -3,7 +3,7 @@
 This is what a real dual-arm controller knows: g(q), M(q), and the grasp-frame
 poses and Jacobians J_1, J_2, computed from the same model files that the
 simulation uses.  The object is not part of it (its weight enters the control
-laws only through the estimate g_o of method.md section 5).
+laws only through the estimate g_o of docs/method.md section 5).
 """
 
 from dataclasses import dataclass, field
@@ -21,7 +21,7 @@ class ArmKinematics:
     """Everything the control laws need at one configuration (world frame W).
 
     J_WG1, J_WG2 are 6x7 geometric Jacobians of the grasp frame origins, linear
-    rows first; J is blockdiag(J_WG1, J_WG2) (12x14) of method.md section 4.
+    rows first; J is blockdiag(J_WG1, J_WG2) (12x14) of docs/method.md section 4.
     """
 
     X_WG1: object
@@ -79,6 +79,6 @@ class ControlModel:
             J_WG2=plant.CalcJacobianSpatialVelocity(context, kV, self.G2, _ORIGIN, W, W)[LINEAR_FIRST_ROWS, 7:],
         )
         if with_dynamics:
-            kin.g = -plant.CalcGravityGeneralizedForces(context)  # method.md section 7
+            kin.g = -plant.CalcGravityGeneralizedForces(context)  # docs/method.md section 7
             kin.M = plant.CalcMassMatrix(context)
         return kin

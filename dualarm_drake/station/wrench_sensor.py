@@ -1,7 +1,7 @@
 """Hand force/torque sensing: the wrench each hand exerts on the object.
 
   h_i = [f_i; mu_i]: the wrench hand i exerts on the object, at the grasp
-  point p_i, expressed in world, linear part first (method.md section 4).
+  point p_i, expressed in world, linear part first (docs/method.md section 4).
 
 The object acts on hand i with -h_i at p_i, so the equations of motion of arm
 i alone (its own links, rotors and joint damping, without the object) read

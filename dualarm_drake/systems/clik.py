@@ -7,7 +7,7 @@ state is the desired joint configuration q_d (14); every `period` seconds
   q_d <- q_d + period * qdot
 
 with J, e, v_d, K, J# (damped least squares) and qdot_0 evaluated at q_d as
-systems/clik_law.py states them (method.md sections 1-3); `ClikConfig` holds
+systems/clik_law.py states them (docs/method.md sections 1-3); `ClikConfig` holds
 the gains, the damping, the null-space criterion and the choice of omega_a:
 
   null_space_criterion  "joint_limits" (default): qdot_0 = k_null grad w(q),

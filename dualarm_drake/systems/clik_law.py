@@ -1,6 +1,6 @@
 """The CLIK law (3.20) with damped least squares, written once and compiled.
 
-One CLIK step at q_d = q (method.md section 3):
+One CLIK step at q_d = q (docs/method.md section 3):
 
   qdot = J# (v_d + K e) + (I - J# J) qdot_0                               (3.20)
 

@@ -1,7 +1,7 @@
 """Joint-space control of the closed chain: PD (3.38), kinetostatic filtering
 (3.40) with the redundant-arm null-space term, and the internal-force loop (3.61).
 
-J below is blockdiag(J_WG1, J_WG2) (12x14, method.md section 4), q~ = q_d - q.
+J below is blockdiag(J_WG1, J_WG2) (12x14, docs/method.md section 4), q~ = q_d - q.
 
   pd:        tau = Kp q~ + Kd (qdot_d - qdot) + g^(q) + J^T W# g^_o           (3.38)
   filtered:  tau = J^T W# W (J^T)# Kp q~ + N Kp q~ + Kd (qdot_d - qdot)
@@ -20,7 +20,7 @@ The damping acts on the velocity error qdot_d - qdot; for a constant set point
 
 (J^T)# is the Euclidean (J J^T)^-1 J ("euclidean", and "none" which drops the
 null-space term) or the dynamically consistent (J M^-1 J^T)^-1 J M^-1
-("dynamic"), and N = I - J^T (J^T)# (method.md section 5).  g^ and g^_o are
+("dynamic"), and N = I - J^T (J^T)# (docs/method.md section 5).  g^ and g^_o are
 the controller's estimates: the arms' gravity scaled by `arm_gravity_factor`
 and the object's weight -m^ g_vec (m^ = object_mass_factor * mass) at the
 estimated centre of mass p_o = p_1 + R_1 p_G1Ocm_G1, so that (3.52) and (3.59)
@@ -35,7 +35,7 @@ held as discrete state and advanced by a periodic *unrestricted* update at
 `period` (the plant's time step), so that it samples the wrist reading at the
 same instant as the plant's own (unrestricted) step does; the output uses the
 updated value, which makes the force channel's eigenvalue a - (1 - a) K_F on a
-rigid grasp: stable for 0 <= K_F < (1 + a)/(1 - a) (method.md sections 5, 7).
+rigid grasp: stable for 0 <= K_F < (1 + a)/(1 - a) (docs/method.md sections 5, 7).
 z integrates the force error, z[k+1] = z[k] + period (h_int,d - h_f[k])
 (integral_gain K_I, **[extension]**: removes the bias that an arm-gravity error
 leaves under the proportional loop).
@@ -246,7 +246,7 @@ class KinetostaticFilterController(LeafSystem):
             x0 = np.zeros(FORCE_LOOP_STATE_SIZE)
             x0[_HF] = h0
             self._force_state = self.DeclareDiscreteState(BasicVector(x0))
-            # Unrestricted, like the plant's own step with sampled output ports (method.md section 7).
+            # Unrestricted, like the plant's own step with sampled output ports (docs/method.md section 7).
             self.DeclarePeriodicUnrestrictedUpdateEvent(config.period, 0.0, self._update_force_state)
         # One tick: the control model at q (J_WG1, J_WG2, poses, g, M, C(q, qdot_d) qdot_d),
         # h_f and [tau_commanded; actuation], computed once per context change and

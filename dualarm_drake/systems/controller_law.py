@@ -1,4 +1,4 @@
-"""The joint torque of the controller, once (method.md section 5).
+"""The joint torque of the controller, once (docs/method.md section 5).
 
 J = blockdiag(J_WG1, J_WG2) (12x14, linear rows first), q~ = q_d - q, and W#,
 W, V, V# the grasp maps of dualarm_drake.math.grasp at the grasp points p_1,
@@ -64,7 +64,7 @@ def blockdiag_transpose_times(J_WG1, J_WG2, w):
 @compiled
 def transpose_pinv_per_arm(J_WG1, J_WG2, M, tau, dynamically_consistent):
     """y = (J^T)# tau (12), arm by arm: Euclidean, or dynamically consistent with the
-    arms' diagonal blocks of M (method.md section 5)."""
+    arms' diagonal blocks of M (docs/method.md section 5)."""
     if dynamically_consistent:
         return np.concatenate((dynamically_consistent_transpose_pinv_times(J_WG1, M[0:7, 0:7], tau[0:7]),
                                dynamically_consistent_transpose_pinv_times(J_WG2, M[7:14, 7:14], tau[7:14])))
@@ -184,7 +184,7 @@ class ControllerLaw:
         state = [q; v] (28, rad, rad/s); q_d, qdot_d: desired (14 each); Jd_WG1,
         Jd_WG2: the grasp frames' Jacobians as Drake returns them (6x14, rows
         [w; v], in W); X_WG1, X_WG2: the grasp poses (3x4 [R | p], W); tau_g:
-        Drake's gravity generalized force (g = -tau_g, method.md section 7); M:
+        Drake's gravity generalized force (g = -tau_g, docs/method.md section 7); M:
         the mass matrix (14x14; read only with the dynamic projector or the
         feed-forward).  h_int_command: x of (3.61) (6, `internal_force_command`),
         None without the force loop.  With the feed-forward: C_qdot_d = C(q,

@@ -4,7 +4,7 @@
                    (estimated) centre of mass p_o = p_1 + R_1 p_G1Ocm_G1
   h_int = V# h     (3.60): the internal (squeeze) wrench
 
-with W, V# of method.md section 4 at the grasp points p_1, p_2 that the
+with W, V# of docs/method.md section 4 at the grasp points p_1, p_2 that the
 control model computes from the measured joint positions (so h = W# h_ext +
 V h_int (3.32) recovers h).  V# does not depend on p_o; h_ext does, through
 the moment arms r_i = p_i - p_o.

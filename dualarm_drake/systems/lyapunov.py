@@ -1,4 +1,4 @@
-"""The Lyapunov function of the joint controllers (method.md section 6).
+"""The Lyapunov function of the joint controllers (docs/method.md section 6).
 
   V = 1/2 qdot^T M qdot + 1/2 v_o^T M_o v_o + 1/2 q~^T Kp q~               (3.44)
   dV/dt = -qdot^T Kd qdot                                                   (3.48)

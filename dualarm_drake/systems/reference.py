@@ -1,5 +1,5 @@
 """Task-space reference generator: the desired cooperative trajectory of
-method.md section 3 ((3.24)-(3.28)) as a Drake source system.  (Over 500
+docs/method.md section 3 ((3.24)-(3.28)) as a Drake source system.  (Over 500
 lines because the waypoint schema, its Drake schema types, their validation
 and the raw-YAML rule, stays with the one system it configures.)
 
@@ -8,7 +8,7 @@ A trajectory is an initial `CooperativeState` followed by a list of
 absolute pose (p_Wa, R_Wa, world) and a new relative pose (p_r^a in the
 absolute frame, R_r^1 in frame 1); a field left as None keeps the previous
 value, so a waypoint that sets only the absolute pose is a rigid transport
-(the grasp variables p_r^a, R_r^1 stay exactly constant, method.md section 1).
+(the grasp variables p_r^a, R_r^1 stay exactly constant, docs/method.md section 1).
 An orientation is given as Drake RollPitchYaw degrees (rpy_Wa_deg, rpy_r1_deg)
 or as a Drake schema rotation (R_Wa, R_r1; YAML ``!Rpy {deg: [...]}``,
 ``!AngleAxis {angle_deg: ..., axis: [...]}``, ``!Identity {}``), the absolute
@@ -302,7 +302,7 @@ def _rpy_deg_to_matrix(rpy_deg):
 
 
 class _Pose(NamedTuple):
-    """The four cooperative pose variables of a waypoint (method.md section 1)."""
+    """The four cooperative pose variables of a waypoint (docs/method.md section 1)."""
 
     p_a: np.ndarray  # world
     R_a: np.ndarray  # world
@@ -439,7 +439,7 @@ def _hold(pose):
 
 class TaskSpaceReference(ReferenceSource):
     """Desired cooperative trajectory through a list of waypoints
-    (method.md section 3: the p_ad, R_ad, p_rd^a, R_rd^1 of (3.24)-(3.25) and
+    (docs/method.md section 3: the p_ad, R_ad, p_rd^a, R_rd^1 of (3.24)-(3.25) and
     their rates, which feed v_ad (3.27) and v_rd (3.28)).
 
     Holds ``initial`` until ``start_time``, then moves through ``waypoints``

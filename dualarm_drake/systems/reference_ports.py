@@ -1,4 +1,4 @@
-"""The vector ports that carry a cooperative reference (method.md section 3)
+"""The vector ports that carry a cooperative reference (docs/method.md section 3)
 from a reference source (TaskSpaceReference, FunctionReferenceSource) to the
 ClikIntegrator.  The layout is defined here, once: REFERENCE_PORTS.
 
@@ -18,7 +18,7 @@ from pydrake.systems.framework import LeafSystem
 from dualarm_drake.math.cooperative import CooperativeReference
 
 # The layout, once: (name, size, meaning, frame, units), in the order of the
-# stacked port; the names are the symbols of method.md.
+# stacked port; the names are the symbols of docs/method.md.
 REFERENCE_PORT_SPECS = (
     ("p_ad", 3, "desired absolute position", "world", "m"),
     ("R_ad", 9, "desired absolute orientation, row-major", "world", "-"),

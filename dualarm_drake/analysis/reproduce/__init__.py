@@ -1,11 +1,11 @@
 """Reproduction of the chapter's claims as measured rows (issue 4).
 
-Every claim of method.md sections 3, 5 and 6 becomes one or more `Row`s: the
-prediction (a formula of method.md evaluated at the measured state, or a
+Every claim of docs/method.md sections 3, 5 and 6 becomes one or more `Row`s: the
+prediction (a formula of docs/method.md evaluated at the measured state, or a
 number it states), the value measured in a Drake Simulator run of the real
 station (MakeDualArmStation: discrete SAP plant, 1 ms, wrist wrench sensor),
 the tolerance and the verdict.  A row whose measurement disagrees with the
-chapter (or with method.md) says so and gives the reason found; nothing is
+chapter (or with docs/method.md) says so and gives the reason found; nothing is
 tuned to make it agree.
 
 The CLIK claims (1, 2) drive the ClikIntegrator alone: it is a kinematic

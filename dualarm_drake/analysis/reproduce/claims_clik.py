@@ -1,4 +1,4 @@
-"""Claims 1 (CLIK) and 2 (redundancy) of the reproduction (method.md section 3):
+"""Claims 1 (CLIK) and 2 (redundancy) of the reproduction (docs/method.md section 3):
 the ClikIntegrator alone (`dualarm_drake.diagram.clik_alone.run_clik`) against
 analytic references."""
 

@@ -1,4 +1,4 @@
-"""Claim 8 of the reproduction (method.md section 5): the internal-force loop
+"""Claim 8 of the reproduction (docs/method.md section 5): the internal-force loop
 (3.61), its set points, its stability bound with the one-sample-old wrist
 reading, and its eigenvalues."""
 
@@ -33,7 +33,7 @@ def _bound_row(m, a, lo, hi, claim):
     tol = 0.03 * predicted
     label = "K_F < 1" if a == 0 else f"K_F < (1 + a)/(1 - a) = {predicted:g} (a = {a})"
     return Row(claim, f"force-loop stability bound {'without' if a == 0 else 'with'} the low-pass",
-               "(3.61) with a one-sample-old reading (method.md section 5)",
+               "(3.61) with a one-sample-old reading (docs/method.md section 5)",
                label, f"largest stable K_F in [{b['low']:.4g}, {b['high']:.4g}] (bisection, "
                       f"{len(b['history'])} kicked {int(round(1000 * 0.25))} ms runs)",
                f"3 % ({tol:.2g})", bool(abs(est - predicted) <= tol),

@@ -1,4 +1,4 @@
-"""Claims 3-7 of the reproduction (method.md sections 5, 6): the rest states
+"""Claims 3-7 of the reproduction (docs/method.md sections 5, 6): the rest states
 of the PD and filtered laws at an inconsistent set point, V and the power
 balance, and the gravity estimates."""
 
@@ -132,6 +132,6 @@ def claim_7(m: Measurements) -> Row:
     return Row("7", "arm-gravity error builds the predicted internal force", "(3.59)",
                f"h_int,ss = -V# (J^T)#_M (g - g^) = {fmt(c.predicted)}", f"V# h = {fmt(c.measured)}",
                f"1e-3 of max|h_int| ({tol:.2g})", bool(c.max_abs <= tol),
-               notes="g^ = 0.95 g (arms). Sign per method.md: the scanned chapter line's opposite sign "
+               notes="g^ = 0.95 g (arms). Sign per docs/method.md: the scanned chapter line's opposite sign "
                      f"(+V# (J^T)# (g - g^) = {fmt(-c.predicted, 3)}) is contradicted by the measurement",
                data=dict(x=run.loop.state(), h=run.loop.measured_h(), factor=0.95))

@@ -1,4 +1,4 @@
-"""Claims 9-11 of the reproduction (method.md sections 5, 6): an external
+"""Claims 9-11 of the reproduction (docs/method.md sections 5, 6): an external
 wrench, local asymptotic stability (the certificate), and what the chapter
 does not cover (the pure law on redundant arms, arm-gravity errors, the
 null-space torque step, integral force action)."""
@@ -73,12 +73,12 @@ def claim_11a(m: Measurements) -> Row:
     lin = m.none_short_linearization()
     n1 = lin.count_near(1.0, 1e-6)
     cert = lyapunov_certificate(lin.A)
-    return Row("11a", "pure (3.40) on the 14-joint arms: no isolated rest state", "(3.40), method.md section 5",
+    return Row("11a", "pure (3.40) on the 14-joint arms: no isolated rest state", "(3.40), docs/method.md section 5",
                "chapter: asymptotically stable (square J)", f"{n1} eigenvalues within 1e-6 of 1 "
                f"({fmt(lin.eigenvalues[:n1].real, 12)}); certificate: {'yes' if cert.certified else 'no'}",
                "no eigenvalue within 1e-6 of 1", n1 == 0,
                disagreement="the chapter's J is square; with 7-joint arms the pure law has no stiffness along the "
-                            "two self-motions, so its rest set is a 2-dimensional continuum (method.md predicts "
+                            "two self-motions, so its rest set is a 2-dimensional continuum (docs/method.md predicts "
                             "these two eigenvalues at 1); with the null-space term (10) they move inside the circle",
                data=dict(eigenvalues=lin.eigenvalues, count=n1))
 
@@ -120,7 +120,7 @@ def claim_11b(m: Measurements) -> Row:
     qdot = loop.state()[14:]
     rel = float(np.linalg.norm(qdot - qdot_pred) / np.linalg.norm(qdot_pred))
     s = (run.logs["x"][:, :14] - m.q0) @ grasp_algebra(m.model, m.q0, loop.estimate.p_G1Ocm_G1).Z
-    return Row("11b", "pure (3.40) with an arm-gravity error: the elbows keep sliding", "method.md section 5",
+    return Row("11b", "pure (3.40) with an arm-gravity error: the elbows keep sliding", "docs/method.md section 5",
                "no rest state: quasi-static sliding qdot = T (Z^T Kd T)^-1 Z^T (g^ - g) "
                f"(|qdot| = {np.linalg.norm(qdot_pred):.3g} rad/s)",
                f"|qdot| = {np.linalg.norm(qdot):.3g} rad/s after 3 s (self-motion coordinates "
@@ -135,7 +135,7 @@ def claim_11c(m: Measurements) -> Row:
     c = run.rest.get("N Kp q~")
     tol = 1e-3 * max_abs(c.predicted)
     s = (run.logs["x"][:, :14] - m.q0) @ grasp_algebra(m.model, m.q0, run.loop.estimate.p_G1Ocm_G1).Z
-    return Row("11c", "null-space term: the elbows sag and stop", "method.md section 5, (3.59)",
+    return Row("11c", "null-space term: the elbows sag and stop", "docs/method.md section 5, (3.59)",
                f"rest with N_M Kp q~_ss = N_M (g - g^) (max {max_abs(c.predicted):.3g} N m)",
                f"max |qdot| = {run.rest.speed:.2g} rad/s; max|N Kp q~ - N (g - g^)| = {c.max_abs:.2g} N m",
                f"1e-3 of max|N (g - g^)| ({tol:.2g})", bool(c.max_abs <= tol and run.rest.speed < 1e-5),
@@ -149,12 +149,12 @@ def claim_11d(m: Measurements) -> Row:
     dev = float(np.abs(r["dh_int"] - pred).max())
     tol = 0.02 * max_abs(pred)
     return Row("11d", "Euclidean N: a null-space torque step builds internal force at once",
-               "method.md section 5 (extension)",
+               "docs/method.md section 5 (extension)",
                f"rigid grasp: V# (J M^-1 J^T + W^T M_o^-1 W)^-1 J M^-1 tau_n = {fmt(pred, 3)} "
                f"(|f| = {np.linalg.norm(pred[:3]):.3g} N)",
                f"after one step {fmt(r['dh_int'], 3)} (|f| = {np.linalg.norm(r['dh_int'][:3]):.3g} N)",
                f"2 % of max ({tol:.2g})", bool(dev <= tol),
-               notes=f"tau_n: {NULL_TORQUE:g} N m along arm 1's self-motion (J tau_n = 0). method.md's figure "
+               notes=f"tau_n: {NULL_TORQUE:g} N m along arm 1's self-motion (J tau_n = 0). docs/method.md's figure "
                      f"(~20 N after one step for a 10 N m null-space torque) is not reproduced: on this station no "
                      f"{NULL_TORQUE:g} N m Euclidean null-space torque can build more than {r['force_bound']:.2f} N "
                      "at once (rigid-body bound)",
@@ -164,7 +164,7 @@ def claim_11d(m: Measurements) -> Row:
 def claim_11e(m: Measurements) -> Row:
     r, e = m.null_space_step("dynamic"), m.null_space_step("euclidean")
     tol = 1e-4 * max_abs(e["dh_int"])
-    return Row("11e", "dynamically consistent N: no internal force from the step", "method.md section 5 (extension)",
+    return Row("11e", "dynamically consistent N: no internal force from the step", "docs/method.md section 5 (extension)",
                "J M^-1 tau_n = 0: internal force 0 after one step",
                f"{fmt(r['dh_int'], 2)} (Euclidean: max {max_abs(e['dh_int']):.3g})",
                f"1e-4 of the Euclidean value ({tol:.2g})", bool(max_abs(r["dh_int"]) <= tol),
@@ -181,8 +181,8 @@ def claim_11f(m: Measurements) -> Row:
     rigid = dec["task term J^T W# W (J^T)# Kp q~"] + dec["null-space term N Kp q~"] + dec["damping -Kd qdot"]
     explained = float(np.linalg.norm(rigid - r["h_int_50"]) / np.linalg.norm(r["h_int_50"]))
     return Row("11f", "dynamically consistent N: transient internal force during the motion",
-               "method.md section 5 (extension)",
-               "method.md: the dynamically consistent pair removes the transient coupling",
+               "docs/method.md section 5 (extension)",
+               "docs/method.md: the dynamically consistent pair removes the transient coupling",
                f"peak |f_int| over 200 ms: {peak_d:.3g} N (dynamic) vs {peak_e:.3g} N (Euclidean)",
                "10 % of the Euclidean peak", bool(peak_d <= 0.1 * peak_e),
                disagreement="it removes the null-space term's own coupling (rigid-body decomposition at 50 ms: "

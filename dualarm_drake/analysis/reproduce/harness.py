@@ -1,4 +1,4 @@
-"""The harness of the reproduction (method.md sections 3, 5, 6): the `Row`
+"""The harness of the reproduction (docs/method.md sections 3, 5, 6): the `Row`
 of a measured claim, and `Measurements`, the runs shared between claims.
 
 Runs are computed on first use and kept (`Measurements.cached`): the
@@ -48,7 +48,7 @@ class Row:
     tolerance: str
     passed: bool
     notes: str = ""
-    disagreement: str = ""  # reason, when the row disagrees with the chapter / method.md
+    disagreement: str = ""  # reason, when the row disagrees with the chapter / docs/method.md
     data: dict = field(default_factory=dict)
     wall_time: float = 0.0
 
