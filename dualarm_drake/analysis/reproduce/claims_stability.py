@@ -164,7 +164,8 @@ def claim_11d(m: Measurements) -> Row:
 def claim_11e(m: Measurements) -> Row:
     r, e = m.null_space_step("dynamic"), m.null_space_step("euclidean")
     tol = 1e-4 * max_abs(e["dh_int"])
-    return Row("11e", "dynamically consistent N: no internal force from the step", "docs/method.md section 5 (extension)",
+    return Row("11e", "dynamically consistent N: no internal force from the step",
+               "docs/method.md section 5 (extension)",
                "J M^-1 tau_n = 0: internal force 0 after one step",
                f"{fmt(r['dh_int'], 2)} (Euclidean: max {max_abs(e['dh_int']):.3g})",
                f"1e-4 of the Euclidean value ({tol:.2g})", bool(max_abs(r["dh_int"]) <= tol),
