@@ -10,10 +10,12 @@ that is not hot.  Numba compiles `@`, `np.dot` and `np.linalg` only when SciPy
 is installed (it calls SciPy's BLAS/LAPACK bindings); SciPy is therefore a
 dependency of the project.
 
-Cost.  The first run after an install compiles every law (see README.md for the
-measured time); the machine code is cached on disk next to the sources
-(`cache=True`, numba's `__pycache__`), so later runs load it in well under a
-second.
+Cost.  The first run after an install compiles every law: about 35 s on the
+project's 2-core machine for a force-loop scenario (the old hand-unrolled
+kernels took 13-15 s); the machine code is then cached on disk next to the
+sources (`cache=True`, numba's `__pycache__`), and a later run of the same
+scenario starts in about 1.5 s.  Any change of the package's sources drops the
+cache (below), so the next run compiles again.
 """
 
 import hashlib

@@ -125,7 +125,7 @@ def bench_clik_peers(n, repeats, config_duration, progress) -> dict:
         DoDifferentialInverseKinematics,
     )
 
-    from dualarm_drake.app.simulation import initial_task_state
+    from dualarm_drake.diagram.loop import initial_task_state
     from dualarm_drake.station.control_model import ControlModel
     from dualarm_drake.station.station import MakeDualArmStation
     from dualarm_drake.systems.clik import ClikIntegrator, damping_lambda2

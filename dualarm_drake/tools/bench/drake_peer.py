@@ -44,7 +44,7 @@ from pydrake.systems.framework import DiagramBuilder, LeafSystem
 from pydrake.systems.primitives import Multiplexer, StateInterpolatorWithDiscreteDerivative, VectorLogSink
 from pydrake.trajectories import PiecewisePose
 
-from dualarm_drake.app.simulation import initial_task_state
+from dualarm_drake.diagram.loop import initial_task_state
 from dualarm_drake.math.cooperative import CooperativeState, grasp_poses_from_task
 from dualarm_drake.station.resources import register_package
 from dualarm_drake.station.scene import ARM_NAMES, GRASP_FRAME, add_arms, check_joint_order, resolve_scene_file

@@ -148,39 +148,26 @@ def _reference_value(reference):
 
 
 def build_partial_loop(scenario, stage):
-    """The closed loop built up to `stage`: "controller" (q_d = q0, qdot_d = 0
-    from C++ sources), "clik" (+ ClikIntegrator, the reference held at the
-    initial task state by a C++ source).  No loggers."""
+    """The closed loop built up to `stage` through the one wiring
+    (`AddDualArmLoop`, no estimator, monitor or loggers): "controller" (q_d = q0,
+    qdot_d = 0 from C++ sources), "clik" (+ ClikIntegrator, the reference held
+    at the initial task state by a C++ source)."""
     from pydrake.systems.framework import DiagramBuilder
     from pydrake.systems.primitives import ConstantVectorSource
 
-    from dualarm_drake.app.simulation import initial_task_state
-    from dualarm_drake.station.station import MakeDualArmStation, object_estimate_from_station
-    from dualarm_drake.systems.clik import ClikIntegrator
-    from dualarm_drake.systems.controller import KinetostaticFilterController
+    from dualarm_drake.diagram.loop import AddDualArmLoop, initial_task_state
+    from dualarm_drake.station.station import MakeDualArmStation
     from dualarm_drake.systems.reference import TaskSpaceReference
 
     station = MakeDualArmStation(scenario.station)
     builder = DiagramBuilder()
-    builder.AddSystem(station.diagram)
-    ctrl = builder.AddSystem(
-        KinetostaticFilterController(station.control_model, scenario.controller, object_estimate_from_station(station))
-    )
-    builder.Connect(station.get_state_output_port(), ctrl.get_state_input_port())
-    builder.Connect(station.get_h_output_port(), ctrl.get_h_input_port())
-    builder.Connect(ctrl.get_actuation_output_port(), station.get_actuation_input_port())
     if stage == "controller":
-        q_d = builder.AddSystem(ConstantVectorSource(station.q0))
-        qdot_d = builder.AddSystem(ConstantVectorSource(np.zeros(len(station.q0))))
-        builder.Connect(q_d.get_output_port(), ctrl.get_q_d_input_port())
-        builder.Connect(qdot_d.get_output_port(), ctrl.get_qdot_d_input_port())
+        AddDualArmLoop(builder, station, scenario.controller, q_d=station.q0, estimator=False, monitor=False)
     elif stage == "clik":
-        clik = builder.AddSystem(ClikIntegrator(station.control_model, scenario.clik, station.q0))
         held = _reference_value(TaskSpaceReference(initial_task_state(station), []))
         source = builder.AddSystem(ConstantVectorSource(held))
-        builder.Connect(source.get_output_port(), clik.get_reference_input_port())
-        builder.Connect(clik.get_q_d_output_port(), ctrl.get_q_d_input_port())
-        builder.Connect(clik.get_qdot_d_output_port(), ctrl.get_qdot_d_input_port())
+        AddDualArmLoop(builder, station, scenario.controller, clik_config=scenario.clik,
+                       reference=source.get_output_port(), estimator=False, monitor=False)
     else:
         raise ValueError(f"stage must be 'controller' or 'clik', got {stage!r}")
     return builder.Build()

@@ -177,7 +177,7 @@ class SkeletonController(LeafSystem):
 
 def build_skeleton_loop(scenario, queries: bool):
     """The transport station closed by the three stand-ins (see the module docstring)."""
-    from dualarm_drake.app.simulation import initial_task_state
+    from dualarm_drake.diagram.loop import initial_task_state
     from dualarm_drake.station.station import MakeDualArmStation
     from dualarm_drake.systems.reference import TaskSpaceReference
     from dualarm_drake.tools.bench.timing import station_gravity
