@@ -3,6 +3,8 @@ W, W#, V, V# of docs/method.md sections 4-5, built from the arms' plant with
 explicit matrices, and (J^T)# by explicit inverses.  Imports nothing from
 dualarm_drake (not math.grasp, the controller, its law or kernels)."""
 
+import math
+
 import numpy as np
 from pydrake.multibody.tree import JacobianWrtVariable
 
@@ -59,3 +61,32 @@ def grasp_algebra(model, q, p_G1Ocm_G1):
     return dict(J=J, M=M, Minv=Minv, g=-plant.CalcGravityGeneralizedForces(ctx), W=W, Wp=Wp, V=V, Vd=Vd,
                 JtT_E=JtT_E, JtT_M=JtT_M, N_E=np.eye(14) - J.T @ JtT_E, N_M=np.eye(14) - J.T @ JtT_M,
                 p1=p1, p2=p2, p_o=p_o, Z=np.linalg.svd(J)[2][12:].T)
+
+
+# Rotations, written out (Drake's RollPitchYaw: R = Rz(yaw) Ry(pitch) Rx(roll)).
+
+
+def Rx(a):
+    c, s = math.cos(a), math.sin(a)
+    return np.array([[1.0, 0.0, 0.0], [0.0, c, -s], [0.0, s, c]])
+
+
+def Ry(a):
+    c, s = math.cos(a), math.sin(a)
+    return np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]])
+
+
+def Rz(a):
+    c, s = math.cos(a), math.sin(a)
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+def rpy_deg(r, p, y):
+    """Drake's RollPitchYaw convention: R = Rz(yaw) Ry(pitch) Rx(roll)."""
+    return Rz(math.radians(y)) @ Ry(math.radians(p)) @ Rx(math.radians(r))
+
+
+def rot_axis(k, angle):
+    k = np.asarray(k, dtype=float) / np.linalg.norm(k)
+    K = np.array([[0.0, -k[2], k[1]], [k[2], 0.0, -k[0]], [-k[1], k[0], 0.0]])
+    return np.eye(3) + math.sin(angle) * K + (1.0 - math.cos(angle)) * K @ K

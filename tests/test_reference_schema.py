@@ -11,6 +11,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 import pytest
+from independent_algebra import Rz, rot_axis, rpy_deg
 from pydrake.common import schema
 from pydrake.common.yaml import yaml_load, yaml_load_typed
 from pydrake.math import RollPitchYaw, RotationMatrix
@@ -23,32 +24,6 @@ from dualarm_drake.systems.reference import (
     check_schema_yaml,
     validate_waypoints,
 )
-
-
-def Rx(a):
-    c, s = math.cos(a), math.sin(a)
-    return np.array([[1.0, 0.0, 0.0], [0.0, c, -s], [0.0, s, c]])
-
-
-def Ry(a):
-    c, s = math.cos(a), math.sin(a)
-    return np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]])
-
-
-def Rz(a):
-    c, s = math.cos(a), math.sin(a)
-    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
-
-
-def rpy_deg(r, p, y):
-    """Drake's RollPitchYaw convention: R = Rz(yaw) Ry(pitch) Rx(roll)."""
-    return Rz(math.radians(y)) @ Ry(math.radians(p)) @ Rx(math.radians(r))
-
-
-def rot_axis(k, angle):
-    k = np.asarray(k, dtype=float) / np.linalg.norm(k)
-    K = np.array([[0.0, -k[2], k[1]], [k[2], 0.0, -k[0]], [-k[1], k[0], 0.0]])
-    return np.eye(3) + math.sin(angle) * K + (1.0 - math.cos(angle)) * K @ K
 
 
 def initial_state():
