@@ -41,8 +41,8 @@ z integrates the force error, z[k+1] = z[k] + period (h_int,d - h_f[k])
 leaves under the proportional loop).
 
 First sample.  The station's wrist reading is no measurement before the
-plant's first step (sampled output ports read zero, and the sensor's load
-compensation leaves only link 7's weight).  The controller therefore ignores
+plant's first step (the sensor reads exactly zero until the plant has
+stepped once: sampled output ports).  The controller therefore ignores
 the reading until its first update has run: at that first tick h_f =
 `initial_h_int` (default h_int,d), so the loop starts from the feed-forward
 J^T V h_int,d alone instead of a (1 + K_F) h_int,d kick.
