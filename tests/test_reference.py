@@ -24,15 +24,14 @@ from dualarm_drake.math.cooperative import (
     desired_task_velocity,
     relative_rotation_axis_angle,
 )
-from dualarm_drake.systems.reference import (
+from dualarm_drake.systems.reference import AddTaskSpaceReference, TaskSpaceReference
+from dualarm_drake.systems.reference_ports import REFERENCE_PORTS, FunctionReferenceSource, reference_from_vectors
+from dualarm_drake.systems.waypoints import (
     RELATIVE_ANGLE_MARGIN,
     SEGMENT_ANGLE_MARGIN,
-    AddTaskSpaceReference,
-    TaskSpaceReference,
     Waypoint,
     validate_waypoints,
 )
-from dualarm_drake.systems.reference_ports import REFERENCE_PORTS, FunctionReferenceSource, reference_from_vectors
 
 # --------------------------------------------------------------------------
 # independent numpy rotation helpers

@@ -17,9 +17,9 @@ from pydrake.common.yaml import yaml_load, yaml_load_typed
 from pydrake.math import RollPitchYaw, RotationMatrix
 
 from dualarm_drake.math.cooperative import CooperativeState
-from dualarm_drake.systems.reference import (
+from dualarm_drake.systems.reference import TaskSpaceReference
+from dualarm_drake.systems.waypoints import (
     RotationSchema,
-    TaskSpaceReference,
     Waypoint,
     check_schema_yaml,
     validate_waypoints,

@@ -21,7 +21,7 @@ from pydrake.common.yaml import yaml_load_typed
 from dualarm_drake.station.station import StationConfig
 from dualarm_drake.systems.clik import ClikConfig
 from dualarm_drake.systems.controller import ControllerConfig
-from dualarm_drake.systems.reference import Waypoint, check_schema_yaml, validate_waypoints
+from dualarm_drake.systems.waypoints import Waypoint, check_schema_yaml, validate_waypoints
 
 SCENARIO_DIR = Path(__file__).resolve().parents[1] / "scenarios"
 
