@@ -70,7 +70,7 @@ def test_hand_wrenches_takes_each_arms_columns():
     J1, J2 = rng.standard_normal((6, 14)), rng.standard_normal((6, 14))
     h = rng.standard_normal(12)
     r = np.r_[J1[3:, :7].T @ h[:3] + J1[:3, :7].T @ h[3:6], J2[3:, 7:].T @ h[6:9] + J2[:3, 7:].T @ h[9:]]
-    np.testing.assert_allclose(hand_wrenches(J1, J2, r), h, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(hand_wrenches(J1, J2, r, 7), h, rtol=0, atol=1e-12)
 
 
 def test_pre_step_state_undoes_the_discrete_step():

@@ -122,7 +122,8 @@ def analyze_scenario(scenario, out_dir=None, settle: float = 1.0, progress: bool
     est = object_estimate_from_station(station)
     cfg = dataclasses.replace(scenario.controller, period=station.config.time_step)
     series = lyapunov_series(station.plant, cfg, est, t[hold], logs["x"][hold], logs["q_d"][hold])
-    q, v = logs["x"][hold, :14], logs["x"][hold, 14:]
+    nq = station.nq
+    q, v = logs["x"][hold, :nq], logs["x"][hold, nq:]
     q_tilde = logs["q_d"][hold] - q
     qdot_d = logs["qdot_d"][hold]
     supply = np.einsum("ij,ij->i", v * np.asarray(cfg.kd), qdot_d) + np.einsum(
@@ -134,7 +135,7 @@ def analyze_scenario(scenario, out_dir=None, settle: float = 1.0, progress: bool
 
     reg = RegulationLoop(cfg, q_d=logs["q_d"][-1], station_config=scenario.station, object_estimate=est,
                          log_period=scenario.log_period)
-    reg.set_state(logs["x"][-1, :14], logs["x"][-1, 14:])
+    reg.set_state(logs["x"][-1, :nq], logs["x"][-1, nq:])
     n_settle = max(1, int(round(settle / reg.time_step)))
     reg.advance_to(n_settle * reg.time_step)
     rest = reg.rest_conditions()

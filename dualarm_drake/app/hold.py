@@ -23,7 +23,7 @@ from dualarm_drake.systems.controller import ControllerConfig
 class HoldResult:
     t: np.ndarray  # (N,)
     h: np.ndarray  # (N, 12) measured hand wrenches
-    x: np.ndarray  # (N, 28) plant state
+    x: np.ndarray  # (N, 2 (n1 + n2)) plant state
     q0: np.ndarray
     g_o: np.ndarray
     h_expected: np.ndarray  # W# g_o at the final configuration
@@ -44,7 +44,7 @@ class HoldResult:
             "h_int_max_force_N": float(np.abs(self.h_int[:, :3]).max()),
             "h_int_max_moment_Nm": float(np.abs(self.h_int[:, 3:]).max()),
             "closed_chain_gap_max_m": self.closed_chain_gap,
-            "joint_drift_max_rad": float(np.abs(self.x[:, :14] - self.q0).max()),
+            "joint_drift_max_rad": float(np.abs(self.x[:, :self.q0.size] - self.q0).max()),
             "wall_time_s": self.wall_time,
         }
 
@@ -63,7 +63,7 @@ def run_static_hold(
     builder = DiagramBuilder()
     AddDualArmLoop(builder, parts, controller, q_d=parts.q0, estimator=False, monitor=False)
     h_log = builder.AddSystem(VectorLogSink(12, log_period))
-    x_log = builder.AddSystem(VectorLogSink(28, log_period))
+    x_log = builder.AddSystem(VectorLogSink(2 * parts.nq, log_period))
     builder.Connect(parts.get_h_output_port(), h_log.get_input_port())
     builder.Connect(parts.get_state_output_port(), x_log.get_input_port())
     diagram = builder.Build()

@@ -221,7 +221,7 @@ def compute_metrics(loop: ClosedLoop, logs: dict, gap: float):
     rel_pos_err = np.zeros(n)
     rel_rot_err = np.zeros(n)
     for k in range(n):
-        model.plant.SetPositions(context, logs["x"][k, :14])
+        model.plant.SetPositions(context, logs["x"][k, :model.nq])
         kin = model.calc(context, with_dynamics=False)
         s = CooperativeState.from_grasp_poses(
             kin.X_WG1.translation(), kin.X_WG1.rotation().matrix(),

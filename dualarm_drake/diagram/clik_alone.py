@@ -17,7 +17,7 @@ from dualarm_drake.systems.reference_ports import FunctionReferenceSource
 def run_clik(model, cfg: ClikConfig, q_init, ref_of_t, T) -> dict:
     """Simulates the ClikIntegrator alone for T s against `ref_of_t(t) ->
     CooperativeReference`; logs every step (sample n: q_d[n] and the outputs
-    at t_n, before the update at t_n).  Returns t (N,), q_d, qdot_d (N, 14),
+    at t_n, before the update at t_n).  Returns t (N,), q_d, qdot_d (N, n1 + n2),
     e (N, 12) and sigma_min (N,)."""
     builder = DiagramBuilder()
     clik = AddClikIntegrator(builder, model, cfg, q_init)

@@ -136,8 +136,8 @@ def AddDualArmLoop(
       reference: a reference system not yet in the builder (added here, with a
         get_reference_output_port()) or a stacked reference output port (36)
         already in it; it feeds the CLIK;
-      q_d: a constant set point (14 numbers, a ConstantVectorSource added here)
-        or an output port (14); qdot_d likewise (default zeros).  No CLIK.
+      q_d: a constant set point (n1 + n2 numbers, a ConstantVectorSource added
+        here) or an output port (n1 + n2); qdot_d likewise (default zeros).  No CLIK.
     clik_config: the CLIK's (with waypoints or reference); q_d0 its initial
       q_d (default station.q0).
     object_estimate: the controller's (and the estimator's, the monitor's) model
@@ -170,8 +170,9 @@ def AddDualArmLoop(
         for name, value in (("clik_config", clik_config), ("initial_state", initial_state), ("q_d0", q_d0)):
             if value is not None:
                 raise ValueError(f"AddDualArmLoop: {name} is given but q_d is set: the loop has no CLIK")
-        q_d = _check_vector_or_port("q_d", q_d, 14)
-        qdot_d = _check_vector_or_port("qdot_d", np.zeros(14) if qdot_d is None else qdot_d, 14)
+        n = station.control_model.nq
+        q_d = _check_vector_or_port("q_d", q_d, n)
+        qdot_d = _check_vector_or_port("qdot_d", np.zeros(n) if qdot_d is None else qdot_d, n)
     # The LeafSystems first (their constructors check their own arguments), so a
     # rejected call leaves the builder and the station untouched.
     estimate = object_estimate if object_estimate is not None else object_estimate_from_station(station)

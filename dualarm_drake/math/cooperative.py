@@ -6,9 +6,9 @@ Conventions (docs/method.md):
   * every vector is expressed in the world/base frame W unless its name says
     otherwise (``p_r_a``: absolute frame a, ``R_r1``/``omega_rd1``: frame 1);
   * twists are stacked linear part first, v = [pdot; omega];
-  * ``J_WG1``, ``J_WG2`` are the 6x7 geometric Jacobians (linear rows first) of
+  * ``J_WG1``, ``J_WG2`` are the 6 x n_i (6x7 for the iiwa) geometric Jacobians (linear rows first) of
     the grasp-frame origins p_W1, p_W2, whose rotations are R_W1, R_W2;
-    ``Jq_WG1``, ``Jq_WG2`` the same wrt all of q = [q_1; q_2] (6x14, zero in
+    ``Jq_WG1``, ``Jq_WG2`` the same wrt all of q = [q_1; q_2] (6 x (n1 + n2), zero in
     the other arm's columns) and ``Jd_WG1``, ``Jd_WG2`` these as Drake returns
     them (angular rows first).
 
@@ -117,21 +117,22 @@ def orientation_error_of(R_d, R):
 
 @compiled
 def absolute_jacobian_of(Jq_WG1, Jq_WG2):
-    """J_a = [J_1/2  J_2/2] = (J_1q + J_2q)/2 (6x14)  (3.17), where J_iq (6x14) is
-    arm i's grasp-frame Jacobian wrt all of q = [q_1; q_2] (zero in the other arm's columns)."""
+    """J_a = [J_1/2  J_2/2] = (J_1q + J_2q)/2 (6 x n, n = n1 + n2)  (3.17), where J_iq
+    (6 x n) is arm i's grasp-frame Jacobian wrt all of q = [q_1; q_2] (zero in the
+    other arm's columns)."""
     return 0.5 * (Jq_WG1 + Jq_WG2)
 
 
 @compiled
 def relative_jacobian_of(Jq_WG1, Jq_WG2):
-    """J_r = [-J_1  J_2] = J_2q - J_1q (6x14)  (3.19), J_iq as in `absolute_jacobian_of`."""
+    """J_r = [-J_1  J_2] = J_2q - J_1q (6 x n)  (3.19), J_iq as in `absolute_jacobian_of`."""
     return Jq_WG2 - Jq_WG1
 
 
 @compiled
 def task_jacobian_of(Jq_WG1, Jq_WG2):
-    """J = [J_a; J_r] (12x14) of the CLIK (3.20), J_iq as in `absolute_jacobian_of`."""
-    J = np.empty((12, 14))
+    """J = [J_a; J_r] (12 x n) of the CLIK (3.20), J_iq as in `absolute_jacobian_of`."""
+    J = np.empty((12, Jq_WG1.shape[1]))
     J[:6] = absolute_jacobian_of(Jq_WG1, Jq_WG2)
     J[6:] = relative_jacobian_of(Jq_WG1, Jq_WG2)
     return J
@@ -139,7 +140,7 @@ def task_jacobian_of(Jq_WG1, Jq_WG2):
 
 @compiled
 def task_jacobian_from_drake(Jd_WG1, Jd_WG2):
-    """J = [J_a; J_r] (12x14) from the grasp frames' Drake Jacobians (6x14, [w; v],
+    """J = [J_a; J_r] (12 x n) from the grasp frames' Drake Jacobians (6 x n, [w; v],
     wrt v = qdot): the same J_iq with rows linear first."""
     return task_jacobian_of(drake_to_linear_first(Jd_WG1), drake_to_linear_first(Jd_WG2))
 
@@ -317,25 +318,29 @@ def orientation_error(R_d, R):
 
 
 def _arm_jacobians(J_WG1, J_WG2):
-    """The 6x7 blocks J_WG1, J_WG2 (checked) as 6x14 Jacobians wrt all of q."""
-    Jq_WG1, Jq_WG2 = np.zeros((6, 14)), np.zeros((6, 14))
-    Jq_WG1[:, :7] = _matrix("J_WG1", J_WG1, (6, 7))
-    Jq_WG2[:, 7:] = _matrix("J_WG2", J_WG2, (6, 7))
+    """The 6 x n1 and 6 x n2 blocks J_WG1, J_WG2 (checked) as 6 x (n1 + n2)
+    Jacobians wrt all of q."""
+    J1, J2 = (_matrix(name, J, (6, np.shape(J)[-1] if np.ndim(J) == 2 else "n"))
+              for name, J in (("J_WG1", J_WG1), ("J_WG2", J_WG2)))
+    n1, n2 = J1.shape[1], J2.shape[1]
+    Jq_WG1, Jq_WG2 = np.zeros((6, n1 + n2)), np.zeros((6, n1 + n2))
+    Jq_WG1[:, :n1] = J1
+    Jq_WG2[:, n1:] = J2
     return Jq_WG1, Jq_WG2
 
 
 def absolute_jacobian(J_WG1, J_WG2):
-    """Absolute Jacobian J_a = [J_1/2  J_2/2] (6x14): v_a = J_a qdot = (v_1 + v_2)/2   (3.17)."""
+    """Absolute Jacobian J_a = [J_1/2  J_2/2] (6 x (n1 + n2)): v_a = J_a qdot = (v_1 + v_2)/2   (3.17)."""
     return absolute_jacobian_of(*_arm_jacobians(J_WG1, J_WG2))
 
 
 def relative_jacobian(J_WG1, J_WG2):
-    """Relative Jacobian J_r = [-J_1  J_2] (6x14): v_r = J_r qdot = v_2 - v_1   (3.19)."""
+    """Relative Jacobian J_r = [-J_1  J_2] (6 x (n1 + n2)): v_r = J_r qdot = v_2 - v_1   (3.19)."""
     return relative_jacobian_of(*_arm_jacobians(J_WG1, J_WG2))
 
 
 def task_jacobian(J_WG1, J_WG2):
-    """Cooperative task Jacobian J = [J_a; J_r] (12x14) used by the CLIK (3.20).
+    """Cooperative task Jacobian J = [J_a; J_r] (12 x (n1 + n2)) used by the CLIK (3.20).
 
     Rows 0-5: absolute twist [pdot_a; omega_a]; rows 6-11: relative twist
     [pdot_r; omega_r], all in the world frame; q = [q_1; q_2].

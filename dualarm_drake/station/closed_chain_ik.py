@@ -2,7 +2,8 @@
 object's grasp points are.
 
 Given the object pose X_WO and the grasp points X_OG1, X_OG2 on the object,
-each arm's inverse kinematics is independent (6 equations, 7 unknowns).  Per
+each arm's inverse kinematics is independent (6 equations, n_i unknowns: 7 for
+the iiwa, 6 for a square arm, whose solutions are isolated branches).  Per
 arm and per seed, Drake's InverseKinematics solves
 
   min |q_i - q_seed,i|^2  s.t.  p_WGi(q) = p_WGi,d,  angle(R_WGi(q), R_WGi,d) <= THETA_BOUND,
@@ -58,9 +59,10 @@ def _polish(plant, context, frame, arm, q, X_WG_desired, tol, max_iterations):
             return q, e
         J = plant.CalcJacobianSpatialVelocity(context, JacobianWrtVariable.kV, frame, _ORIGIN, W, W)
         J = J[LINEAR_FIRST_ROWS][:, arm]
-        free = np.ones(7, dtype=bool)
+        n = J.shape[1]
+        free = np.ones(n, dtype=bool)
         while free.any():  # hold the joints whose step would leave their limits
-            dq = np.zeros(7)
+            dq = np.zeros(n)
             dq[free] = np.linalg.lstsq(J[:, free], e, rcond=None)[0]
             dq *= min(1.0, MAX_STEP / max(np.linalg.norm(dq), 1e-300))
             q_arm = q[arm] + dq
@@ -80,11 +82,11 @@ def _arm_joints(plant, instance):
 
 
 def _solve_arm(model, arm_index, X_WG_desired, seed, tol, max_iterations):
-    """(q (14), e (6), solver_ok) for one arm from one seed (14); the other arm
-    is locked at the seed."""
+    """(q (n1 + n2), e (6), solver_ok) for one arm from one seed (n1 + n2); the
+    other arm is locked at the seed."""
     plant = model.plant
     frame = (model.G1, model.G2)[arm_index]
-    arm = slice(7 * arm_index, 7 * arm_index + 7)
+    arm = model.arm_slices[arm_index]
     context = plant.CreateDefaultContext()
     plant.SetPositions(context, seed)
     for joint in _arm_joints(plant, model.arms.instances[1 - arm_index]):
@@ -96,7 +98,7 @@ def _solve_arm(model, arm_index, X_WG_desired, seed, tol, max_iterations):
     ik.AddOrientationConstraint(W, X_WG_desired.rotation(), frame, RotationMatrix(), THETA_BOUND)
     prog = ik.get_mutable_prog()
     q_vars = ik.q()
-    prog.AddQuadraticErrorCost(np.eye(7), seed[arm], q_vars[arm])  # stay on the seed's branch
+    prog.AddQuadraticErrorCost(np.eye(model.nq_arms[arm_index]), seed[arm], q_vars[arm])  # stay on the seed's branch
     prog.SetInitialGuess(q_vars, seed)
     result = Solve(prog)
     q = result.GetSolution(q_vars)
@@ -118,43 +120,57 @@ def _error_at(plant, frame, q, X_WG_desired):
     return pose_error(plant.CalcRelativeTransform(context, plant.world_frame(), frame), X_WG_desired)
 
 
-def solve_grasp_configuration(
+class ClosedChainSolution:
+    """What `solve_closed_chain` found: q (n1 + n2), and per arm the index of
+    the seed it converged from (`seed_index`) and its residual (m, rad)."""
+
+    def __init__(self, q, seed_index, residual):
+        self.q, self.seed_index, self.residual = q, tuple(seed_index), tuple(residual)
+
+
+def solve_closed_chain(
     model,
     X_WG1_desired: RigidTransform,
     X_WG2_desired: RigidTransform,
     seeds,
     tol: float = 1e-12,
     max_iterations: int = 200,
-) -> np.ndarray:
-    """q (14) with X_WG1(q) = X_WG1_desired and X_WG2(q) = X_WG2_desired to `tol`
-    (m and rad), inside the joint limits.
+) -> ClosedChainSolution:
+    """q (n1 + n2) with X_WG1(q) = X_WG1_desired and X_WG2(q) = X_WG2_desired to
+    `tol` (m and rad), inside the joint limits, with the seed each arm took.
 
-    `model` is a ControlModel; `seeds` a list of 14-vectors tried in order (each
-    arm takes the first seed from which it converges).  `max_iterations` bounds
-    the Newton polish.  Raises UnreachableError naming the arm, its residual and
-    any joint limit violated if no seed converges inside the joint limits.
+    `model` is a ControlModel; `seeds` a list of (n1 + n2)-vectors tried in
+    order (each arm takes the first seed from which it converges).
+    `max_iterations` bounds the Newton polish.  Raises UnreachableError naming
+    the arm, its residual and any joint limit violated if no seed converges
+    inside the joint limits: the grasp poses cannot close the chain there.
     """
     if not (np.isfinite(tol) and tol > 0):
         raise ValueError(f"tol must be a positive number, got {tol}")
+    n = model.nq
     seeds = [np.asarray(seed, dtype=float) for seed in seeds]
     if not seeds:
-        raise ValueError("seeds must hold at least one 14-vector")
+        raise ValueError(f"seeds must hold at least one {n}-vector")
     for k, seed in enumerate(seeds):
-        if seed.shape != (14,) or not np.all(np.isfinite(seed)):
-            raise ValueError(f"seeds[{k}] must be 14 finite joint angles, got shape {seed.shape}")
-    q = np.zeros(14)
+        if seed.shape != (n,) or not np.all(np.isfinite(seed)):
+            raise ValueError(f"seeds[{k}] must be {n} finite joint angles (n1 + n2 = "
+                             f"{model.nq_arms[0]} + {model.nq_arms[1]}), got shape {seed.shape}")
+    q = np.zeros(n)
     lo, hi = model.q_lower, model.q_upper
+    seed_index, residual = [], []
     for arm_index, X_des in enumerate((X_WG1_desired, X_WG2_desired)):
-        arm = slice(7 * arm_index, 7 * arm_index + 7)
-        name = f"iiwa_{arm_index + 1}"
+        arm = model.arm_slices[arm_index]
+        name = model.arm_names[arm_index]
         failures = []
-        for seed in seeds:
+        for k, seed in enumerate(seeds):
             q_all, e, solver_ok = _solve_arm(model, arm_index, X_des, seed, tol, max_iterations)
             q_arm = q_all[arm]
             err_p, err_R = np.linalg.norm(e[:3]), np.linalg.norm(e[3:])
-            outside = [j + 1 for j in range(7) if not lo[arm][j] <= q_arm[j] <= hi[arm][j]]
+            outside = [j + 1 for j in range(q_arm.size) if not lo[arm][j] <= q_arm[j] <= hi[arm][j]]
             if err_p <= tol and err_R <= tol and not outside:
                 q[arm] = q_arm
+                seed_index.append(k)
+                residual.append((err_p, err_R))
                 break
             failures.append((err_p, err_R, outside, solver_ok))
         else:
@@ -168,10 +184,17 @@ def solve_grasp_configuration(
                 why += "; InverseKinematics found no solution within the joint limits"
             p = X_des.translation()
             raise UnreachableError(
-                f"arm '{name}' cannot reach its grasp pose at p = [{p[0]:.3f}, {p[1]:.3f}, {p[2]:.3f}] m "
-                f"(best of {len(failures)} seeds: {why}); move the object or the arm bases"
+                f"arm '{name}' cannot reach its grasp pose at p = [{p[0]:.3f}, {p[1]:.3f}, {p[2]:.3f}] m, so the "
+                f"grasp poses cannot close the chain (best of {len(failures)} seeds: {why}); move the object, "
+                "the grasp poses or the arm bases"
             )
-    return q
+    return ClosedChainSolution(q, seed_index, residual)
+
+
+def solve_grasp_configuration(model, X_WG1_desired, X_WG2_desired, seeds, tol: float = 1e-12,
+                              max_iterations: int = 200) -> np.ndarray:
+    """q (n1 + n2) of `solve_closed_chain` (the same arguments and errors)."""
+    return solve_closed_chain(model, X_WG1_desired, X_WG2_desired, seeds, tol, max_iterations).q
 
 
 def grasp_targets(X_WO: RigidTransform, X_OG1: RigidTransform, X_OG2: RigidTransform):

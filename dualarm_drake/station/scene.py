@@ -3,33 +3,86 @@
 Both the simulated station and the controller's model load the same scene
 file, so the controller knows exactly the arms that are simulated, and nothing
 about the object except what a scenario tells it.
+
+Scene convention.  An ARM is a model instance that holds a frame named
+`grasp` (added with add_frame in the directives).  A scene has exactly two
+arms; arm 1 is the first in directive order.  Each arm's joints are its
+revolute joints in kinematic order from the weld to the world to the grasp
+frame's body, every one actuated; the base is welded to the world.  Arm
+names, joint counts n1, n2, joint names and limits all come from the scene:
+q = [q_1; q_2] has n1 + n2 entries, the plant state 2 (n1 + n2).
+
+`ModelOptions` changes the loaded model the same way in every plant that
+loads the scene (the station and the controller's model, so M matches):
+rotor (reflected) inertia on or off, and joint damping.
 """
 
 from dataclasses import dataclass
 
+import numpy as np
 from pydrake.multibody.parsing import (
     LoadModelDirectives,
     Parser,
     ProcessModelDirectives,
 )
+from pydrake.multibody.tree import RevoluteJoint, WeldJoint
 
 from dualarm_drake.station.resources import register_package
 
-# The joints of the project's iiwa 14 model (models/iiwa14.sdf), base to wrist.
+# The joints of the project's iiwa 14 model (models/iiwa14.sdf), base to wrist
+# (the model's own names; a scene's arms are found by the convention above).
 ARM_JOINTS = tuple(f"iiwa_joint_{i}" for i in range(1, 8))
+# The arm names of the default scene (models/dual_iiwa.dmd.yaml).
 ARM_NAMES = ("iiwa_1", "iiwa_2")
 GRASP_FRAME = "grasp"
 DEFAULT_SCENE = "package://dualarm_drake/dual_iiwa.dmd.yaml"
 
 
 @dataclass
-class ArmHandles:
-    """Model instances and grasp frames of the two arms in one plant."""
+class ModelOptions:
+    """Options applied to the arms of a scene after loading (before Finalize).
 
+    rotor_inertia: keep the model files' rotor (reflected) inertia
+      rotor_inertia * gear_ratio^2 on each actuator (True, the default: the iiwa
+      model carries about 3.4 kg m^2 on joints 1-4), or set it to zero (False).
+    joint_damping: None keeps the model files' joint damping (zero in the
+      project's iiwa model); a number sets every arm joint's viscous damping
+      (N m s/rad); a list gives one per joint of q = [q_1; q_2] (n1 + n2).
+    """
+
+    rotor_inertia: bool = True
+    joint_damping: float | list[float] | None = None
+
+
+@dataclass
+class ArmHandles:
+    """The two arms of one plant, as the scene defines them (module docstring).
+
+    names: the arms' model-instance names (arm 1, arm 2); joints: per arm, its
+    joints in kinematic order (base to grasp); nq_arms: (n1, n2); wrist_joints
+    and wrist_bodies: each arm's last joint and its child body.
+    """
+
+    names: tuple
     instances: tuple
     grasp_frames: tuple  # (G1, G2)
-    link7_bodies: tuple
-    wrist_joints: tuple  # joint 7 of each arm (the wrist)
+    joints: tuple  # (joints of arm 1, joints of arm 2), base to grasp
+    wrist_bodies: tuple
+    wrist_joints: tuple
+
+    @property
+    def nq_arms(self) -> tuple:
+        return tuple(len(j) for j in self.joints)
+
+    @property
+    def joint_names(self) -> tuple:
+        """Per arm, the joints' names (as in the model file)."""
+        return tuple(tuple(j.name() for j in arm) for arm in self.joints)
+
+    @property
+    def link7_bodies(self) -> tuple:
+        """The wrist bodies (the iiwa's link 7; kept for older callers)."""
+        return self.wrist_bodies
 
 
 def resolve_scene_file(parser: Parser, scene_file: str) -> str:
@@ -47,10 +100,124 @@ def resolve_scene_file(parser: Parser, scene_file: str) -> str:
     return str(path.resolve())
 
 
-def add_arms(plant, scene_file: str = DEFAULT_SCENE) -> ArmHandles:
-    """Adds the two arms of `scene_file` to `plant` (not finalized) and checks
-    that the scene has what the project needs: two iiwa arms named iiwa_1 and
-    iiwa_2, each with a `grasp` frame, welded to the world."""
+def _instances(plant):
+    from pydrake.multibody.tree import ModelInstanceIndex
+
+    return [ModelInstanceIndex(i) for i in range(plant.num_model_instances())]
+
+
+def _actuators(plant):
+    """All joint actuators (GetJointActuatorIndices(instance) lists none before Finalize)."""
+    return [plant.get_joint_actuator(a) for a in plant.GetJointActuatorIndices()]
+
+
+def _arm_chain(plant, instance, name, scene_file):
+    """The arm's joints with positions, base to the grasp frame's body, checked."""
+    where = f"scene_file '{scene_file}': arm '{name}'"
+    inboard = {}
+    for index in plant.GetJointIndices(instance):
+        joint = plant.get_joint(index)
+        inboard[int(joint.child_body().index())] = joint
+    world = plant.world_body()
+    body = plant.GetFrameByName(GRASP_FRAME, instance).body()
+    chain = []
+    while body.index() != world.index():
+        joint = inboard.get(int(body.index()))
+        if joint is None:
+            # Another instance's joint may hold it (e.g. an add_weld into a base): look everywhere.
+            for index in plant.GetJointIndices():
+                j = plant.get_joint(index)
+                if j.child_body().index() == body.index():
+                    joint = j
+                    break
+        if joint is None:
+            raise ValueError(f"{where}: body '{body.name()}' is not connected to the world (a floating base); "
+                             "weld the arm's base to the world with add_weld")
+        if not isinstance(joint, (RevoluteJoint, WeldJoint)):
+            kind = joint.type_name()
+            if joint.num_velocities() == 6 or "floating" in kind:
+                raise ValueError(f"{where}: joint '{joint.name()}' is a {kind} joint (a floating base); "
+                                 "weld the arm's base to the world with add_weld")
+            raise ValueError(f"{where}: joint '{joint.name()}' is a {kind} joint; "
+                             "the project handles revolute arm joints only")
+        if joint.num_velocities() > 0:
+            chain.append(joint)
+        body = joint.parent_body()
+    chain.reverse()
+    if not chain:
+        raise ValueError(f"{where} has no revolute joint between the world and its grasp frame")
+    moving = [plant.get_joint(j) for j in plant.GetJointIndices(instance)
+              if plant.get_joint(j).num_velocities() > 0]
+    off_chain = [j.name() for j in moving if all(j.index() != c.index() for c in chain)]
+    if off_chain:
+        raise ValueError(f"{where}: joints {off_chain} are not on the chain from the world to its grasp frame")
+    actuated = {int(a.joint().index()) for a in _actuators(plant)}
+    for joint in chain:
+        if int(joint.index()) not in actuated:
+            raise ValueError(f"{where}: joint '{joint.name()}' has no actuator (every arm joint must be actuated)")
+    return tuple(chain)
+
+
+def find_arms(plant, scene_file: str = "") -> ArmHandles:
+    """The two arms of `plant` by the scene convention (module docstring):
+    the model instances holding a frame named `grasp`, in directive order."""
+    arms, no_grasp = [], []
+    for instance in _instances(plant):
+        if plant.HasFrameNamed(GRASP_FRAME, instance):
+            arms.append(instance)
+        elif any(plant.get_joint(j).num_velocities() > 0 for j in plant.GetJointIndices(instance)):
+            no_grasp.append(plant.GetModelInstanceName(instance))
+    if len(arms) != 2:
+        names = [plant.GetModelInstanceName(i) for i in arms]
+        hint = (f"; model instance(s) {no_grasp} have joints but no frame '{GRASP_FRAME}' "
+                f"(add it with add_frame: name: <arm>::{GRASP_FRAME})") if no_grasp else ""
+        raise ValueError(f"scene_file '{scene_file}' must have exactly two arms (model instances with a frame "
+                         f"named '{GRASP_FRAME}'), found {len(arms)}: {names}{hint}")
+    names = tuple(plant.GetModelInstanceName(i) for i in arms)
+    joints = tuple(_arm_chain(plant, instance, name, scene_file) for instance, name in zip(arms, names))
+    return ArmHandles(
+        names=names,
+        instances=tuple(arms),
+        grasp_frames=tuple(plant.GetFrameByName(GRASP_FRAME, i) for i in arms),
+        joints=joints,
+        wrist_bodies=tuple(chain[-1].child_body() for chain in joints),
+        wrist_joints=tuple(chain[-1] for chain in joints),
+    )
+
+
+def apply_model_options(plant, arms: ArmHandles, options: ModelOptions | None) -> None:
+    """Applies `options` to the arms of `plant` (not finalized)."""
+    if options is None:
+        return
+    joints = [j for arm in arms.joints for j in arm]
+    if not isinstance(options.rotor_inertia, bool):
+        raise ValueError(f"rotor_inertia must be true or false, got {options.rotor_inertia!r}")
+    if not options.rotor_inertia:
+        arm_joints = {int(j.index()) for j in joints}
+        for index in plant.GetJointActuatorIndices():  # (per instance they are listed only after Finalize)
+            if int(plant.get_joint_actuator(index).joint().index()) in arm_joints:
+                plant.get_mutable_joint_actuator(index).set_default_rotor_inertia(0.0)
+    d = options.joint_damping
+    if d is None:
+        return
+    try:
+        d = np.broadcast_to(np.asarray(d, dtype=float), (len(joints),)) if np.ndim(d) == 0 else np.asarray(d, float)
+    except (TypeError, ValueError):
+        raise ValueError(f"joint_damping must be a number or {len(joints)} numbers, got {options.joint_damping!r}") \
+            from None
+    if d.shape != (len(joints),):
+        raise ValueError(f"joint_damping must be a number or {len(joints)} numbers (one per joint of "
+                         f"{arms.names[0]} ({arms.nq_arms[0]}) and {arms.names[1]} ({arms.nq_arms[1]})), "
+                         f"got {len(d)}")
+    if not np.all(np.isfinite(d)) or np.any(d < 0):
+        raise ValueError(f"joint_damping must be non-negative and finite, got {options.joint_damping!r}")
+    for joint, di in zip(joints, d):
+        joint.set_default_damping(float(di))
+
+
+def add_arms(plant, scene_file: str = DEFAULT_SCENE, options: ModelOptions | None = None) -> ArmHandles:
+    """Adds the scene `scene_file` to `plant` (not finalized), finds its two
+    arms (module docstring), checks them and applies `options`."""
     parser = Parser(plant)
     register_package(parser)
     path = resolve_scene_file(parser, scene_file)
@@ -59,39 +226,27 @@ def add_arms(plant, scene_file: str = DEFAULT_SCENE) -> ArmHandles:
         ProcessModelDirectives(directives, plant, parser)
     except Exception as e:
         raise ValueError(f"scene_file '{scene_file}' could not be loaded: {e}") from None
-    instances, frames, links, wrists = [], [], [], []
-    for name in ARM_NAMES:
-        if not plant.HasModelInstanceNamed(name):
-            raise ValueError(f"scene_file '{scene_file}' has no model instance named '{name}'")
-        instance = plant.GetModelInstanceByName(name)
-        for joint in ARM_JOINTS:
-            if not plant.HasJointNamed(joint, instance):
-                raise ValueError(f"scene_file '{scene_file}': arm '{name}' has no joint '{joint}'")
-        if not plant.HasFrameNamed(GRASP_FRAME, instance):
-            raise ValueError(
-                f"scene_file '{scene_file}': arm '{name}' has no frame '{GRASP_FRAME}' "
-                f"(add it with add_frame: name: {name}::{GRASP_FRAME})"
-            )
-        instances.append(instance)
-        frames.append(plant.GetFrameByName(GRASP_FRAME, instance))
-        links.append(plant.GetBodyByName("iiwa_link_7", instance))
-        wrists.append(plant.GetJointByName("iiwa_joint_7", instance))
-    return ArmHandles(tuple(instances), tuple(frames), tuple(links), tuple(wrists))
+    arms = find_arms(plant, scene_file)
+    apply_model_options(plant, arms, options)
+    return arms
 
 
 def check_joint_order(plant, arms: ArmHandles) -> None:
-    """The project indexes q = [q1; q2], v = [v1; v2] and u = [u1; u2] with the
-    joints in order 1..7; this checks the finalized plant agrees."""
+    """The project indexes q = [q1; q2], v = [v1; v2] and u = [u1; u2] with each
+    arm's joints in kinematic order; this checks the finalized plant agrees and
+    has no other degree of freedom."""
     k = 0
-    for name, instance in zip(ARM_NAMES, arms.instances):
-        for joint_name in ARM_JOINTS:
-            joint = plant.GetJointByName(joint_name, instance)
-            actuator = plant.GetJointActuatorByName(joint_name, instance)
+    for name, chain in zip(arms.names, arms.joints):
+        for joint in chain:
+            actuator = next(a for a in _actuators(plant) if a.joint().index() == joint.index())
             if (joint.position_start(), joint.velocity_start(), actuator.input_start()) != (k, k, k):
-                raise RuntimeError(f"unexpected ordering of {name}::{joint_name} in the plant")
+                raise ValueError(
+                    f"arm '{name}' joint '{joint.name()}' is at q[{joint.position_start()}] / u["
+                    f"{actuator.input_start()}] of the plant, expected {k}: the model must declare its joints "
+                    "and actuators base to tip")
             k += 1
-    if plant.num_positions() != 14 or plant.num_velocities() != 14 or plant.num_actuators() != 14:
-        raise RuntimeError(
-            f"expected 14 positions/velocities/actuators, got {plant.num_positions()}/"
+    if plant.num_positions() != k or plant.num_velocities() != k or plant.num_actuators() != k:
+        raise ValueError(
+            f"expected {k} positions/velocities/actuators (the arms' joints), got {plant.num_positions()}/"
             f"{plant.num_velocities()}/{plant.num_actuators()}"
         )

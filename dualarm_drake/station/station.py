@@ -1,25 +1,30 @@
-"""The dual-iiwa station: two iiwa 14 arms rigidly holding one object.
+"""The dual-arm station: two serial arms rigidly holding one object.
 
 `MakeDualArmStation(config)` returns a Diagram holding a discrete (SAP)
 MultibodyPlant and SceneGraph in which
 
-- the two arms come from the scene file (model directives);
-- the object (a box whose mass and centre of mass the config sets) is welded
-  to grasp frame G1 of arm 1 by a WeldJoint, and held by grasp frame G2 of
-  arm 2 through a weld constraint, closing the kinematic chain while keeping
-  the state at 28 = 2 x (7 + 7);
+- the two arms come from the scene file (model directives; station.scene's
+  convention: n1 and n2 joints, arm names from the scene), with the
+  ModelOptions of the config (rotor inertia, joint damping);
+- the object (a box; its mass, centre of mass and, optionally, its inertia
+  the config sets) is welded to grasp frame G1 of arm 1 by a WeldJoint at
+  X_OG1, and held by grasp frame G2 of arm 2 through a weld constraint at
+  X_OG2, closing the kinematic chain while keeping the state at
+  2 (n1 + n2) (28 for two iiwa arms);
 - a GraspWrenchSensor turns the plant's state, accelerations and net actuation
   into h = [h1; h2], the wrenches the hands exert on the object at their grasp
   points, in world (through the arms' joint-space dynamics).
 
 Exported ports of the station diagram:
 
-  input  "actuation"     joint torques tau (14) = [tau_1; tau_2]
-  output "state"         [q1; q2; v1; v2] (28)
+  input  "actuation"     joint torques tau (n1 + n2) = [tau_1; tau_2]
+  output "state"         [q1; q2; v1; v2] (2 (n1 + n2))
   output "h"             measured hand wrenches [f1; mu1; f2; mu2] (12), world
   output "reaction_forces", "body_poses", "query_object"   (plant / scene graph)
 """
 
+import typing
+import warnings
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -27,12 +32,12 @@ from pydrake.common.schema import Transform
 from pydrake.geometry import Box
 from pydrake.math import RigidTransform
 from pydrake.multibody.plant import AddMultibodyPlant, MultibodyPlantConfig
-from pydrake.multibody.tree import FixedOffsetFrame, SpatialInertia, WeldJoint
+from pydrake.multibody.tree import FixedOffsetFrame, RotationalInertia, SpatialInertia, WeldJoint
 from pydrake.systems.framework import DiagramBuilder
 
-from dualarm_drake.station.closed_chain_ik import grasp_targets, solve_grasp_configuration
+from dualarm_drake.station.closed_chain_ik import grasp_targets, solve_closed_chain
 from dualarm_drake.station.control_model import ControlModel
-from dualarm_drake.station.scene import DEFAULT_SCENE, add_arms, check_joint_order
+from dualarm_drake.station.scene import DEFAULT_SCENE, ModelOptions, add_arms, check_joint_order
 from dualarm_drake.station.wrench_sensor import GraspWrenchSensor
 
 
@@ -42,17 +47,31 @@ def _default_object_pose():
 
 @dataclass
 class ObjectConfig:
-    """The held box.  Frame O is at the box centre; the grasp points are the
-    centres of its -x face (hand 1) and +x face (hand 2), where the grasp
-    frames of the hands (defined in the scene file) are welded with the
-    orientation of O."""
+    """The held box.  Frame O is at the box centre.  The grasp frames of the
+    hands (defined in the scene file) are welded to the object at X_OG1 and
+    X_OG2; by default at the centres of its -x face (hand 1) and +x face
+    (hand 2), with the orientation of O."""
 
     mass: float = 4.0
     size: list[float] = field(default_factory=lambda: [0.24, 0.2, 0.2])
     # Centre of mass in O (an off-centre centre of mass is allowed).
     p_OoOcm_O: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.0])
+    # Rotational inertia about the centre of mass, in O: [Ixx, Iyy, Izz, Ixy, Ixz, Iyz]
+    # (kg m^2); None: a solid box of `mass` and `size` (and then Ocm must lie in the box).
+    I_OcmOcm_O: typing.Optional[list[float]] = None
     # Pose of O in world at the start (the arms are solved to hold it there).
     X_WO: Transform = field(default_factory=_default_object_pose)
+    # Grasp frames on the object; None: the -x / +x face centres, oriented as O.
+    X_OG1: typing.Optional[Transform] = None
+    X_OG2: typing.Optional[Transform] = None
+
+
+# The default seed of a 7-joint (iiwa) arm for the closed-chain solve.
+IIWA_Q_SEED = [0.0, 0.6, 0.0, -1.75, 0.0, 1.0, 0.0]
+
+#: An arm whose solved joints differ from its seed by more than this (rad) in
+#: some joint is reported to be on another IK branch than its seed.
+BRANCH_JUMP_RAD = 1.0
 
 
 @dataclass
@@ -60,9 +79,44 @@ class StationConfig:
     scene_file: str = DEFAULT_SCENE
     time_step: float = 0.001
     object: ObjectConfig = field(default_factory=ObjectConfig)
-    # Seed posture of each arm for solving the closed chain.
-    q_seed: list[float] = field(default_factory=lambda: [0.0, 0.6, 0.0, -1.75, 0.0, 1.0, 0.0])
+    # Seed posture of each arm for solving the closed chain: [seed of arm 1 (n1), seed of
+    # arm 2 (n2)].  None: q_seed for every arm whose joint count is len(q_seed).
+    q_seeds: typing.Optional[list[list[float]]] = None
+    # One seed for both arms (the iiwa's by default), used when q_seeds is not given.
+    q_seed: list[float] = field(default_factory=lambda: list(IIWA_Q_SEED))
+    # Rotor (reflected) inertia of the model files on (true) or off (false), in the
+    # simulated plant and the controller's model alike.
+    rotor_inertia: bool = True
+    # Joint viscous damping (N m s/rad): None keeps the model files' (zero for the iiwa);
+    # [d]: d on every arm joint; n1 + n2 numbers: one per joint of q = [q_1; q_2].
+    joint_damping: typing.Optional[list[float]] = None
     use_sampled_output_ports: bool = True
+
+    def model_options(self) -> ModelOptions:
+        d = self.joint_damping
+        if d is not None and len(d) == 1:
+            d = d[0]
+        return ModelOptions(rotor_inertia=self.rotor_inertia, joint_damping=d)
+
+
+class IkBranchWarning(UserWarning):
+    """An arm's closed-chain solution lies on another IK branch than its seed."""
+
+
+@dataclass(frozen=True)
+class BranchReport:
+    """An arm that landed on another IK branch than its seed (MakeDualArmStation)."""
+
+    arm: str
+    joints: tuple  # 1-based joint numbers whose |q - q_seed| > BRANCH_JUMP_RAD
+    distance: float  # |q_arm - q_seed,arm| (rad, Euclidean)
+    seed_variant: int  # which seed converged (0: the arm's own; >0: a flipped variant)
+
+    def message(self) -> str:
+        how = "" if self.seed_variant == 0 else f" (only seed variant {self.seed_variant} converged)"
+        return (f"station: arm '{self.arm}' landed on another IK branch than its seed{how}: joints "
+                f"{list(self.joints)} moved by more than {BRANCH_JUMP_RAD} rad, |q - q_seed| = "
+                f"{self.distance:.3g} rad; give station.q_seeds near the posture you want")
 
 
 def _check_object(obj: ObjectConfig) -> None:
@@ -74,22 +128,55 @@ def _check_object(obj: ObjectConfig) -> None:
     com = np.asarray(obj.p_OoOcm_O, dtype=float)
     if com.shape != (3,) or not np.all(np.isfinite(com)):
         raise ValueError(f"object.p_OoOcm_O must be three finite numbers, got {obj.p_OoOcm_O}")
-    if np.any(np.abs(com) > size / 2):
-        raise ValueError(f"object.p_OoOcm_O = {obj.p_OoOcm_O} lies outside the box of size {obj.size}")
+    if obj.I_OcmOcm_O is None:
+        if np.any(np.abs(com) > size / 2):
+            raise ValueError(f"object.p_OoOcm_O = {obj.p_OoOcm_O} lies outside the box of size {obj.size} "
+                             "(a solid box's centre of mass; give object.I_OcmOcm_O for another body)")
+    else:
+        object_rotational_inertia(obj)  # raises naming the field
+
+
+def object_rotational_inertia(obj: ObjectConfig) -> np.ndarray:
+    """I_OcmOcm_O (3x3) of object.I_OcmOcm_O = [Ixx, Iyy, Izz, Ixy, Ixz, Iyz], checked:
+    symmetric positive definite with principal moments obeying the triangle inequality."""
+    try:
+        I6 = np.asarray(obj.I_OcmOcm_O, dtype=float)
+    except (TypeError, ValueError):
+        I6 = np.zeros(0)
+    if I6.shape != (6,) or not np.all(np.isfinite(I6)):
+        raise ValueError(f"object.I_OcmOcm_O must be 6 finite numbers [Ixx, Iyy, Izz, Ixy, Ixz, Iyz] (kg m^2), "
+                         f"got {obj.I_OcmOcm_O}")
+    Ixx, Iyy, Izz, Ixy, Ixz, Iyz = I6
+    I = np.array([[Ixx, Ixy, Ixz], [Ixy, Iyy, Iyz], [Ixz, Iyz, Izz]])
+    lam = np.linalg.eigvalsh(I)
+    if lam[0] <= 0:
+        raise ValueError(f"object.I_OcmOcm_O = {obj.I_OcmOcm_O} is not positive definite "
+                         f"(principal moments {lam.round(12).tolist()} kg m^2)")
+    if lam[0] + lam[1] < lam[2] * (1 - 1e-12):
+        raise ValueError(f"object.I_OcmOcm_O = {obj.I_OcmOcm_O} violates the triangle inequality of a rigid body "
+                         f"(principal moments {lam.round(12).tolist()}: {lam[0]:.6g} + {lam[1]:.6g} < {lam[2]:.6g})")
+    return I
 
 
 def object_grasp_frames(obj: ObjectConfig):
-    """X_OG1, X_OG2: where the hands' grasp frames sit on the object."""
+    """X_OG1, X_OG2: where the hands' grasp frames sit on the object (the
+    config's, else the centres of the -x and +x faces, oriented as O)."""
     half = obj.size[0] / 2
-    return RigidTransform([-half, 0.0, 0.0]), RigidTransform([half, 0.0, 0.0])
+    X_OG1 = RigidTransform([-half, 0.0, 0.0]) if obj.X_OG1 is None else obj.X_OG1.GetDeterministicValue()
+    X_OG2 = RigidTransform([half, 0.0, 0.0]) if obj.X_OG2 is None else obj.X_OG2.GetDeterministicValue()
+    return X_OG1, X_OG2
 
 
 def object_spatial_inertia(obj: ObjectConfig) -> SpatialInertia:
-    """M_OOo_O: a solid box's rotational inertia about its centre of mass Ocm,
-    with Ocm at the (possibly off-centre) p_OoOcm_O, taken about Oo and
-    expressed in O (Drake's SolidBoxWithMass about Ocm, shifted to Oo)."""
-    M_OOcm_O = SpatialInertia.SolidBoxWithMass(obj.mass, *obj.size)
-    return M_OOcm_O.Shift(-np.asarray(obj.p_OoOcm_O, dtype=float))  # p_OcmOo_O
+    """M_OOo_O: the object's spatial inertia about Oo, expressed in O: its
+    rotational inertia about its centre of mass Ocm (object.I_OcmOcm_O, else a
+    solid box's, Drake's SolidBoxWithMass) with Ocm at p_OoOcm_O, shifted to Oo."""
+    p_OoOcm_O = np.asarray(obj.p_OoOcm_O, dtype=float)
+    if obj.I_OcmOcm_O is None:
+        M_OOcm_O = SpatialInertia.SolidBoxWithMass(obj.mass, *obj.size)
+        return M_OOcm_O.Shift(-p_OoOcm_O)  # p_OcmOo_O
+    return SpatialInertia.MakeFromCentralInertia(obj.mass, p_OoOcm_O,
+                                                 RotationalInertia(object_rotational_inertia(obj)))
 
 
 @dataclass
@@ -107,6 +194,28 @@ class StationParts:
     config: StationConfig
     control_model: ControlModel
     weld_joint: object  # the WeldJoint holding the object on hand 1
+    # Arms that landed on another IK branch than their seed (also issued as IkBranchWarning).
+    branch_reports: tuple = ()
+
+    @property
+    def arm_names(self) -> tuple:
+        return self.control_model.arm_names
+
+    @property
+    def joint_names(self) -> tuple:
+        return self.control_model.joint_names
+
+    @property
+    def nq_arms(self) -> tuple:
+        return self.control_model.nq_arms
+
+    @property
+    def nq(self) -> int:
+        return self.control_model.nq
+
+    @property
+    def arm_slices(self) -> tuple:
+        return self.control_model.arm_slices
 
     def g_o(self) -> np.ndarray:
         """The object's gravity wrench g_o = [-m g_W; 0] (3.30) (the left-hand-side
@@ -143,8 +252,7 @@ def MakeDualArmStation(config: StationConfig | None = None, name: str = "station
         raise ValueError(
             f"time_step must be positive (the weld constraint needs a discrete plant), got {config.time_step}"
         )
-    if len(config.q_seed) != 7 or not np.all(np.isfinite(config.q_seed)):
-        raise ValueError(f"q_seed must be 7 finite joint angles, got {config.q_seed}")
+    options = config.model_options()
 
     builder = DiagramBuilder()
     plant, scene_graph = AddMultibodyPlant(
@@ -156,7 +264,7 @@ def MakeDualArmStation(config: StationConfig | None = None, name: str = "station
         builder,
     )
     plant.set_name("plant")
-    arms = add_arms(plant, config.scene_file)
+    arms = add_arms(plant, config.scene_file, options)
 
     obj = config.object
     instance = plant.AddModelInstance("object")
@@ -178,10 +286,14 @@ def MakeDualArmStation(config: StationConfig | None = None, name: str = "station
     plant.Finalize()
     check_joint_order(plant, arms)
 
-    control_model = ControlModel(config.scene_file)
+    control_model = ControlModel(config.scene_file, options)
     X_WO = obj.X_WO.GetDeterministicValue()
-    seeds = _seeds(np.asarray(config.q_seed, dtype=float))
-    q0 = solve_grasp_configuration(control_model, *grasp_targets(X_WO, X_OG1, X_OG2), seeds=seeds)
+    arm_seeds = _arm_seeds(config, control_model)
+    solution = solve_closed_chain(control_model, *grasp_targets(X_WO, X_OG1, X_OG2), seeds=_seeds(arm_seeds))
+    q0 = solution.q
+    reports = branch_reports(control_model, q0, arm_seeds, solution.seed_index)
+    for report in reports:
+        warnings.warn(report.message(), IkBranchWarning, stacklevel=2)
     plant.SetDefaultPositions(q0)
 
     sensor = builder.AddSystem(GraspWrenchSensor(plant, control_model))
@@ -198,20 +310,66 @@ def MakeDualArmStation(config: StationConfig | None = None, name: str = "station
     builder.ExportOutput(scene_graph.get_query_output_port(), "query_object")
     diagram = builder.Build()
     diagram.set_name(name)
-    return StationParts(diagram, plant, scene_graph, arms, body, X_OG1, X_OG2, q0, config, control_model, weld)
+    return StationParts(diagram, plant, scene_graph, arms, body, X_OG1, X_OG2, q0, config, control_model, weld,
+                        tuple(reports))
 
 
-def _seeds(q_seed):
-    """Seeds for the closed-chain solve: the given posture, then variants with
-    the elbow and wrist flipped (the IK converges to the nearest branch)."""
+def _arm_seeds(config: StationConfig, model: ControlModel) -> tuple:
+    """Each arm's seed (n_i): station.q_seeds, else station.q_seed for an arm
+    with len(q_seed) joints; ValueError naming the field otherwise."""
+    names, n = model.arm_names, model.nq_arms
+    if config.q_seeds is not None:
+        if len(config.q_seeds) != 2:
+            raise ValueError(f"station.q_seeds must hold two seeds ({names[0]}, {names[1]}), "
+                             f"got {len(config.q_seeds)}")
+        seeds = []
+        for i, seed in enumerate(config.q_seeds):
+            a = np.asarray(seed, dtype=float)
+            if a.shape != (n[i],) or not np.all(np.isfinite(a)):
+                raise ValueError(f"station.q_seeds[{i}] (arm '{names[i]}') must be {n[i]} finite joint angles, "
+                                 f"got {seed}")
+            seeds.append(a)
+        return tuple(seeds)
+    q_seed = np.asarray(config.q_seed, dtype=float)
+    if q_seed.ndim != 1 or not np.all(np.isfinite(q_seed)):
+        raise ValueError(f"station.q_seed must be finite joint angles, got {config.q_seed}")
+    for i in range(2):
+        if n[i] != q_seed.size:
+            raise ValueError(f"station.q_seed has {q_seed.size} joint angles but arm '{names[i]}' has {n[i]} joints: "
+                             f"give each arm's seed in station.q_seeds: [[{n[0]} angles], [{n[1]} angles]]")
+    return q_seed.copy(), q_seed.copy()
+
+
+def _seeds(arm_seeds) -> list:
+    """Seeds (n1 + n2) for the closed-chain solve: the arms' own postures, then
+    variants with the elbow (joint n - 3) and the last wrist pitch (joint n - 1)
+    flipped (joints 4 and 6 of the iiwa, 3 and 5 of a UR arm), then a generic
+    posture; the IK converges to the nearest branch of each."""
     seeds = []
-    for s4, s6 in ((1, 1), (1, -1), (-1, 1), (-1, -1)):
-        arm = q_seed.copy()
-        arm[3] *= s4
-        arm[5] *= s6
-        seeds.append(np.r_[arm, arm])
-    seeds.append(np.zeros(14) + 0.1)
+    for s_elbow, s_wrist in ((1, 1), (1, -1), (-1, 1), (-1, -1)):
+        arms = []
+        for seed in arm_seeds:
+            arm = seed.copy()
+            if arm.size >= 4:
+                arm[-4] *= s_elbow
+                arm[-2] *= s_wrist
+            arms.append(arm)
+        seeds.append(np.concatenate(arms))
+    seeds.append(np.full(sum(a.size for a in arm_seeds), 0.1))
     return seeds
+
+
+def branch_reports(model: ControlModel, q: np.ndarray, arm_seeds, seed_index) -> list:
+    """The arms whose solution q differs from their own seed by more than
+    BRANCH_JUMP_RAD in some joint, or that converged only from a variant seed."""
+    reports = []
+    for i, (sl, seed) in enumerate(zip(model.arm_slices, arm_seeds)):
+        d = np.abs(q[sl] - seed)
+        moved = tuple(int(j) + 1 for j in np.flatnonzero(d > BRANCH_JUMP_RAD))
+        if moved or seed_index[i] != 0:
+            reports.append(BranchReport(model.arm_names[i], moved, float(np.linalg.norm(q[sl] - seed)),
+                                        int(seed_index[i])))
+    return reports
 
 
 @dataclass

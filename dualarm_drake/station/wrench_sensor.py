@@ -8,7 +8,8 @@ i alone (its own links, rotors and joint damping, without the object) read
 
   M_i(q) vdot_i + C_i(q, v) v_i + g_i(q) + D_i v_i = tau_i - J_WGi(q)^T h_i
 
-and the arm's joint space gives six of its seven equations to the wrench:
+and the arm's joint space gives six of its n_i equations to the wrench (all
+of them for a 6-joint arm):
 
   J_WGi^T h_i = r_i,   r_i = tau_i - ID_i(q, v, vdot) - D_i v_i       (*)
   h_i = (J_WGi J_WGi^T)^-1 J_WGi r_i                                  (**)
@@ -45,9 +46,9 @@ at its limit (SAP's limit constraint) would add that constraint's torque to r_i.
 The sensor keeps one scratch context of the arms' model, set whole by every
 sample: one sensor serves one simulation thread at a time.
 
-  input  "state"                     [q; v] (28): the plant's state, rad, rad/s
-  input  "generalized_acceleration"  vdot (14): the plant's accelerations, rad/s^2
-  input  "net_actuation"             tau (14): the joint torques the plant applied, N m
+  input  "state"                     [q; v] (2n, n = n1 + n2): the plant's state, rad, rad/s
+  input  "generalized_acceleration"  vdot (n): the plant's accelerations, rad/s^2
+  input  "net_actuation"             tau (n): the joint torques the plant applied, N m
   output "h"                         [f1; mu1; f2; mu2] (12), N and N m, at p_1 and
                                      p_2, in world (linear part first)
 """
@@ -78,19 +79,20 @@ def pre_step_state(x, vdot, dt, out=None):
 @compiled
 def hand_wrench(J_WG, r):
     """h = (J J^T)^-1 J r (**): the wrench [f; mu] (6) at the grasp point whose
-    generalized force J^T h is the arm's joint residual r (7) of (*).  `J_WG`
-    is the 6x7 Jacobian of the grasp frame in Drake's row order [w; v]."""
+    generalized force J^T h is the arm's joint residual r (n_i) of (*).  `J_WG`
+    is the 6 x n_i Jacobian of the grasp frame in Drake's row order [w; v]."""
     J = np.ascontiguousarray(J_WG[LINEAR_FIRST_ROWS])  # rows [v; w]: J^T [f; mu] is the joint torque
     return np.linalg.solve(J @ J.T, J @ r)
 
 
 @compiled
-def hand_wrenches(J_WG1, J_WG2, r):
-    """h = [h1; h2] (12) from the 6x14 grasp-frame Jacobians (Drake's rows [w; v])
-    of the two arms and the joint residual r = [r1; r2] (14) of (*)."""
+def hand_wrenches(J_WG1, J_WG2, r, n1):
+    """h = [h1; h2] (12) from the 6 x (n1 + n2) grasp-frame Jacobians (Drake's
+    rows [w; v]) of the two arms and the joint residual r = [r1; r2] (n1 + n2)
+    of (*); arm 1 has the first n1 joints."""
     h = np.empty(12)
-    h[:6] = hand_wrench(J_WG1[:, :7], r[:7])
-    h[6:] = hand_wrench(J_WG2[:, 7:], r[7:])
+    h[:6] = hand_wrench(J_WG1[:, :n1], r[:n1])
+    h[6:] = hand_wrench(J_WG2[:, n1:], r[n1:])
     return h
 
 
@@ -173,9 +175,9 @@ class GraspWrenchSensor(LeafSystem):
     ControlModel of the same two arms alone (its plant, and its grasp frames
     G1, G2), which the sensor evaluates in a context of its own.
 
-      input  "state"                     [q; v] (28), rad, rad/s
-      input  "generalized_acceleration"  vdot (14), rad/s^2
-      input  "net_actuation"             tau (14), N m
+      input  "state"                     [q; v] (2n, n = n1 + n2), rad, rad/s
+      input  "generalized_acceleration"  vdot (n), rad/s^2
+      input  "net_actuation"             tau (n), N m
       output "h"                         [f1; mu1; f2; mu2] (12), N, N m, at p_1, p_2, world
     """
 
@@ -185,6 +187,7 @@ class GraspWrenchSensor(LeafSystem):
         arms_plant = arms_model.plant
         self._arms_plant = arms_plant
         self._G1, self._G2 = arms_model.G1, arms_model.G2
+        self._n1 = int(arms_model.nq_arms[0])
         self._W = arms_plant.world_frame()
         self._context = arms_plant.CreateDefaultContext()  # scratch: fully set by every sample
         self._x_n = np.empty(arms_plant.num_multibody_states())  # scratch: the sample's state
@@ -232,4 +235,4 @@ class GraspWrenchSensor(LeafSystem):
         kV, W = JacobianWrtVariable.kV, self._W
         J_WG1 = plant.CalcJacobianSpatialVelocity(pc, kV, self._G1, self._origin, W, W)
         J_WG2 = plant.CalcJacobianSpatialVelocity(pc, kV, self._G2, self._origin, W, W)
-        output.SetFromVector(hand_wrenches(J_WG1, J_WG2, r))
+        output.SetFromVector(hand_wrenches(J_WG1, J_WG2, r, self._n1))

@@ -1,7 +1,8 @@
 """Closed-loop inverse kinematics (CLIK) of the cooperative task, (3.20)-(3.28).
 
 The CLIK is a kinematic integrator: it does not move the robot.  Its discrete
-state is the desired joint configuration q_d (14); every `period` seconds
+state is the desired joint configuration q_d (n = n1 + n2, the joints of the
+scene's two arms); every `period` seconds
 
   qdot = J# (v_d + K e) + (I - J# J) qdot_0                               (3.20)
   q_d <- q_d + period * qdot
@@ -89,13 +90,14 @@ class ClikConfig:
     # The criterion of the null-space velocity qdot_0 of (3.20): "joint_limits", "posture" or "none".
     null_space_criterion: str = "joint_limits"
     k_null: float = 1.0
-    # Posture for null_space_criterion == "posture" (14); None = the initial q_d.
+    # Posture for null_space_criterion == "posture" (n1 + n2); None = the initial q_d.
     q_posture: Optional[list[float]] = None
     # omega_a of (3.28): "desired" (omega_ad) or "previous" ((J_a qdot)[3:] of the previous step).
     omega_a: str = "desired"
 
-    def validate(self):
-        """Raises ValueError naming the offending field; returns self."""
+    def validate(self, nq: int | None = None):
+        """Raises ValueError naming the offending field; returns self.  With
+        `nq` (n1 + n2), q_posture must have nq entries."""
 
         def number(name, positive=False):
             value = getattr(self, name)
@@ -126,9 +128,10 @@ class ClikConfig:
             try:
                 q = np.asarray(self.q_posture, dtype=float)
             except (TypeError, ValueError):
-                raise ValueError(f"clik.q_posture must be 14 numbers, got {self.q_posture!r}") from None
-            if q.shape != (14,):
-                raise ValueError(f"clik.q_posture must have 14 entries, got shape {q.shape}")
+                raise ValueError(f"clik.q_posture must be numbers (one per joint), got {self.q_posture!r}") from None
+            if q.ndim != 1 or (nq is not None and q.shape != (nq,)):
+                raise ValueError(f"clik.q_posture must have {nq or 'n1 + n2'} entries (one per joint of the scene's "
+                                 f"arms), got shape {q.shape}")
             if not np.all(np.isfinite(q)):
                 raise ValueError(f"clik.q_posture must be finite, got {self.q_posture!r}")
         return self
@@ -142,12 +145,12 @@ class ClikConfig:
 
 class ClikStep:
     """Everything one CLIK step computes at (q_d, reference); arrays in world,
-    read-only copies of the tick's (clik_law.CLIK_TICK):
+    read-only copies of the tick's (clik_law.clik_tick_dtype(n)):
 
-      qdot (14)         the qdot of (3.20)
+      qdot (n)          the qdot of (3.20)
       e (12)            task error (3.24)-(3.25)
       v_d (12)          desired task twist (3.27)-(3.28)
-      qdot_0 (14)       null-space velocity before projection
+      qdot_0 (n)        null-space velocity before projection
       omega_a (3)       the omega_a used in (3.28)
       omega_a_next (3)  (J_a qdot)[3:], the "previous" omega_a of the next step
     """
@@ -172,15 +175,10 @@ class _ClikScratch:
 
     __slots__ = ("plant_context", "tick", "status")
 
-    def __init__(self, plant_context):
+    def __init__(self, plant_context, n):
         self.plant_context = plant_context
-        self.tick = new_tick()
+        self.tick = new_tick(n)
         self.status = _OK
-
-
-def _joint_label(i: int) -> str:
-    arm, joint = divmod(i, 7)
-    return f"q_d[{i}] (arm {arm + 1} joint {joint + 1}, iiwa_{arm + 1}::iiwa_joint_{joint + 1})"
 
 
 class ClikIntegrator(LeafSystem):
@@ -197,7 +195,7 @@ class ClikIntegrator(LeafSystem):
         - e
         - sigma_min
 
-    ClikIntegrator(control_model, config, q_d0): discrete state q_d (14, rad),
+    ClikIntegrator(control_model, config, q_d0): discrete state q_d (n, rad; n = n1 + n2),
     initialised to q_d0 and updated every config.period s by
     q_d <- q_d + period qdot, qdot of (3.20) with e (3.24)-(3.25) and
     v_d (3.27)-(3.28) evaluated at q_d; omega_a of (3.28) is omega_ad
@@ -211,19 +209,20 @@ class ClikIntegrator(LeafSystem):
                               (6, m/s and rad/s, W), p_rd_a (3, m, absolute
                               frame), R_rd1 (9, row-major, frame 1), pdot_rd_a
                               (3, m/s, absolute frame), omega_rd1 (3, rad/s, frame 1)
-      output q_d        (14)  the state q_d, rad, q = [q_1; q_2]
-      output qdot_d     (14)  the qdot of (3.20) at the current q_d and inputs,
+      output q_d        (n)   the state q_d, rad, q = [q_1; q_2]
+      output qdot_d     (n)   the qdot of (3.20) at the current q_d and inputs,
                               rad/s: exactly the one the next update applies
       output e          (12)  task error [e_a; e_r] at q_d, (3.24)-(3.25), W:
                               [m; sin-of-angle (1); m; sin-of-angle (1)]
-      output sigma_min  (1)   smallest singular value of J (12x14) at q_d, for
+      output sigma_min  (1)   smallest singular value of J (12 x n) at q_d, for
                               logs (units of J: m/rad and 1), accurate to
                               clik_law.SIGMA_RTOL
     """
 
     def __init__(self, control_model: ControlModel, config: ClikConfig, q_d0):
         super().__init__()
-        self._config = config.validate()
+        self._n = n = control_model.nq
+        self._config = config.validate(n)
         self._model = control_model
         self._q_lower = np.asarray(control_model.q_lower, dtype=float)
         self._q_upper = np.asarray(control_model.q_upper, dtype=float)
@@ -260,14 +259,14 @@ class ClikIntegrator(LeafSystem):
         self._tick = self.DeclareCacheEntry(
             description="clik tick",
             value_producer=ValueProducer(
-                allocate=lambda: AbstractValue.Make(_ClikScratch(control_model.CreateDefaultContext())),
+                allocate=lambda: AbstractValue.Make(_ClikScratch(control_model.CreateDefaultContext(), n)),
                 calc=self._calc_tick,
             ),
             prerequisites_of_calc={self.xd_ticket(), self.all_input_ports_ticket()},
         )
         self.DeclareStateOutputPort("q_d", self._q_index)  # a copy of the state, no Python per evaluation
         self.DeclareVectorOutputPort(
-            "qdot_d", 14, lambda c, out: out.SetFromVector(self._eval_tick(c).tick["qdot"]),
+            "qdot_d", n, lambda c, out: out.SetFromVector(self._eval_tick(c).tick["qdot"]),
             prerequisites_of_calc={self._tick.ticket()},
         )
         self.DeclareVectorOutputPort(
@@ -318,7 +317,7 @@ class ClikIntegrator(LeafSystem):
         return ClikStep(self._eval_tick(context).tick)
 
     def EvalTaskJacobian(self, context):
-        """(J (12x14), sigma_min, lambda^2) at the context's q_d (the reference input must be connected)."""
+        """(J (12 x n), sigma_min, lambda^2) at the context's q_d (the reference input must be connected)."""
         tick = self._eval_tick(context).tick
         return tick["J"].copy(), self._calc_sigma(context), float(tick["lambda2"])
 
@@ -326,8 +325,9 @@ class ClikIntegrator(LeafSystem):
 
     def _check_q(self, name, q):
         q = np.array(q, dtype=float)
-        if q.shape != (14,):
-            raise ValueError(f"{name} must have 14 entries, got shape {q.shape}")
+        if q.shape != (self._n,):
+            raise ValueError(f"{name} must have {self._n} entries (one per joint of the scene's arms), "
+                             f"got shape {q.shape}")
         if not np.all(np.isfinite(q)):
             raise ValueError(f"{name} must be finite, got {q}")
         bad = np.flatnonzero((q < self._q_lower) | (q > self._q_upper))
@@ -335,7 +335,7 @@ class ClikIntegrator(LeafSystem):
             i = int(bad[0])
             raise ValueError(
                 f"{name}[{i}] = {q[i]:.6g} is outside the joint limits "
-                f"[{self._q_lower[i]:.6g}, {self._q_upper[i]:.6g}] of {_joint_label(i)}"
+                f"[{self._q_lower[i]:.6g}, {self._q_upper[i]:.6g}] of {self._joint_label(i)}"
             )
         return q
 
@@ -344,13 +344,16 @@ class ClikIntegrator(LeafSystem):
             return context.get_discrete_state_vector().get_value()
         return context.get_discrete_state(self._q_index).get_value()
 
+    def _joint_label(self, i: int) -> str:
+        return "q_d" + self._model.joint_label(i)[1:]
+
     def _limit_error(self, q, i, when):
         if not math.isfinite(q[i]):
-            return RuntimeError(f"CLIK {when}: {_joint_label(i)} is not finite ({q[i]})")
+            return RuntimeError(f"CLIK {when}: {self._joint_label(i)} is not finite ({q[i]})")
         side = "upper" if q[i] > self._q_upper[i] else "lower"
         limit = self._q_upper[i] if side == "upper" else self._q_lower[i]
         return RuntimeError(
-            f"CLIK {when}: {_joint_label(i)} = {q[i]:.6g} left its {side} joint limit {limit:.6g} "
+            f"CLIK {when}: {self._joint_label(i)} = {q[i]:.6g} left its {side} joint limit {limit:.6g} "
             "(the reference is out of reach or too fast; the CLIK does not clamp)"
         )
 
@@ -394,7 +397,7 @@ class ClikIntegrator(LeafSystem):
             )
         bad = np.flatnonzero(~np.isfinite(k.tick["qdot"]))
         raise RuntimeError(
-            f"CLIK: qdot of {_joint_label(int(bad[0]))} is not finite "
+            f"CLIK: qdot of {self._joint_label(int(bad[0]))} is not finite "
             f"(sigma_min = {sigma:.3g}; is the reference finite?)"
         )
 

@@ -4,7 +4,7 @@ One CLIK step at q_d = q (docs/method.md section 3):
 
   qdot = J# (v_d + K e) + (I - J# J) qdot_0                               (3.20)
 
-  J        task Jacobian [J_a; J_r] (12x14) of (3.17), (3.19)
+  J        task Jacobian [J_a; J_r] (12 x n, n = n1 + n2) of (3.17), (3.19)
   e        task error [e_a; e_r] (12) of (3.24), (3.25)
   v_d      desired task twist [v_ad; v_rd] (12) of (3.27), (3.28), with the
            omega_a of (3.28) either omega_ad ("desired") or the previous
@@ -17,7 +17,7 @@ One CLIK step at q_d = q (docs/method.md section 3):
   qdot_0   null-space velocity, qdot_0 = gain * (target - q) elementwise
            (`NullSpaceAttractor`, chosen by criterion at construction)
 
-Because J# J != I for a redundant J, (3.20) is evaluated as
+Because J# J != I for a redundant J (n > 12), (3.20) is evaluated as
 qdot = qdot_0 + J^T (J J^T + lambda^2 I)^-1 (v_d + K e - J qdot_0): one 12x12
 solve, no pseudo-inverse is formed.
 
@@ -33,10 +33,12 @@ lambda^2 (it needs sigma_min^2 = lambda_min(A) itself) but not for a logged
 sigma_min near a singularity; `sigma_min_of_gram` says whether the value is
 accurate to SIGMA_RTOL, and only such values become a Weyl reference.
 
-Data (numpy structured records, so one compiled call takes them by name):
-  CLIK_LAW   the constants of one ClikIntegrator (`clik_law`)
+Data (numpy structured records, so one compiled call takes them by name),
+one record type per joint count n (`clik_law_dtype(n)`, `clik_tick_dtype(n)`;
+numba compiles `clik_tick` once per n):
+  CLIK_LAW   the constants of one ClikIntegrator (`clik_law`; n = 14: two iiwa)
   CLIK_TICK  everything one tick computes, and the Weyl reference kept
-             between ticks (`new_tick`)
+             between ticks (`new_tick`; n = 14)
 The stacked reference input is read through reference_ports.REFERENCE_SLICES.
 
 Cost: the whole compiled tick takes about 5 us (its ~60 small temporaries
@@ -49,6 +51,7 @@ slices; numba re-compiles it when this file changes, not when only those
 change.  After editing them, delete dualarm_drake/systems/__pycache__/clik_law*.nb*.
 """
 
+import functools
 from dataclasses import dataclass
 from enum import IntEnum
 
@@ -94,38 +97,49 @@ class ClikStatus(IntEnum):
 
 _F = np.float64
 
-#: The constants of the law (`clik_law`).
-CLIK_LAW = np.dtype([
-    ("K", _F, (12,)),  # diagonal of K (3.20)
-    ("null_gain", _F, (14,)),  # qdot_0 = null_gain * (null_target - q)
-    ("null_target", _F, (14,)),
-    ("q_lower", _F, (14,)),  # joint limits of the control model
-    ("q_upper", _F, (14,)),
-    ("dt", _F),  # q_d <- q_d + dt qdot
-    ("sigma_threshold", _F),  # damping_lambda2
-    ("lambda_max", _F),
-    ("omega_a_previous", np.bool_),  # omega_a of (3.28): previous step's (True) or omega_ad (False)
-], align=True)
+@functools.lru_cache(maxsize=None)
+def clik_law_dtype(n: int) -> np.dtype:
+    """The record of the law's constants (`clik_law`) for n = n1 + n2 joints."""
+    return np.dtype([
+        ("K", _F, (12,)),  # diagonal of K (3.20)
+        ("null_gain", _F, (n,)),  # qdot_0 = null_gain * (null_target - q)
+        ("null_target", _F, (n,)),
+        ("q_lower", _F, (n,)),  # joint limits of the control model
+        ("q_upper", _F, (n,)),
+        ("dt", _F),  # q_d <- q_d + dt qdot
+        ("sigma_threshold", _F),  # damping_lambda2
+        ("lambda_max", _F),
+        ("omega_a_previous", np.bool_),  # omega_a of (3.28): previous step's (True) or omega_ad (False)
+    ], align=True)
 
-#: One tick at q_d (`new_tick`, `clik_tick`); arrays in world, linear rows first.
-CLIK_TICK = np.dtype([
-    ("J", _F, (12, 14)),  # task Jacobian [J_a; J_r]
-    ("A", _F, (12, 12)),  # J J^T
-    ("theta", _F),  # angle of R_r^1 (3.2)
-    ("sigma_min", _F),  # sigma_min(J) if this tick evaluated it, else NaN
-    ("sigma_min_exact", np.bool_),  # sigma_min is accurate to SIGMA_RTOL
-    ("lambda2", _F),  # lambda^2 of J#
-    ("qdot", _F, (14,)),  # the qdot of (3.20)
-    ("e", _F, (12,)),  # (3.24), (3.25)
-    ("v_d", _F, (12,)),  # (3.27), (3.28)
-    ("qdot_0", _F, (14,)),  # null-space velocity before projection
-    ("omega_a", _F, (3,)),  # the omega_a used in (3.28)
-    ("omega_a_next", _F, (3,)),  # (J_a qdot)[3:], the next step's omega_a (only if law.omega_a_previous)
-    ("q_next", _F, (14,)),  # q + dt qdot
-    ("bad_joint", np.int64),  # the joint of NEXT_OUT_OF_LIMITS, else -1
-    ("J_ref", _F, (12, 14)),  # Weyl reference, kept between ticks: a J ...
-    ("sigma_ref", _F),  # ... and its sigma_min (-inf: none yet)
-], align=True)
+
+@functools.lru_cache(maxsize=None)
+def clik_tick_dtype(n: int) -> np.dtype:
+    """The record of one tick at q_d (`new_tick`, `clik_tick`) for n joints;
+    arrays in world, linear rows first."""
+    return np.dtype([
+        ("J", _F, (12, n)),  # task Jacobian [J_a; J_r]
+        ("A", _F, (12, 12)),  # J J^T
+        ("theta", _F),  # angle of R_r^1 (3.2)
+        ("sigma_min", _F),  # sigma_min(J) if this tick evaluated it, else NaN
+        ("sigma_min_exact", np.bool_),  # sigma_min is accurate to SIGMA_RTOL
+        ("lambda2", _F),  # lambda^2 of J#
+        ("qdot", _F, (n,)),  # the qdot of (3.20)
+        ("e", _F, (12,)),  # (3.24), (3.25)
+        ("v_d", _F, (12,)),  # (3.27), (3.28)
+        ("qdot_0", _F, (n,)),  # null-space velocity before projection
+        ("omega_a", _F, (3,)),  # the omega_a used in (3.28)
+        ("omega_a_next", _F, (3,)),  # (J_a qdot)[3:], the next step's omega_a (only if law.omega_a_previous)
+        ("q_next", _F, (n,)),  # q + dt qdot
+        ("bad_joint", np.int64),  # the joint of NEXT_OUT_OF_LIMITS, else -1
+        ("J_ref", _F, (12, n)),  # Weyl reference, kept between ticks: a J ...
+        ("sigma_ref", _F),  # ... and its sigma_min (-inf: none yet)
+    ], align=True)
+
+
+#: The records of two 7-joint arms (n = 14).
+CLIK_LAW = clik_law_dtype(14)
+CLIK_TICK = clik_tick_dtype(14)
 
 
 # --------------------------------------------------------------------------
@@ -134,7 +148,7 @@ CLIK_TICK = np.dtype([
 
 @dataclass(frozen=True)
 class NullSpaceAttractor:
-    """qdot_0 = gain * (target - q) (elementwise, 14): the null-space velocity of (3.20)."""
+    """qdot_0 = gain * (target - q) (elementwise, n): the null-space velocity of (3.20)."""
 
     gain: np.ndarray
     target: np.ndarray
@@ -144,7 +158,7 @@ def null_space_attractor(criterion, k_null, q_lower, q_upper, q_posture) -> Null
     """The qdot_0 of each criterion as gain * (target - q):
 
       "joint_limits"  k_null grad w(q), w(q) = -1/(2n) sum_i ((q_i - qbar_i)/(q_max,i - q_min,i))^2
-                      (n = 14, qbar the range centres): gain = k_null / (n range^2), target = qbar
+                      (n = n1 + n2, qbar the range centres): gain = k_null / (n range^2), target = qbar
       "posture"       k_null (q_posture - q): gain = k_null, target = q_posture
       "none"          0: gain = 0 (target = qbar, unused)
     """
@@ -161,8 +175,8 @@ def null_space_attractor(criterion, k_null, q_lower, q_upper, q_posture) -> Null
 
 def clik_law(K, null_space: NullSpaceAttractor, q_lower, q_upper, dt, sigma_threshold, lambda_max,
              omega_a_previous) -> np.ndarray:
-    """The CLIK_LAW record (0-d, read-only) of these constants."""
-    law = np.zeros((), dtype=CLIK_LAW)
+    """The law record (0-d, read-only, `clik_law_dtype(n)` for n = len(q_lower)) of these constants."""
+    law = np.zeros((), dtype=clik_law_dtype(np.size(q_lower)))
     law["K"] = K
     law["null_gain"] = null_space.gain
     law["null_target"] = null_space.target
@@ -176,9 +190,9 @@ def clik_law(K, null_space: NullSpaceAttractor, q_lower, q_upper, dt, sigma_thre
     return law
 
 
-def new_tick() -> np.ndarray:
-    """A CLIK_TICK record (0-d) with no Weyl reference yet."""
-    tick = np.zeros((), dtype=CLIK_TICK)
+def new_tick(n: int = 14) -> np.ndarray:
+    """A tick record (0-d, `clik_tick_dtype(n)`) with no Weyl reference yet."""
+    tick = np.zeros((), dtype=clik_tick_dtype(n))
     tick["sigma_min"] = np.nan
     tick["sigma_ref"] = -np.inf
     tick["bad_joint"] = -1
@@ -277,9 +291,9 @@ def clik_joint_velocity(J, A, lambda2, x, qdot_0):
 @compiled
 def clik_tick(Jd_WG1, Jd_WG2, X_WG1, X_WG2, reference, omega_previous, q, law, tick):
     """One CLIK tick at q_d = q (within the limits: `first_outside`) into `tick`
-    (CLIK_TICK), with `law` (CLIK_LAW):
+    (clik_tick_dtype(n)), with `law` (clik_law_dtype(n)):
 
-    Jd_WG1, Jd_WG2  the grasp frames' Drake Jacobians at q (6x14, [w; v])
+    Jd_WG1, Jd_WG2  the grasp frames' Drake Jacobians at q (6 x n, [w; v])
     X_WG1, X_WG2    their poses at q (3x4 [R | p])
     reference       the stacked reference (reference_ports)
     omega_previous  omega_a of (3.28) if law.omega_a_previous (else unused)

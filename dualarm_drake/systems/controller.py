@@ -1,11 +1,14 @@
 """Joint-space control of the closed chain: PD (3.38), kinetostatic filtering
 (3.40) with the redundant-arm null-space term, and the internal-force loop (3.61).
 
-J below is blockdiag(J_WG1, J_WG2) (12x14, docs/method.md section 4), q~ = q_d - q.
+J below is blockdiag(J_WG1, J_WG2) (12 x n, n = n1 + n2 the joints of the scene's
+two arms, docs/method.md section 4), q~ = q_d - q.
 
   pd:        tau = Kp q~ + Kd (qdot_d - qdot) + g^(q) + J^T W# g^_o           (3.38)
   filtered:  tau = J^T W# W (J^T)# Kp q~ + N Kp q~ + Kd (qdot_d - qdot)
                    + g^ + J^T W# g^_o                                 (3.40) + extension
+             (N Kp q~ only on an arm with more than 6 joints: a 6-joint
+             arm's J_i is square, its null space empty: the chapter's (3.40))
              with filter_damping, the damping Kd (qdot_d - qdot) passes through
              the same filter J^T W# W (J^T)# + N                        [extension]
   force loop (optional, either mode):
@@ -61,8 +64,12 @@ and the updates.  A grasp Jacobian that loses rank at the measured q makes
 
 Discrete state (only with force_loop = True): one group of 13 numbers
   [h_f (6); z (6); primed (1)]   (primed = 0 until the first update);
-see `SetForceLoopState`.  With inertia_feedforward: one group of 15 numbers,
-[qdot_d at the previous tick (14); valid (1)], updated every `period`.
+see `SetForceLoopState`.  With inertia_feedforward: one group of n + 1 numbers,
+[qdot_d at the previous tick (n); valid (1)], updated every `period`.
+
+Sizes.  kp and kd are n numbers (n1 + n2, the scene's joints; the defaults
+are two iiwa arms' 14): `validate(nq)` checks them against the arms, and the
+controller does so with its control model.
 """
 
 import copy
@@ -128,7 +135,9 @@ class ControllerConfig:
     # h_f at the first tick (the wrist reading is no measurement then); None: h_int_d.
     initial_h_int: typing.Optional[list[float]] = None
 
-    def validate(self):
+    def validate(self, nq: int | None = None):
+        """Raises ValueError naming the offending field; returns self.  With
+        `nq` (n1 + n2), kp and kd must have nq entries."""
         if self.mode not in MODES:
             raise ValueError(f"controller.mode must be one of {MODES}, got '{self.mode}'")
         if self.null_space_projector not in NULL_SPACE:
@@ -136,8 +145,12 @@ class ControllerConfig:
                              f"got '{self.null_space_projector}'")
         for name in ("kp", "kd"):
             v = np.asarray(getattr(self, name), dtype=float)
-            if v.shape != (14,) or not np.all(np.isfinite(v)) or np.any(v < 0):
-                raise ValueError(f"controller.{name} must be 14 non-negative numbers, got {getattr(self, name)}")
+            if v.ndim != 1 or not np.all(np.isfinite(v)) or np.any(v < 0):
+                raise ValueError(f"controller.{name} must be non-negative numbers (one per joint), "
+                                 f"got {getattr(self, name)}")
+            if nq is not None and v.shape != (nq,):
+                raise ValueError(f"controller.{name} must have {nq} entries (one per joint of the scene's arms), "
+                                 f"got {v.size}")
         for name in ("object_mass_factor", "arm_gravity_factor", "k_f"):
             v = getattr(self, name)
             if not np.isfinite(v):
@@ -181,17 +194,17 @@ class KinetostaticFilterController(LeafSystem):
     ============== ==== ==================================================== ===== ============
     name           size meaning                                              frame units
     ============== ==== ==================================================== ===== ============
-    state (in)     28   plant state [q; v]: joint positions, velocities       --    rad, rad/s
-    q_d (in)       14   desired joint positions                              --    rad
-    qdot_d (in)    14   desired joint velocities                             --    rad/s
+    state (in)     2n   plant state [q; v]: joint positions, velocities       --    rad, rad/s
+    q_d (in)       n    desired joint positions                              --    rad
+    qdot_d (in)    n    desired joint velocities                             --    rad/s
     h (in)         12   measured hand wrenches [f1; mu1; f2; mu2] the hands  W     N, N m
                         exert on the object, at the grasp points; read only
                         by the force loop
-    actuation      14   joint torque applied: tau_commanded limited to the   --    N m
+    actuation      n    joint torque applied: tau_commanded limited to the   --    N m
     (out)               effort limits
-    tau_commanded  14   joint torque of the law, before limiting             --    N m
+    tau_commanded  n    joint torque of the law, before limiting             --    N m
     (out)
-    saturated      14   1.0 where |tau_commanded| > effort limit, else 0.0   --    1
+    saturated      n    1.0 where |tau_commanded| > effort limit, else 0.0   --    1
     (out)
     ============== ==== ==================================================== ===== ============
     """
@@ -199,7 +212,9 @@ class KinetostaticFilterController(LeafSystem):
     def __init__(self, control_model: ControlModel, config: ControllerConfig, object_estimate: ObjectEstimate):
         super().__init__()
         self._model = control_model
-        config = copy.deepcopy(config).validate()  # later edits of the caller's config do not leak in
+        n = self._n = control_model.nq  # n1 + n2
+        # later edits of the caller's config do not leak in
+        config = copy.deepcopy(config).validate(n)
         self._config = config
         p_G1Ocm = np.asarray(object_estimate.p_G1Ocm_G1, dtype=float)
         if p_G1Ocm.shape != (3,) or not np.all(np.isfinite(p_G1Ocm)):
@@ -219,17 +234,19 @@ class KinetostaticFilterController(LeafSystem):
             arm_gravity_factor=config.arm_gravity_factor, effort_limits=self._limits,
             filtered=config.mode == "filtered", projector=config.null_space_projector,
             filter_damping=config.filter_damping, feedforward=config.inertia_feedforward, period=config.period,
+            nq_arms=control_model.nq_arms,
         )
         self._dynamic = self._law.dynamically_consistent
         if self._dynamic:
             # The per-arm (J_i^T)# (controller_law.transpose_pinv_per_arm) needs M block-diagonal:
             # the arms share no body (structural, so one configuration tells).
             M = control_model.plant.CalcMassMatrix(control_model.CreateDefaultContext())
-            if np.any(M[:7, 7:]) or np.any(M[7:, :7]):
+            n1 = control_model.nq_arms[0]
+            if np.any(M[:n1, n1:]) or np.any(M[n1:, :n1]):
                 raise ValueError("control_model: the arms' mass matrix is not block-diagonal (the arms share a body)")
-        self._state = self.DeclareVectorInputPort("state", 28)
-        self._q_d = self.DeclareVectorInputPort("q_d", 14)
-        self._qdot_d = self.DeclareVectorInputPort("qdot_d", 14)
+        self._state = self.DeclareVectorInputPort("state", 2 * n)
+        self._q_d = self.DeclareVectorInputPort("q_d", n)
+        self._qdot_d = self.DeclareVectorInputPort("qdot_d", n)
         self._h = self.DeclareVectorInputPort("h", 12)
         self._plant = control_model.plant
         self._W = self._plant.world_frame()
@@ -237,8 +254,8 @@ class KinetostaticFilterController(LeafSystem):
         self._need_M = self._dynamic or config.inertia_feedforward
         self._qdot_prev = None
         if config.inertia_feedforward:
-            # [qdot_d at the previous tick (14); valid (1)]
-            self._qdot_prev = self.DeclareDiscreteState(15)
+            # [qdot_d at the previous tick (n); valid (1)]
+            self._qdot_prev = self.DeclareDiscreteState(n + 1)
             self.DeclarePeriodicDiscreteUpdateEvent(config.period, 0.0, self._update_qdot_prev)
         self._force_state = None
         if config.force_loop:
@@ -254,17 +271,17 @@ class KinetostaticFilterController(LeafSystem):
         self._tick = self.DeclareCacheEntry(
             description="controller tick",
             value_producer=ValueProducer(
-                allocate=lambda: AbstractValue.Make(_ControllerScratch(control_model.CreateDefaultContext())),
+                allocate=lambda: AbstractValue.Make(_ControllerScratch(control_model.CreateDefaultContext(), n)),
                 calc=self._calc_tick,
             ),
             prerequisites_of_calc={self.all_input_ports_ticket(), self.xd_ticket()},
         )
-        self.DeclareVectorOutputPort("actuation", 14, lambda c, out: out.SetFromVector(self._tick.Eval(c).out[1]))
+        self.DeclareVectorOutputPort("actuation", n, lambda c, out: out.SetFromVector(self._tick.Eval(c).out[1]))
         self.DeclareVectorOutputPort(
-            "tau_commanded", 14, lambda c, out: out.SetFromVector(self._tick.Eval(c).out[0])
+            "tau_commanded", n, lambda c, out: out.SetFromVector(self._tick.Eval(c).out[0])
         )
         self.DeclareVectorOutputPort(
-            "saturated", 14,
+            "saturated", n,
             lambda c, out: out.SetFromVector((np.abs(self._tick.Eval(c).out[0]) > self._limits).astype(float)),
         )
 
@@ -315,21 +332,22 @@ class KinetostaticFilterController(LeafSystem):
         state.get_mutable_discrete_state(self._force_state).SetFromVector(x)
 
     def _update_qdot_prev(self, context, discrete_state):
-        x = np.empty(15)
-        x[:14] = self._qdot_d.Eval(context)
-        x[14] = 1.0
+        n = self._n
+        x = np.empty(n + 1)
+        x[:n] = self._qdot_d.Eval(context)
+        x[n] = 1.0
         discrete_state.get_mutable_vector(self._qdot_prev).SetFromVector(x)
 
     def _calc_tick(self, context, value):
         """The control model at q (J_WG1, J_WG2 as Drake returns them, the grasp
         poses, Drake's gravity force, M and, with the feed-forward, C(q, qdot_d)
-        qdot_d), h_f, and [tau_commanded; actuation] (2x14) from
+        qdot_d), h_f, and [tau_commanded; actuation] (2 x n) from
         controller_law.ControllerLaw.torque, in this context's scratch."""
         k = value.get_mutable_value()
         plant, pc, W, cfg = self._plant, k.plant_context, self._W, self._config
         x = self._state.Eval(context)
         qdot_d = self._qdot_d.Eval(context)
-        plant.SetPositions(pc, x[:14])
+        plant.SetPositions(pc, x[:self._n])
         if self._qdot_prev is not None:
             plant.SetVelocities(pc, qdot_d)
             k.bias = plant.CalcBiasTerm(pc)  # C(q, qdot_d) qdot_d
@@ -350,10 +368,10 @@ class KinetostaticFilterController(LeafSystem):
                 k.h_f = filtered_internal_force(xd[_HF], self._h.Eval(context), k.X_WG1, k.X_WG2,
                                                 cfg.force_filter_a)  # a h_f[k-1] + (1 - a) V# h  (3.60)
             h_int_command = internal_force_command(self._h_int_d, k.h_f, xd[_Z], cfg.k_f, cfg.integral_gain)  # (3.61)
-        qdot_d_previous, has_previous = _ZERO14, False
+        qdot_d_previous, has_previous = k.bias, False  # (unused without the feed-forward)
         if self._qdot_prev is not None:
             xq = context.get_discrete_state(self._qdot_prev).get_value()
-            qdot_d_previous, has_previous = xq[:14], xq[14] != 0.0
+            qdot_d_previous, has_previous = xq[:self._n], xq[self._n] != 0.0
         try:
             k.out = self._law.torque(
                 state=x, q_d=self._q_d.Eval(context), qdot_d=qdot_d, Jd_WG1=k.Jd1, Jd_WG2=k.Jd2,
@@ -375,20 +393,21 @@ class _ControllerScratch:
 
     __slots__ = ("plant_context", "Jd1", "Jd2", "X_WG1", "X_WG2", "tau_g", "M", "bias", "h_f", "out")
 
-    def __init__(self, plant_context):
+    def __init__(self, plant_context, n):
         self.plant_context = plant_context
         self.Jd1 = self.Jd2 = self.X_WG1 = self.X_WG2 = self.tau_g = None
-        self.M = _EMPTY_M
-        self.bias = _ZERO14
+        self.M = _frozen(np.zeros((n, n)))
+        self.bias = _frozen(np.zeros(n))
         self.h_f = np.zeros(6)
-        self.out = np.zeros((2, 14))
+        self.out = np.zeros((2, n))
 
 
-_ORIGIN = np.zeros(3)
-_ZERO14 = np.zeros(14)
-_EMPTY_M = np.zeros((14, 14))
-for _a in (_ORIGIN, _ZERO14, _EMPTY_M):
-    _a.flags.writeable = False
+def _frozen(a):
+    a.flags.writeable = False
+    return a
+
+
+_ORIGIN = _frozen(np.zeros(3))
 
 
 def AddKinetostaticFilterController(

@@ -1,13 +1,16 @@
 """The joint torque of the controller, once (docs/method.md section 5).
 
-J = blockdiag(J_WG1, J_WG2) (12x14, linear rows first), q~ = q_d - q, and W#,
+J = blockdiag(J_WG1, J_WG2) (12 x n, n = n1 + n2 joints of the two arms,
+linear rows first), q~ = q_d - q, and W#,
 W, V, V# the grasp maps of dualarm_drake.math.grasp at the grasp points p_1,
 p_2 and the estimated centre of mass p_o = p_1 + R_1 p_G1Ocm_G1:
 
   pd:        tau = Kp q~ + Kd (qdot_d - qdot) + g^ + J^T W# g^_o                     (3.38)
   filtered:  tau = J^T W# W y + N tau_j + Kd (qdot_d - qdot) + g^ + J^T W# g^_o,     (3.40)
              y = (J^T)# tau_j, tau_j = Kp q~, N tau_j = tau_j - J^T y
-             [extension: the null-space term N tau_j; projector "none" drops it]
+             [extension: the null-space term N tau_j, only for an arm with more
+              than 6 joints (for a 6-joint arm J_i is square and N_i = 0, the
+              chapter's (3.40)); projector "none" drops it]
              [extension filter_damping: tau_j = Kp q~ + Kd (qdot_d - qdot), the
               damping then not added again]
   then       tau += J^T V x,  x = h_int,d + K_F (h_int,d - h_f) + K_I z             (3.61)
@@ -49,15 +52,17 @@ PROJECTORS = ("dynamic", "euclidean", "none")
 
 
 @compiled
-def arm_jacobian(Jd_WGi, arm):
-    """J_WGi (6x7, linear rows first): arm `arm`'s (0 or 1) columns of the grasp
-    frame's Jacobian as Drake returns it (6x14, rows [w; v])."""
-    return Jd_WGi[LINEAR_FIRST_ROWS, 7 * arm:7 * arm + 7]
+def arm_jacobian(Jd_WGi, arm, n1):
+    """J_WGi (6 x n_i, linear rows first): arm `arm`'s (0 or 1) columns of the grasp
+    frame's Jacobian as Drake returns it (6 x n, rows [w; v]); arm 1 has the first n1."""
+    if arm == 0:
+        return Jd_WGi[LINEAR_FIRST_ROWS, :n1]
+    return Jd_WGi[LINEAR_FIRST_ROWS, n1:]
 
 
 @compiled
 def blockdiag_transpose_times(J_WG1, J_WG2, w):
-    """J^T w (14) for J = blockdiag(J_WG1, J_WG2) and w = [w_1; w_2] (12)."""
+    """J^T w (n1 + n2) for J = blockdiag(J_WG1, J_WG2) and w = [w_1; w_2] (12)."""
     return np.concatenate((matvec(J_WG1.T, w[0:6]), matvec(J_WG2.T, w[6:12])))
 
 
@@ -65,10 +70,11 @@ def blockdiag_transpose_times(J_WG1, J_WG2, w):
 def transpose_pinv_per_arm(J_WG1, J_WG2, M, tau, dynamically_consistent):
     """y = (J^T)# tau (12), arm by arm: Euclidean, or dynamically consistent with the
     arms' diagonal blocks of M (docs/method.md section 5)."""
+    n1 = J_WG1.shape[1]
     if dynamically_consistent:
-        return np.concatenate((dynamically_consistent_transpose_pinv_times(J_WG1, M[0:7, 0:7], tau[0:7]),
-                               dynamically_consistent_transpose_pinv_times(J_WG2, M[7:14, 7:14], tau[7:14])))
-    return np.concatenate((transpose_pinv_times(J_WG1, tau[0:7]), transpose_pinv_times(J_WG2, tau[7:14])))
+        return np.concatenate((dynamically_consistent_transpose_pinv_times(J_WG1, M[:n1, :n1], tau[:n1]),
+                               dynamically_consistent_transpose_pinv_times(J_WG2, M[n1:, n1:], tau[n1:])))
+    return np.concatenate((transpose_pinv_times(J_WG1, tau[:n1]), transpose_pinv_times(J_WG2, tau[n1:])))
 
 
 @compiled
@@ -99,14 +105,15 @@ def internal_force_command(h_int_d, h_f, z, k_f, k_i):
 @compiled
 def joint_torque(state, q_d, qdot_d, Jd_WG1, Jd_WG2, X_WG1, X_WG2, tau_g, M, h_int_command, C_qdot_d,
                  qdot_d_previous, has_previous, kp, kd, p_G1Ocm_G1, g_o_hat, arm_gravity_factor, effort_limits,
-                 filtered, dynamically_consistent, null_space_term, filter_damping, feedforward, period):
-    """[tau_commanded; tau limited to +-effort_limits] (2x14) of the module
+                 filtered, dynamically_consistent, null_space_term, filter_damping, feedforward, period, n1):
+    """[tau_commanded; tau limited to +-effort_limits] (2 x n) of the module
     docstring.  The arguments are those of `ControllerLaw.torque`, then the
-    fields of `ControllerLaw` (which calls this)."""
-    q, v = state[0:14], state[14:28]
+    fields of `ControllerLaw` (which calls this); arm 1 has the first n1 joints."""
+    n = q_d.shape[0]
+    q, v = state[:n], state[n:]
     stiffness = kp * (q_d - q)  # Kp q~
     damping = kd * (qdot_d - v)  # Kd (qdot_d - qdot)
-    J_WG1, J_WG2 = arm_jacobian(Jd_WG1, 0), arm_jacobian(Jd_WG2, 1)
+    J_WG1, J_WG2 = arm_jacobian(Jd_WG1, 0, n1), arm_jacobian(Jd_WG2, 1, n1)
     p_W1, p_W2 = X_WG1[:, 3], X_WG2[:, 3]
     p_Wo = centre_of_mass_in_world(X_WG1, p_G1Ocm_G1)
     # tau = tau_joint + J^T w: the joint-space terms, and the hand wrenches w (12) that act through J^T.
@@ -115,11 +122,14 @@ def joint_torque(state, q_d, qdot_d, Jd_WG1, Jd_WG2, X_WG1, X_WG2, tau_g, M, h_i
         y = transpose_pinv_per_arm(J_WG1, J_WG2, M, tau_j, dynamically_consistent)  # (J^T)# tau_j
         # (3.40) kinetostatic filtering J^T W# W y, with the object weight J^T W# g^_o.
         w = W_pinv_times(p_W1, p_W2, p_Wo, W_times(p_W1, p_W2, p_Wo, y) + g_o_hat)
-        if null_space_term:  # + N tau_j = tau_j - J^T (J^T)# tau_j
-            tau_joint = tau_j.copy()
-            w -= y
-        else:
-            tau_joint = np.zeros(14)
+        tau_joint = np.zeros(n)
+        if null_space_term:  # + N tau_j = tau_j - J^T (J^T)# tau_j, per arm with more than 6 joints
+            if n1 > 6:
+                tau_joint[:n1] = tau_j[:n1]
+                w[:6] -= y[:6]
+            if n - n1 > 6:
+                tau_joint[n1:] = tau_j[n1:]
+                w[6:] -= y[6:]
         if not filter_damping:
             tau_joint += damping
     else:
@@ -130,7 +140,7 @@ def joint_torque(state, q_d, qdot_d, Jd_WG1, Jd_WG2, X_WG1, X_WG2, tau_g, M, h_i
     tau = tau_joint + blockdiag_transpose_times(J_WG1, J_WG2, w) - arm_gravity_factor * tau_g  # g^ = -factor tau_g
     if feedforward:
         tau += inertia_feedforward(M, C_qdot_d, qdot_d, qdot_d_previous, has_previous, period)
-    out = np.empty((2, 14))
+    out = np.empty((2, n))
     out[0] = tau
     out[1] = np.minimum(np.maximum(tau, -effort_limits), effort_limits)  # effort limits
     return out
@@ -140,14 +150,16 @@ def joint_torque(state, q_d, qdot_d, Jd_WG1, Jd_WG2, X_WG1, X_WG2, tau_g, M, h_i
 class ControllerLaw:
     """The constants of one controller's law (module docstring); `torque` evaluates it.
 
-    kp, kd: joint gains (14); p_G1Ocm_G1: the estimated centre of mass in grasp
+    kp, kd: joint gains (n = n1 + n2); p_G1Ocm_G1: the estimated centre of mass in grasp
     frame 1 (3, m); g_o_hat: the object weight estimate [-m^ g_vec; 0] (6, N, in
-    W); arm_gravity_factor: g^ = factor g; effort_limits (14, N m); filtered:
+    W); arm_gravity_factor: g^ = factor g; effort_limits (n, N m); filtered:
     (3.40), else (3.38); projector: "dynamic", "euclidean" or "none" (which
     (J^T)# and whether N tau_j is added); filter_damping; feedforward: add the
     inertia feed-forward; period: the tick (s) of qddot_d's backward difference.
     Derived: dynamically_consistent (the filtered law with projector "dynamic")
-    and null_space_term (projector other than "none").
+    and null_space_term (projector other than "none"; it acts on an arm only
+    if that arm has more than 6 joints).  nq_arms = (n1, n2): the joints of each
+    arm (default (7, 7), two iiwa arms).
     """
 
     kp: np.ndarray
@@ -161,11 +173,17 @@ class ControllerLaw:
     filter_damping: bool
     feedforward: bool
     period: float
+    nq_arms: tuple = (7, 7)
 
     def __post_init__(self):
         if self.projector not in PROJECTORS:
             raise ValueError(f"projector must be one of {PROJECTORS}, got '{self.projector}'")
-        for name, size in (("kp", 14), ("kd", 14), ("p_G1Ocm_G1", 3), ("g_o_hat", 6), ("effort_limits", 14)):
+        n1, n2 = (int(k) for k in self.nq_arms)
+        if n1 < 6 or n2 < 6:
+            raise ValueError(f"nq_arms must be two joint counts of at least 6, got {self.nq_arms}")
+        object.__setattr__(self, "nq_arms", (n1, n2))
+        n = n1 + n2
+        for name, size in (("kp", n), ("kd", n), ("p_G1Ocm_G1", 3), ("g_o_hat", 6), ("effort_limits", n)):
             a = np.array(getattr(self, name), dtype=float)
             if a.shape != (size,) or not np.all(np.isfinite(a)):
                 raise ValueError(f"{name} must be {size} finite numbers, got {getattr(self, name)}")
@@ -176,31 +194,31 @@ class ControllerLaw:
             object.__setattr__(self, name, kind(getattr(self, name)))
         object.__setattr__(self, "dynamically_consistent", self.filtered and self.projector == "dynamic")
         object.__setattr__(self, "null_space_term", self.projector != "none")
+        zero = np.zeros(n)
+        zero.flags.writeable = False
+        object.__setattr__(self, "_zero", zero)
 
     def torque(self, *, state, q_d, qdot_d, Jd_WG1, Jd_WG2, X_WG1, X_WG2, tau_g, M, h_int_command=None,
                C_qdot_d=None, qdot_d_previous=None, has_previous=False):
-        """[tau_commanded; tau limited] (2x14, N m) at one tick.
+        """[tau_commanded; tau limited] (2 x n, N m) at one tick.
 
-        state = [q; v] (28, rad, rad/s); q_d, qdot_d: desired (14 each); Jd_WG1,
-        Jd_WG2: the grasp frames' Jacobians as Drake returns them (6x14, rows
+        state = [q; v] (2n, rad, rad/s); q_d, qdot_d: desired (n each); Jd_WG1,
+        Jd_WG2: the grasp frames' Jacobians as Drake returns them (6 x n, rows
         [w; v], in W); X_WG1, X_WG2: the grasp poses (3x4 [R | p], W); tau_g:
         Drake's gravity generalized force (g = -tau_g, docs/method.md section 7); M:
-        the mass matrix (14x14; read only with the dynamic projector or the
+        the mass matrix (n x n; read only with the dynamic projector or the
         feed-forward).  h_int_command: x of (3.61) (6, `internal_force_command`),
         None without the force loop.  With the feed-forward: C_qdot_d = C(q,
-        qdot_d) qdot_d, qdot_d_previous (14) and has_previous (a previous tick
+        qdot_d) qdot_d, qdot_d_previous (n) and has_previous (a previous tick
         exists)."""
         if C_qdot_d is None:
             if self.feedforward:
                 raise ValueError("ControllerLaw.torque: the feed-forward needs C_qdot_d, qdot_d_previous and "
                                  "has_previous")
-            C_qdot_d = qdot_d_previous = _ZERO14
+            C_qdot_d = qdot_d_previous = self._zero
         # Positional: through numba's dispatcher keyword arguments cost about a microsecond per call.
         return joint_torque(state, q_d, qdot_d, Jd_WG1, Jd_WG2, X_WG1, X_WG2, tau_g, M, h_int_command, C_qdot_d,
                             qdot_d_previous, has_previous, self.kp, self.kd, self.p_G1Ocm_G1, self.g_o_hat,
                             self.arm_gravity_factor, self.effort_limits, self.filtered, self.dynamically_consistent,
-                            self.null_space_term, self.filter_damping, self.feedforward, self.period)
-
-
-_ZERO14 = np.zeros(14)
-_ZERO14.flags.writeable = False
+                            self.null_space_term, self.filter_damping, self.feedforward, self.period,
+                            self.nq_arms[0])

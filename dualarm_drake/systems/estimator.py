@@ -61,7 +61,7 @@ class InternalForceEstimator(LeafSystem):
     ============ ==== ===================================================== ===== ===========
     h (in)       12   measured hand wrenches [f1; mu1; f2; mu2] the hands   W     N, N m
                       exert on the object, at the grasp points
-    state (in)   28   plant state [q; v]; only q is used                    --    rad, rad/s
+    state (in)   2n   plant state [q; v]; only q is used                    --    rad, rad/s
     h_ext (out)  6    W h = [f; mu], the resultant on the object about its  W     N, N m
                       estimated centre of mass p_o (3.31)
     h_int (out)  6    V# h = [f_int; mu_int], the internal (squeeze)        W     N, N m
@@ -78,7 +78,8 @@ class InternalForceEstimator(LeafSystem):
         self._plant = control_model.plant
         self._G1, self._G2 = control_model.G1, control_model.G2
         self._h = self.DeclareVectorInputPort("h", 12)
-        self._state = self.DeclareVectorInputPort("state", 28)
+        self._n = control_model.nq  # n1 + n2
+        self._state = self.DeclareVectorInputPort("state", 2 * self._n)
         # Both outputs from one evaluation: the grasp poses at q and split_measured_wrench.
         self._values = self.DeclareCacheEntry(
             description="h_ext and h_int",
@@ -113,7 +114,7 @@ class InternalForceEstimator(LeafSystem):
     def _calc(self, context, value):
         k = value.get_mutable_value()
         pc = k.plant_context
-        self._plant.SetPositions(pc, self._state.Eval(context)[:14])
+        self._plant.SetPositions(pc, self._state.Eval(context)[:self._n])
         k.values = split_measured_wrench(  # (3.31), (3.60)
             self._G1.CalcPoseInWorld(pc).GetAsMatrix34(), self._G2.CalcPoseInWorld(pc).GetAsMatrix34(),
             self._p_G1Ocm_G1, self._h.Eval(context),

@@ -7,7 +7,7 @@ for a constant q_d, along motions that respect the closed chain, with the
 commanded torques applied (no saturation).  q~ = q_d - q.
 
 The station's plant holds the object welded to hand 1 by a WeldJoint, so its
-14x14 mass matrix M_full already contains the object's inertia:
+(n1 + n2) square mass matrix M_full already contains the object's inertia:
 1/2 qdot^T M_full qdot = 1/2 qdot^T M qdot + 1/2 v_o^T M_o v_o, the kinetic
 energy of arms (with the rotors' reflected inertia, as in the mass matrix) and
 object.  V therefore needs no separate object term.
@@ -34,15 +34,15 @@ import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import LeafSystem, ValueProducer
 
-from dualarm_drake.station.scene import ARM_NAMES, GRASP_FRAME
+from dualarm_drake.station.scene import find_arms
 
 
-def _gains(kp, kd):
+def _gains(kp, kd, n):
     kp = np.asarray(kp, dtype=float)
     kd = np.asarray(kd, dtype=float)
     for name, k in (("kp", kp), ("kd", kd)):
-        if k.shape != (14,) or not np.all(np.isfinite(k)) or np.any(k < 0):
-            raise ValueError(f"{name} must be 14 non-negative numbers, got {k}")
+        if k.shape != (n,) or not np.all(np.isfinite(k)) or np.any(k < 0):
+            raise ValueError(f"{name} must be {n} non-negative numbers (one per joint of the arms), got {k}")
     return kp, kd
 
 
@@ -59,7 +59,7 @@ class GravityCorrection:
                 raise ValueError(f"{name} must be finite, got {v}")
         self._plant = station_plant
         self._body = station_plant.GetBodyByName(object_body_name)
-        self._G1 = station_plant.GetFrameByName(GRASP_FRAME, station_plant.GetModelInstanceByName(ARM_NAMES[0]))
+        self._G1 = find_arms(station_plant).grasp_frames[0]  # arm 1's grasp frame
         self._p_G1Ocm_G1 = p
         self._m_hat = object_mass_factor * object_estimate.mass
         self._arm_factor = arm_gravity_factor
@@ -100,8 +100,9 @@ class LyapunovMonitor(LeafSystem):
         - V_o
 
     Ports (all joint-space; no frame):
-      input  state        (28) plant state [q; v] = [q1; q2; v1; v2], rad and rad/s
-      input  q_d          (14) desired joint positions, rad (held constant for (3.48))
+      input  state        (2n) plant state [q; v] = [q1; q2; v1; v2], rad and rad/s
+                               (n = n1 + n2, the arms' joints)
+      input  q_d          (n)  desired joint positions, rad (held constant for (3.48))
       output V            (1)  V of (3.44), J
       output dissipation  (1)  qdot^T Kd qdot, W (= -dV/dt by (3.48))
       output V_o          (1)  V_o of (3.56), J; only with an object estimate
@@ -116,16 +117,18 @@ class LyapunovMonitor(LeafSystem):
     def __init__(self, station_plant, kp, kd, object_estimate=None, object_mass_factor=1.0,
                  arm_gravity_factor=1.0, object_body_name="object"):
         super().__init__()
-        if station_plant.num_positions() != 14 or station_plant.num_velocities() != 14:
-            raise ValueError("station_plant must have 14 positions and 14 velocities (the two arms)")
+        n = sum(find_arms(station_plant).nq_arms)  # raises if the plant has not the scene's two arms
+        if station_plant.num_positions() != n or station_plant.num_velocities() != n:
+            raise ValueError(f"station_plant must have {n} positions and {n} velocities (the two arms' joints), got "
+                             f"{station_plant.num_positions()} / {station_plant.num_velocities()}")
         self._plant = station_plant
-        self._kp, self._kd = _gains(kp, kd)
+        self._kp, self._kd = _gains(kp, kd, n)
         self._correction = None
         if object_estimate is not None:
             self._correction = GravityCorrection(
                 station_plant, object_estimate, object_mass_factor, arm_gravity_factor, object_body_name)
-        self._state = self.DeclareVectorInputPort("state", 28)
-        self._q_d = self.DeclareVectorInputPort("q_d", 14)
+        self._state = self.DeclareVectorInputPort("state", 2 * n)
+        self._q_d = self.DeclareVectorInputPort("q_d", n)
         self._values = self.DeclareCacheEntry(
             description="V, dissipation, V_o",
             value_producer=ValueProducer(
