@@ -30,7 +30,7 @@ from dataclasses import dataclass
 import numpy as np
 from pydrake.multibody.tree import ModelInstanceIndex
 
-from dualarm_drake.station.scene import ARM_NAMES, GRASP_FRAME
+from dualarm_drake.station.scene import find_arms
 from dualarm_drake.station.station import ObjectEstimate
 from dualarm_drake.systems.controller import ControllerConfig
 
@@ -42,12 +42,12 @@ class LyapunovLog:
     V_o: np.ndarray | None  # (N,) or None
 
 
-def _gains(kp, kd):
+def _gains(kp, kd, n):
     out = []
     for name, k in (("kp", kp), ("kd", kd)):
         k = np.asarray(k, dtype=float)
-        if k.shape != (14,) or not np.all(np.isfinite(k)) or np.any(k < 0):
-            raise ValueError(f"{name} must be 14 non-negative numbers, got {k}")
+        if k.shape != (n,) or not np.all(np.isfinite(k)) or np.any(k < 0):
+            raise ValueError(f"{name} must be {n} non-negative numbers (one per joint of the arms), got {k}")
         out.append(k)
     return out
 
@@ -69,7 +69,7 @@ class _Potentials:
         others = [ModelInstanceIndex(i) for i in range(plant.num_model_instances())
                   if ModelInstanceIndex(i) not in (plant.world_body().model_instance(), self.object_instances[0])]
         self.other_instances = [i for i in others if plant.CalcTotalMass(context, [i]) > 0]
-        self.G1 = plant.GetFrameByName(GRASP_FRAME, plant.GetModelInstanceByName(ARM_NAMES[0]))
+        self.G1 = find_arms(plant).grasp_frames[0]  # arm 1's grasp frame
         self.p_G1Ocm_G1 = p.reshape(3, 1)
         self.m_hat = object_mass_factor * object_estimate.mass
         self.arm_factor = arm_gravity_factor
@@ -91,23 +91,24 @@ def lyapunov_from_log(station_plant, kp, kd, x, q_d, object_estimate=None, objec
     """V (3.44), the dissipation qdot^T Kd qdot (3.48) and, with an object
     estimate, V_o (3.56) along a log (the route of the module docstring).
 
-    station_plant: the station's MultibodyPlant (with the object); x: (N, 28)
-    plant states [q; v]; q_d: (14,) or (N, 14); the other arguments are those
+    station_plant: the station's MultibodyPlant (with the object, n = n1 + n2
+    positions); x: (N, 2n) plant states [q; v]; q_d: (n,) or (N, n); the other arguments are those
     of LyapunovMonitor (object_mass_factor, arm_gravity_factor as in the
     ControllerConfig)."""
-    kp, kd = _gains(kp, kd)
+    n = station_plant.num_positions()
+    kp, kd = _gains(kp, kd, n)
     x = np.asarray(x, dtype=float)
-    if x.ndim != 2 or x.shape[1] != 28:
-        raise ValueError(f"x must have shape (N, 28), got {x.shape}")
+    if x.ndim != 2 or x.shape[1] != 2 * n:
+        raise ValueError(f"x must have shape (N, {2 * n}), got {x.shape}")
     q_d = np.asarray(q_d, dtype=float)
-    q_d = np.broadcast_to(q_d, (len(x), 14)) if q_d.shape == (14,) else q_d
-    if q_d.shape != (len(x), 14):
-        raise ValueError(f"q_d must have shape (14,) or ({len(x)}, 14), got {q_d.shape}")
+    q_d = np.broadcast_to(q_d, (len(x), n)) if q_d.shape == (n,) else q_d
+    if q_d.shape != (len(x), n):
+        raise ValueError(f"q_d must have shape ({n},) or ({len(x)}, {n}), got {q_d.shape}")
     potentials = None
     if object_estimate is not None:
         potentials = _Potentials(station_plant, object_estimate, object_mass_factor, arm_gravity_factor,
                                  object_body_name)
-    q, v = x[:, :14], x[:, 14:]
+    q, v = x[:, :n], x[:, n:]
     q_tilde = q_d - q
     context = station_plant.CreateDefaultContext()
     kinetic = np.empty(len(x))
@@ -168,7 +169,7 @@ class LyapunovSeries:
 def lyapunov_series(station_plant, config: ControllerConfig, object_estimate: ObjectEstimate, t, x, q_d
                     ) -> LyapunovSeries:
     """V (3.44), V_o (3.56) and their power balances (3.48) along a log
-    (t (N,), x (N, 28), q_d (14,) or (N, 14)) with the controller's gains and
+    (t (N,), x (N, 2n), q_d (n,) or (N, n)) with the controller's gains and
     gravity estimates."""
     log = lyapunov_from_log(station_plant, config.kp, config.kd, x, q_d, object_estimate,
                             config.object_mass_factor, config.arm_gravity_factor)

@@ -11,10 +11,10 @@ y[k+1] = F(y[k]) by central finite differences, each evaluation a Drake
 Simulator advanced by one period from a perturbed copy of the rest context.
 y collects all the state that carries over a step:
 
-  "plant"       x = [q; v] (28), the plant's discrete state;
+  "plant"       x = [q; v] (2n, n = n1 + n2; 28 for two iiwa), the plant's discrete state;
   "controller"  the controller's discrete state (the force loop's h_f (6), its
                 integral z (6) when K_I > 0, the feed-forward's previous qdot_d
-                (14)); the force loop's "primed" flag (constant 1 after the first
+                (n)); the force loop's "primed" flag (constant 1 after the first
                 tick) and z with K_I = 0 (it feeds nothing back) are left out;
   "measurement" h (12), the wrist reading the controller will see: with sampled
                 output ports it is part of the plant's (abstract) state, the
@@ -88,18 +88,20 @@ class _StepMap:
         # Controller discrete state groups: which entries carry over (see the module docstring).
         self.ctrl_groups = []  # (group index, entry indices, eps, name)
         sub = ctrl.GetMyContextFromRoot(self.saved)
+        nq = self.nq = loop.parts.nq
+        force, feedforward = ctrl.force_loop_state_index(), ctrl.feedforward_state_index()
         for i in range(sub.num_discrete_state_groups()):
             size = sub.get_discrete_state(i).size()
-            if size == 13:  # the force loop: [h_f (6); z (6); primed]
+            if force is not None and i == int(force):  # the force loop: [h_f (6); z (6); primed]
                 self.ctrl_groups.append((i, np.arange(6), _EPS["h_f"], "h_f"))
                 if cfg.integral_gain > 0:
                     self.ctrl_groups.append((i, np.arange(6, 12), _EPS["z"], "z"))
-            elif size == 15:  # inertia feed-forward: [qdot_d prev (14); valid]
-                self.ctrl_groups.append((i, np.arange(14), _EPS["qdot_prev"], "qdot_prev"))
+            elif feedforward is not None and i == int(feedforward):  # [qdot_d prev (n); valid]
+                self.ctrl_groups.append((i, np.arange(nq), _EPS["qdot_prev"], "qdot_prev"))
             else:
                 raise ValueError(f"linearize: unknown controller state group {i} of size {size}")
         blocks, eps, n = [], [], 0
-        for name, size, e in (("plant", 28, np.r_[np.full(14, _EPS["q"]), np.full(14, _EPS["v"])]),):
+        for name, size, e in (("plant", 2 * nq, np.r_[np.full(nq, _EPS["q"]), np.full(nq, _EPS["v"])]),):
             blocks.append((name, slice(n, n + size)))
             eps.append(e)
             n += size
@@ -125,9 +127,9 @@ class _StepMap:
     def __call__(self, y) -> np.ndarray:
         loop, ctx = self.loop, self.context
         ctx.SetTimeStateAndParametersFrom(self.saved)
-        loop.plant.SetPositionsAndVelocities(loop.plant.GetMyMutableContextFromRoot(ctx), y[:28])
+        k = 2 * self.nq
+        loop.plant.SetPositionsAndVelocities(loop.plant.GetMyMutableContextFromRoot(ctx), y[:k])
         sub = loop.controller.GetMyMutableContextFromRoot(ctx)
-        k = 28
         for i, idx, _, _ in self.ctrl_groups:
             value = sub.get_discrete_state(i).get_value().copy()
             value[idx] = y[k:k + len(idx)]
@@ -171,10 +173,11 @@ def linearize_step_map(loop: "RegulationLoop", check_consistency: bool = False, 
         consistency = float(np.abs(A - A10).max() / np.abs(A).max())
     ev = np.linalg.eigvals(A)
     ev = ev[np.argsort(-np.abs(ev))]
-    dq_dv, dv_dv = A[:14, 14:28], A[14:28, 14:28]
+    nq = F.nq
+    dq_dv, dv_dv = A[:nq, nq:2 * nq], A[nq:2 * nq, nq:2 * nq]
     steps = float(np.sum(dq_dv * dv_dv) / (loop.time_step * np.sum(dv_dv * dv_dv)))
     return Linearization(
         A=A, y0=F.y0, blocks=F.blocks, eigenvalues=ev, spectral_radius=float(np.abs(ev).max()),
-        fixed_point_residual=float(np.abs(f0[:28] - F.y0[:28]).max()), step_check=step_check,
+        fixed_point_residual=float(np.abs(f0[:2 * nq] - F.y0[:2 * nq]).max()), step_check=step_check,
         steps_per_evaluation=steps, fd_consistency=consistency, wall_time=time.perf_counter() - start,
     )

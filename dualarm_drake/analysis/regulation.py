@@ -47,17 +47,18 @@ class RegulationLoop:
     The controller's "h" is the station's "h" plus a constant offset (zero in a
     run; the linearisation perturbs the wrist reading through it).  A constant
     wrench can be applied to the object (`apply_object_wrench`).  Logged at
-    `log_period` (default: every step): t, x (28), h (12), tau_commanded (14),
-    saturated (14).  config.period is set to the station's time step.
+    `log_period` (default: every step): t, x (2n, n = n1 + n2), h (12),
+    tau_commanded (n), saturated (n).  config.period is set to the station's time step.
     """
 
     def __init__(self, config: ControllerConfig, q_d=None, station_config: StationConfig | None = None,
                  object_estimate: ObjectEstimate | None = None, log_period: float | None = None):
         self.parts = MakeDualArmStation(station_config or StationConfig())
         self.time_step = self.parts.config.time_step
-        self.config = dataclasses.replace(copy.deepcopy(config), period=self.time_step).validate()
+        self.nq = self.parts.nq
+        self.config = dataclasses.replace(copy.deepcopy(config), period=self.time_step).validate(self.nq)
         self.estimate = object_estimate or object_estimate_from_station(self.parts)
-        self.q_d0 = self.parts.q0.copy() if q_d is None else vec14("q_d", q_d)
+        self.q_d0 = self.parts.q0.copy() if q_d is None else self._vec("q_d", q_d)
         builder = DiagramBuilder()
         self.systems = AddDualArmLoop(builder, self.parts, self.config, q_d=self.q_d0, object_estimate=self.estimate,
                                       estimator=False, monitor=False, measurement_offset=True)
@@ -85,13 +86,13 @@ class RegulationLoop:
     # -- setup ------------------------------------------------------------
     def set_state(self, q=None, v=None):
         """Sets the plant's state (default q0, v = 0); call before the first advance."""
-        self.plant.SetPositions(self.plant_context, self.parts.q0 if q is None else vec14("q", q))
-        self.plant.SetVelocities(self.plant_context, np.zeros(14) if v is None else vec14("v", v))
+        self.plant.SetPositions(self.plant_context, self.parts.q0 if q is None else self._vec("q", q))
+        self.plant.SetVelocities(self.plant_context, np.zeros(self.nq) if v is None else self._vec("v", v))
 
     def set_q_d(self, q_d):
         """Changes the constant set point (from the current time on)."""
         ctx = self.q_d_source.GetMyMutableContextFromRoot(self.context)
-        self.q_d_source.get_mutable_source_value(ctx).SetFromVector(vec14("q_d", q_d))
+        self.q_d_source.get_mutable_source_value(ctx).SetFromVector(self._vec("q_d", q_d))
 
     @property
     def q_d(self) -> np.ndarray:
@@ -109,6 +110,9 @@ class RegulationLoop:
         force.F_Bq_W = SpatialForce(tau=w_ext[3:], f=w_ext[:3])
         self.plant.get_applied_spatial_force_input_port().FixValue(
             self.plant_context, AbstractValue.Make([force]))
+
+    def _vec(self, name, value) -> np.ndarray:
+        return vec_n(name, value, self.nq)
 
     # -- running ----------------------------------------------------------
     def advance_to(self, t):
@@ -155,7 +159,7 @@ class RegulationLoop:
         context = model.CreateDefaultContext()
         out = np.empty((len(keep), 6))
         for i, k in enumerate(keep):
-            model.plant.SetPositions(context, logs["x"][k, :14])
+            model.plant.SetPositions(context, logs["x"][k, :model.nq])
             kin = model.calc(context, with_dynamics=False)
             p1, p2 = kin.X_WG1.translation(), kin.X_WG2.translation()
             out[i] = internal_force_basis_dual(p1, p2, p1) @ logs["h"][k]  # V# does not depend on p_o
@@ -167,9 +171,14 @@ class RegulationLoop:
         return linearize_step_map(self, **kwargs)
 
 
-def vec14(name, value) -> np.ndarray:
-    """A copy of `value` as 14 finite floats; ValueError naming `name` otherwise."""
+def vec_n(name, value, n) -> np.ndarray:
+    """A copy of `value` as n finite floats; ValueError naming `name` otherwise."""
     a = np.asarray(value, dtype=float)
-    if a.shape != (14,) or not np.all(np.isfinite(a)):
-        raise ValueError(f"{name} must be 14 finite numbers, got shape {a.shape}")
+    if a.shape != (n,) or not np.all(np.isfinite(a)):
+        raise ValueError(f"{name} must be {n} finite numbers, got shape {a.shape}")
     return a.copy()
+
+
+def vec14(name, value) -> np.ndarray:
+    """`vec_n` for two 7-joint arms (kept for older callers)."""
+    return vec_n(name, value, 14)

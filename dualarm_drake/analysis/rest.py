@@ -27,11 +27,12 @@ from dualarm_drake.systems.controller import ControllerConfig
 class GraspAlgebra:
     """Every matrix of docs/method.md sections 4-5 at one configuration q.
 
-    J = blockdiag(J_WG1, J_WG2) (12x14), M, g of the arms (control model, no
-    object), the grasp matrices about the (estimated) centre of mass p_o, the
-    Euclidean and dynamically consistent (J^T)# and their projectors
-    N = I - J^T (J^T)#, and Z, an orthonormal basis of null(J) (14x2, the
-    self-motions that move neither grasp frame)."""
+    J = blockdiag(J_WG1, J_WG2) (12 x n, n = n1 + n2), M, g of the arms (control
+    model, no object), the grasp matrices about the (estimated) centre of mass
+    p_o, the Euclidean and dynamically consistent (J^T)# and their projectors
+    N = I - J^T (J^T)#, and Z, an orthonormal basis of null(J) (n x (n - 12):
+    14x2 for two iiwa arms, 13x1 for a 7- and a 6-joint arm, none for two
+    6-joint arms; the self-motions that move neither grasp frame)."""
 
     q: np.ndarray
     J: np.ndarray
@@ -50,11 +51,11 @@ class GraspAlgebra:
 
     @property
     def N_E(self) -> np.ndarray:
-        return np.eye(14) - self.J.T @ self.JtT_E
+        return np.eye(self.q.size) - self.J.T @ self.JtT_E
 
     @property
     def N_M(self) -> np.ndarray:
-        return np.eye(14) - self.J.T @ self.JtT_M
+        return np.eye(self.q.size) - self.J.T @ self.JtT_M
 
     def JtT(self, config: ControllerConfig) -> np.ndarray:
         """The (J^T)# the controller uses: dynamically consistent for the
@@ -62,7 +63,7 @@ class GraspAlgebra:
         return self.JtT_M if _uses_dynamic(config) else self.JtT_E
 
     def N(self, config: ControllerConfig) -> np.ndarray:
-        return np.eye(14) - self.J.T @ self.JtT(config)
+        return np.eye(self.q.size) - self.J.T @ self.JtT(config)
 
     def h_int(self, h) -> np.ndarray:
         """h_int = V# h (3.60)."""
@@ -78,10 +79,8 @@ def _uses_dynamic(config: ControllerConfig) -> bool:
 
 
 def grasp_algebra(control_model, q, p_G1Ocm_G1) -> GraspAlgebra:
-    """GraspAlgebra at q (14); p_o = p_1 + R_1 p_G1Ocm_G1 as the controller estimates it."""
-    q = np.asarray(q, dtype=float)
-    if q.shape != (14,) or not np.all(np.isfinite(q)):
-        raise ValueError(f"q must be 14 finite joint angles, got shape {q.shape}")
+    """GraspAlgebra at q (n1 + n2); p_o = p_1 + R_1 p_G1Ocm_G1 as the controller estimates it."""
+    q = control_model.check_vector("q", q)
     p_G1Ocm_G1 = np.asarray(p_G1Ocm_G1, dtype=float)
     if p_G1Ocm_G1.shape != (3,):
         raise ValueError(f"p_G1Ocm_G1 must be 3 numbers, got shape {p_G1Ocm_G1.shape}")
@@ -177,17 +176,18 @@ def rest_conditions(control_model, config: ControllerConfig, object_estimate: Ob
                  h_int = h_int,d + b / (1 + K_F)  (K_I = 0),   h_int = h_int,d  (K_I > 0)
       h_ext = W h = g_o - w_ext                                              (3.30)
     """
-    config = copy.deepcopy(config).validate()
+    n = control_model.nq
+    config = copy.deepcopy(config).validate(n)
     x = np.asarray(x, dtype=float)
-    if x.shape != (28,):
-        raise ValueError(f"x must be the 28 plant states [q; v], got shape {x.shape}")
+    if x.shape != (2 * n,):
+        raise ValueError(f"x must be the {2 * n} plant states [q; v], got shape {x.shape}")
     h = np.asarray(h, dtype=float)
     if h.shape != (12,):
         raise ValueError(f"h must be the 12 measured hand wrenches, got shape {h.shape}")
     q_d = np.asarray(q_d, dtype=float)
-    if q_d.shape != (14,):
-        raise ValueError(f"q_d must have 14 entries, got shape {q_d.shape}")
-    q, v = x[:14], x[14:]
+    if q_d.shape != (n,):
+        raise ValueError(f"q_d must have {n} entries, got shape {q_d.shape}")
+    q, v = x[:n], x[n:]
     A = grasp_algebra(control_model, q, object_estimate.p_G1Ocm_G1)
     JtT, N = A.JtT(config), A.N(config)
     kp_q = np.asarray(config.kp) * (q_d - q)

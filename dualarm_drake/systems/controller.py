@@ -311,6 +311,15 @@ class KinetostaticFilterController(LeafSystem):
     def config(self) -> ControllerConfig:
         return self._config
 
+    def force_loop_state_index(self):
+        """The DiscreteStateIndex of [h_f (6); z (6); primed (1)], or None (no force loop)."""
+        return self._force_state
+
+    def feedforward_state_index(self):
+        """The DiscreteStateIndex of [qdot_d at the previous tick (n); valid (1)], or None
+        (no inertia feed-forward)."""
+        return self._qdot_prev
+
     def SetForceLoopState(self, context, h_f, z=None, primed=True):
         """Sets the force-loop state in `context`: the filter value h_f (6), the
         integral z (6, default 0) and whether the first update has run."""

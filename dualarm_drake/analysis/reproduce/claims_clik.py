@@ -191,7 +191,7 @@ def _posture_run(m):
     k_null = 5.0
     Nb = np.linalg.svd(J_task(m.model, m.q0))[2][12:].T
     rng = np.random.default_rng(7)
-    q_posture = m.q0 + Nb @ [0.3, -0.2] + 0.02 * rng.standard_normal(14)
+    q_posture = m.q0 + Nb @ [0.3, -0.2] + 0.02 * rng.standard_normal(m.q0.size)
     cfg = clik_config(50.0, null_space_criterion="posture", k_null=k_null, q_posture=list(q_posture))
     s = state_at(m.model, m.q0)
     ref = CooperativeReference.from_state(s)

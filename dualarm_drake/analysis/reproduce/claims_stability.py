@@ -96,15 +96,16 @@ def _equilibrium_family_tangent(m, run):
         A = grasp_algebra(model, q, est.p_G1Ocm_G1)
         return A.W @ A.JtT_E @ (kp * (loop.q_d - q) - f * A.g)
 
-    q = loop.state()[:14]
+    nq, n1 = model.nq, model.nq_arms[0]
+    q = loop.state()[:nq]
     A = grasp_algebra(model, q, est.p_G1Ocm_G1)
-    J1, J2 = A.J[:6, :7], A.J[6:, 7:]
-    C = np.zeros((6, 14))  # hand 2's pose relative to hand 1 held: v2 - v1 - w1 x (p2 - p1) = 0, w2 - w1 = 0
-    C[:3, :7] = -J1[:3] + skew(A.p_W2 - A.p_W1) @ J1[3:]
-    C[:3, 7:] = J2[:3]
-    C[3:, :7] = -J1[3:]
-    C[3:, 7:] = J2[3:]
-    dF = np.column_stack([(F(q + 1e-6 * e) - F(q - 1e-6 * e)) / 2e-6 for e in np.eye(14)])
+    J1, J2 = A.J[:6, :n1], A.J[6:, n1:]
+    C = np.zeros((6, nq))  # hand 2's pose relative to hand 1 held: v2 - v1 - w1 x (p2 - p1) = 0, w2 - w1 = 0
+    C[:3, :n1] = -J1[:3] + skew(A.p_W2 - A.p_W1) @ J1[3:]
+    C[:3, n1:] = J2[:3]
+    C[3:, :n1] = -J1[3:]
+    C[3:, n1:] = J2[3:]
+    dF = np.column_stack([(F(q + 1e-6 * e) - F(q - 1e-6 * e)) / 2e-6 for e in np.eye(nq)])
     return np.linalg.svd(np.vstack([C, dF]))[2][12:].T, A
 
 
@@ -117,9 +118,9 @@ def claim_11b(m: Measurements) -> Row:
     Z = A.Z
     sdot = np.linalg.solve(Z.T @ (kd[:, None] * T), Z.T @ dg_hat)
     qdot_pred = T @ sdot
-    qdot = loop.state()[14:]
+    qdot = loop.state()[loop.nq:]
     rel = float(np.linalg.norm(qdot - qdot_pred) / np.linalg.norm(qdot_pred))
-    s = (run.logs["x"][:, :14] - m.q0) @ grasp_algebra(m.model, m.q0, loop.estimate.p_G1Ocm_G1).Z
+    s = (run.logs["x"][:, :loop.nq] - m.q0) @ grasp_algebra(m.model, m.q0, loop.estimate.p_G1Ocm_G1).Z
     return Row("11b", "pure (3.40) with an arm-gravity error: the elbows keep sliding", "docs/method.md section 5",
                "no rest state: quasi-static sliding qdot = T (Z^T Kd T)^-1 Z^T (g^ - g) "
                f"(|qdot| = {np.linalg.norm(qdot_pred):.3g} rad/s)",
@@ -134,7 +135,7 @@ def claim_11c(m: Measurements) -> Row:
     run = m.arm_error("dynamic")
     c = run.rest.get("N Kp q~")
     tol = 1e-3 * max_abs(c.predicted)
-    s = (run.logs["x"][:, :14] - m.q0) @ grasp_algebra(m.model, m.q0, run.loop.estimate.p_G1Ocm_G1).Z
+    s = (run.logs["x"][:, :run.loop.nq] - m.q0) @ grasp_algebra(m.model, m.q0, run.loop.estimate.p_G1Ocm_G1).Z
     return Row("11c", "null-space term: the elbows sag and stop", "docs/method.md section 5, (3.59)",
                f"rest with N_M Kp q~_ss = N_M (g - g^) (max {max_abs(c.predicted):.3g} N m)",
                f"max |qdot| = {run.rest.speed:.2g} rad/s; max|N Kp q~ - N (g - g^)| = {c.max_abs:.2g} N m",

@@ -278,9 +278,12 @@ class Measurements:
             loop.set_state()
             loop.advance_to(1.0)
             kp = np.asarray(loop.config.kp)
-            A = grasp_algebra(loop.parts.control_model, loop.state()[:14], loop.estimate.p_G1Ocm_G1)
-            z = np.zeros(14)
-            z[:7] = np.linalg.svd(A.J[:6, :7])[2][6]  # arm 1's self-motion
+            nq, n1 = loop.nq, loop.parts.nq_arms[0]
+            A = grasp_algebra(loop.parts.control_model, loop.state()[:nq], loop.estimate.p_G1Ocm_G1)
+            if n1 <= 6:
+                raise ValueError(f"null_step: arm 1 has {n1} joints, no self-motion (needs a redundant arm 1)")
+            z = np.zeros(nq)
+            z[:n1] = np.linalg.svd(A.J[:6, :n1])[2][-1]  # arm 1's self-motion
             tau_n = z if null_space == "euclidean" else A.M @ z
             tau_n = NULL_TORQUE * tau_n / np.linalg.norm(tau_n)
             K = _rigid_internal_force_map(loop, A)
@@ -296,13 +299,13 @@ class Measurements:
             loop.set_q_d(loop.q_d + tau_n / kp)
             loop.advance_to(t_step + loop.time_step)
             x1, h1 = loop.state(), loop.measured_h()
-            A1 = grasp_algebra(loop.parts.control_model, x1[:14], loop.estimate.p_G1Ocm_G1)
+            A1 = grasp_algebra(loop.parts.control_model, x1[:nq], loop.estimate.p_G1Ocm_G1)
             dh_int = A1.V_dual @ h1 - A1.V_dual @ h_ref
             # the transient over 200 ms, and the rigid-body decomposition of it at 50 ms
             before = A.V_dual @ h_ref
             loop.advance_to(t_step + 0.05)
             decomposition = _rigid_internal_force_parts(loop)
-            h_int_50 = grasp_algebra(loop.parts.control_model, loop.state()[:14],
+            h_int_50 = grasp_algebra(loop.parts.control_model, loop.state()[:nq],
                                      loop.estimate.p_G1Ocm_G1).V_dual @ loop.measured_h() - before
             loop.advance_to(t_step + 0.2)
             logs = loop.logs()
@@ -339,7 +342,7 @@ def object_mass_matrix(parts, R_WO) -> np.ndarray:
 
 
 def _rigid_internal_force_map(loop, A):
-    """K (6x14): the internal force V# h that a joint torque creates at once on
+    """K (6 x n): the internal force V# h that a joint torque creates at once on
     a rigid grasp at rest, h = (J M^-1 J^T + W^T M_o^-1 W)^-1 J M^-1 tau (the arms
     M q'' = tau - J^T h, the box M_o v_o' = W h, J q'' = W^T v_o')."""
     R_WO = loop.plant.EvalBodyPoseInWorld(loop.plant_context, loop.parts.object_body).rotation().matrix()
@@ -354,7 +357,7 @@ def _rigid_internal_force_parts(loop) -> dict:
     the loop's current state (velocity-product terms left out)."""
     cfg = loop.config
     x = loop.state()
-    q, v = x[:14], x[14:]
+    q, v = x[:loop.nq], x[loop.nq:]
     A = grasp_algebra(loop.parts.control_model, q, loop.estimate.p_G1Ocm_G1)
     K = _rigid_internal_force_map(loop, A)
     kp_q = np.asarray(cfg.kp) * (loop.q_d - q)
