@@ -37,15 +37,16 @@ def jt_pinv(J, M=None):
 
 
 def grasp_algebra(model, q, p_G1Ocm_G1):
-    """J = blockdiag(J_WG1, J_WG2) (12x14, linear rows first), M, g, W, W# ("Wp"),
+    """J = blockdiag(J_WG1, J_WG2) (12 x n, linear rows first), M, g, W, W# ("Wp"),
     V, V# ("Vd"), both (J^T)# and null-space projectors, p1, p2, p_o and a basis Z
-    of the null space of J, at q."""
+    of the null space of J, at q (arm 1: the first model.nq_arms[0] joints)."""
     plant = model.plant
     ctx = plant.CreateDefaultContext()
     plant.SetPositions(ctx, q)
     Wf = plant.world_frame()
-    J = np.zeros((12, 14))
-    for i, (frame, cols) in enumerate(((model.G1, slice(0, 7)), (model.G2, slice(7, 14)))):
+    n, n1 = plant.num_positions(), model.nq_arms[0]
+    J = np.zeros((12, n))
+    for i, (frame, cols) in enumerate(((model.G1, slice(0, n1)), (model.G2, slice(n1, n)))):
         Jw_v = plant.CalcJacobianSpatialVelocity(ctx, JacobianWrtVariable.kV, frame, np.zeros(3), Wf, Wf)
         J[6 * i:6 * i + 3, cols] = Jw_v[3:6, cols]  # linear rows first
         J[6 * i + 3:6 * i + 6, cols] = Jw_v[0:3, cols]
@@ -59,7 +60,7 @@ def grasp_algebra(model, q, p_G1Ocm_G1):
     JtT_E = jt_pinv(J)
     JtT_M = jt_pinv(J, M)
     return dict(J=J, M=M, Minv=Minv, g=-plant.CalcGravityGeneralizedForces(ctx), W=W, Wp=Wp, V=V, Vd=Vd,
-                JtT_E=JtT_E, JtT_M=JtT_M, N_E=np.eye(14) - J.T @ JtT_E, N_M=np.eye(14) - J.T @ JtT_M,
+                JtT_E=JtT_E, JtT_M=JtT_M, N_E=np.eye(n) - J.T @ JtT_E, N_M=np.eye(n) - J.T @ JtT_M,
                 p1=p1, p2=p2, p_o=p_o, Z=np.linalg.svd(J)[2][12:].T)
 
 

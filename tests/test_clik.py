@@ -126,7 +126,7 @@ def hold_reference(state):
 def test_validate_names_the_field(field, value):
     cfg = ClikConfig(**{field: value})
     with pytest.raises(ValueError, match=field):
-        cfg.validate()
+        cfg.validate(nq=14)  # the joints of two iiwa arms (q_posture's size)
 
 
 def test_defaults_validate_and_yaml_loads():

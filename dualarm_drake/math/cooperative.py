@@ -117,9 +117,8 @@ def orientation_error_of(R_d, R):
 
 @compiled
 def absolute_jacobian_of(Jq_WG1, Jq_WG2):
-    """J_a = [J_1/2  J_2/2] = (J_1q + J_2q)/2 (6 x n, n = n1 + n2)  (3.17), where J_iq
-    (6 x n) is arm i's grasp-frame Jacobian wrt all of q = [q_1; q_2] (zero in the
-    other arm's columns)."""
+    """J_a = [J_1/2  J_2/2] = (J_1q + J_2q)/2 (6 x n)  (3.17), where J_iq (6 x n, n = n1 + n2) is
+    arm i's grasp-frame Jacobian wrt all of q = [q_1; q_2] (zero in the other arm's columns)."""
     return 0.5 * (Jq_WG1 + Jq_WG2)
 
 
@@ -318,15 +317,9 @@ def orientation_error(R_d, R):
 
 
 def _arm_jacobians(J_WG1, J_WG2):
-    """The 6 x n1 and 6 x n2 blocks J_WG1, J_WG2 (checked) as 6 x (n1 + n2)
-    Jacobians wrt all of q."""
-    J1, J2 = (_matrix(name, J, (6, np.shape(J)[-1] if np.ndim(J) == 2 else "n"))
-              for name, J in (("J_WG1", J_WG1), ("J_WG2", J_WG2)))
-    n1, n2 = J1.shape[1], J2.shape[1]
-    Jq_WG1, Jq_WG2 = np.zeros((6, n1 + n2)), np.zeros((6, n1 + n2))
-    Jq_WG1[:, :n1] = J1
-    Jq_WG2[:, n1:] = J2
-    return Jq_WG1, Jq_WG2
+    """The 6 x n1 and 6 x n2 blocks J_WG1, J_WG2 (checked) as 6 x (n1 + n2) Jacobians wrt all of q."""
+    J1, J2 = _matrix("J_WG1", J_WG1, (6, *np.shape(J_WG1)[-1:])), _matrix("J_WG2", J_WG2, (6, *np.shape(J_WG2)[-1:]))
+    return np.hstack((J1, np.zeros_like(J2))), np.hstack((np.zeros_like(J1), J2))
 
 
 def absolute_jacobian(J_WG1, J_WG2):

@@ -147,15 +147,15 @@ def object_rotational_inertia(obj: ObjectConfig) -> np.ndarray:
         raise ValueError(f"object.I_OcmOcm_O must be 6 finite numbers [Ixx, Iyy, Izz, Ixy, Ixz, Iyz] (kg m^2), "
                          f"got {obj.I_OcmOcm_O}")
     Ixx, Iyy, Izz, Ixy, Ixz, Iyz = I6
-    I = np.array([[Ixx, Ixy, Ixz], [Ixy, Iyy, Iyz], [Ixz, Iyz, Izz]])
-    lam = np.linalg.eigvalsh(I)
+    I_cm = np.array([[Ixx, Ixy, Ixz], [Ixy, Iyy, Iyz], [Ixz, Iyz, Izz]])
+    lam = np.linalg.eigvalsh(I_cm)
     if lam[0] <= 0:
         raise ValueError(f"object.I_OcmOcm_O = {obj.I_OcmOcm_O} is not positive definite "
                          f"(principal moments {lam.round(12).tolist()} kg m^2)")
     if lam[0] + lam[1] < lam[2] * (1 - 1e-12):
         raise ValueError(f"object.I_OcmOcm_O = {obj.I_OcmOcm_O} violates the triangle inequality of a rigid body "
                          f"(principal moments {lam.round(12).tolist()}: {lam[0]:.6g} + {lam[1]:.6g} < {lam[2]:.6g})")
-    return I
+    return I_cm
 
 
 def object_grasp_frames(obj: ObjectConfig):

@@ -97,7 +97,7 @@ class ClikStatus(IntEnum):
 
 _F = np.float64
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def clik_law_dtype(n: int) -> np.dtype:
     """The record of the law's constants (`clik_law`) for n = n1 + n2 joints."""
     return np.dtype([
@@ -113,7 +113,7 @@ def clik_law_dtype(n: int) -> np.dtype:
     ], align=True)
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def clik_tick_dtype(n: int) -> np.dtype:
     """The record of one tick at q_d (`new_tick`, `clik_tick`) for n joints;
     arrays in world, linear rows first."""
