@@ -175,8 +175,9 @@ def object_spatial_inertia(obj: ObjectConfig) -> SpatialInertia:
     if obj.I_OcmOcm_O is None:
         M_OOcm_O = SpatialInertia.SolidBoxWithMass(obj.mass, *obj.size)
         return M_OOcm_O.Shift(-p_OoOcm_O)  # p_OcmOo_O
-    return SpatialInertia.MakeFromCentralInertia(obj.mass, p_OoOcm_O,
-                                                 RotationalInertia(object_rotational_inertia(obj)))
+    object_rotational_inertia(obj)  # checked
+    Ixx, Iyy, Izz, Ixy, Ixz, Iyz = (float(x) for x in obj.I_OcmOcm_O)
+    return SpatialInertia.MakeFromCentralInertia(obj.mass, p_OoOcm_O, RotationalInertia(Ixx, Iyy, Izz, Ixy, Ixz, Iyz))
 
 
 @dataclass
