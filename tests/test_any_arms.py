@@ -35,7 +35,7 @@ from dualarm_drake.systems.waypoints import Waypoint
 
 LIN_FIRST = np.r_[3:6, 0:3]  # Drake [w; v] rows -> [v; w]
 UR_SEED = [0.0, -1.2174, 2.1105, 2.2485, -1.5708, 0.0]  # elbow up, wrist 2 at -pi/2 (the ur3e scenes' posture)
-KP_UR, KD_UR = [300.0, 300.0, 150.0, 50.0, 50.0, 30.0], [30.0, 30.0, 15.0, 5.0, 5.0, 3.0]
+KP_UR, KD_UR = [250.0, 250.0, 120.0, 35.0, 25.0, 2.0], [20.0, 20.0, 10.0, 2.5, 2.0, 0.15]  # the ur3e scenarios'
 
 # The scenes: (scene file or fixture kind, seeds, kp, kd, object config keywords).
 _FIXTURE_OBJECT = dict(
