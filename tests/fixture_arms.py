@@ -5,7 +5,7 @@ The arm: base yaw (z), shoulder and elbow pitch (y), and a spherical wrist
 (z, y, z), 0.25 + 0.1 m to the shoulder, a 0.4 m upper arm, a 0.35 m forearm
 and 0.12 m to the flange.  `variant` makes the broken models the bad-input
 tests need: "prismatic" (joint 3 prismatic), "unactuated" (joint 4 without an
-actuator), "floating" (the scene does not weld the base).
+actuator), "floating" (the scene does not weld the base), "five" (joint 6 fixed).
 """
 
 import numpy as np
@@ -49,6 +49,9 @@ def arm_sdf(variant: str = "") -> str:
         links.append(f'<link name="{child}"><pose relative_to="{parent}">0 0 {offset} 0 0 0</pose>'
                      + _inertial(_MASSES[k + 1], lengths[k]) + "</link>")
         kind = "prismatic" if (variant == "prismatic" and k == 2) else "revolute"
+        if variant == "five" and k == 5:  # the last joint welded: a 5-joint arm
+            joints.append(f'<joint name="{name}" type="fixed"><parent>{parent}</parent><child>{child}</child></joint>')
+            continue
         effort = 0.0 if (variant == "unactuated" and k == 3) else EFFORT[k]
         lower, upper = (-0.1, 0.1) if kind == "prismatic" else (-LIMIT, LIMIT)
         joints.append(

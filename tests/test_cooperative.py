@@ -591,7 +591,7 @@ P_GOOD = np.array([0.1, 0.2, 0.3])
         (lambda: orientation_error(np.full((3, 3), np.inf), R_GOOD), "R_d"),
         (lambda: orientation_error(R_GOOD, 2 * R_GOOD), "R is"),
         (lambda: absolute_jacobian(np.zeros((7, 6)), np.zeros((6, 7))), "J_WG1"),
-        (lambda: relative_jacobian(np.zeros((6, 7)), np.zeros((6, 8))), "J_WG2"),
+        (lambda: relative_jacobian(np.zeros((6, 7)), np.zeros((5, 7))), "J_WG2"),  # (6 x 8 is an 8-joint arm's)
         (lambda: task_jacobian(np.zeros((6, 7)), np.full((6, 7), np.nan)), "J_WG2"),
         (lambda: CooperativeState.from_grasp_poses(P_GOOD, R_GOOD, P_GOOD[:2], R_GOOD), "p_W2"),
         (lambda: CooperativeState(P_GOOD, R_GOOD, P_GOOD, P_GOOD, R_GOOD, np.eye(2)), "R_1"),

@@ -38,6 +38,7 @@ def mixed(tmp_path_factory):
         ("prismatic", r"arm 'arm6_2': joint 'j3' is a prismatic joint; the project handles revolute arm joints only"),
         ("floating", r"arm 'arm6_2': body 'link0' is not connected to the world \(a floating base\)"),
         ("unactuated", r"arm 'arm6_2': joint 'j4' has no actuator"),
+        ("five", r"arm 'arm6_2' has 5 revolute joints between the world and its grasp frame; holding a rigid grasp"),
     ],
 )
 def test_bad_arm_models_name_the_cause(tmp_path, variant, match):

@@ -8,7 +8,7 @@ Scene convention.  An ARM is a model instance that holds a frame named
 `grasp` (added with add_frame in the directives).  A scene has exactly two
 arms; arm 1 is the first in directive order.  Each arm's joints are its
 revolute joints in kinematic order from the weld to the world to the grasp
-frame's body, every one actuated; the base is welded to the world.  Arm
+frame's body (at least 6), every one actuated; the base is welded to the world.  Arm
 names, joint counts n1, n2, joint names and limits all come from the scene:
 q = [q_1; q_2] has n1 + n2 entries, the plant state 2 (n1 + n2).
 
@@ -144,8 +144,9 @@ def _arm_chain(plant, instance, name, scene_file):
             chain.append(joint)
         body = joint.parent_body()
     chain.reverse()
-    if not chain:
-        raise ValueError(f"{where} has no revolute joint between the world and its grasp frame")
+    if len(chain) < 6:
+        raise ValueError(f"{where} has {len(chain)} revolute joints between the world and its grasp frame; "
+                         "holding a rigid grasp (a 6-dimensional twist) needs at least 6")
     moving = [plant.get_joint(j) for j in plant.GetJointIndices(instance)
               if plant.get_joint(j).num_velocities() > 0]
     off_chain = [j.name() for j in moving if all(j.index() != c.index() for c in chain)]
