@@ -202,11 +202,10 @@ def test_controller_law_against_explicit_matrices(scene):
         np.testing.assert_allclose(tau, expected, rtol=0, atol=1e-9 * scale, err_msg=f"{mode}/{projector}")
 
 
-def test_square_clik_step_is_the_inverse_of_J(scene, tmp_path_factory):
-    """On two 6-joint arms J is 12x12: with no damping (3.20) is qdot = J^-1 (v_d + K e)."""
+def test_clik_step_with_the_scenes_J(scene):
+    """J = [J_a; J_r] is 12 x n; with no damping and no null-space velocity (3.20)
+    is qdot = J^T (J J^T)^-1 (v_d + K e), on two 6-joint arms J^-1 (v_d + K e)."""
     key, config, parts = scene
-    if parts.nq != 12:
-        pytest.skip("the square case needs two 6-joint arms")
     from pydrake.systems.framework import DiagramBuilder
 
     from dualarm_drake.diagram.loop import initial_task_state
@@ -223,7 +222,7 @@ def test_square_clik_step_is_the_inverse_of_J(scene, tmp_path_factory):
     context.SetTime(0.4)
     cc = clik.GetMyContextFromRoot(context)
     J, sigma, lambda2 = clik.EvalTaskJacobian(cc)
-    assert J.shape == (12, 12) and lambda2 == 0.0 and sigma > 0.05
+    assert J.shape == (12, parts.nq) and lambda2 == 0.0 and sigma > 0.05
     # J = [J_a; J_r] from the grasp Jacobians (3.17), (3.19), built here.
     model = parts.control_model
     c = model.CreateDefaultContext()
@@ -233,7 +232,12 @@ def test_square_clik_step_is_the_inverse_of_J(scene, tmp_path_factory):
     np.testing.assert_allclose(J, J_expected, rtol=0, atol=1e-12)
     step = clik.EvalStep(cc)
     K = ClikConfig().gains()
-    np.testing.assert_allclose(step.qdot, np.linalg.solve(J_expected, step.v_d + K * step.e), rtol=1e-9, atol=1e-12)
+    x = step.v_d + K * step.e
+    np.testing.assert_allclose(step.qdot, J_expected.T @ np.linalg.solve(J_expected @ J_expected.T, x), rtol=1e-9,
+                               atol=1e-12)
+    if parts.nq == 12:  # the square case: the inverse of J
+        np.testing.assert_allclose(step.qdot, np.linalg.solve(J_expected, x), rtol=1e-9, atol=1e-12)
+    assert np.abs(x).max() > 1e-3  # the reference has moved on by t = 0.4 s
 
 
 # ---------------------------------------------------------------------------
