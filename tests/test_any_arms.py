@@ -299,3 +299,30 @@ def test_transport_builds_little_internal_force_and_carries_the_weight(transport
     assert np.linalg.norm(h_int[:, 3:], axis=1).max() < 0.05 * weight
     assert np.linalg.norm(h_int[-1]) < 0.01 * weight  # at rest at the end (3.43)
     np.testing.assert_allclose(logs["h_ext"][-1], loop.station.g_o(), atol=0.01 * weight)
+
+
+# ---------------------------------------------------------------------------
+# regulation: rest states with an arm-gravity error (3.59)
+
+
+@pytest.mark.parametrize("key, projector", [("fixture-6+7", "dynamic"), ("fixture-6+6", "none")])
+def test_regulation_comes_to_the_predicted_rest_state(key, projector, tmp_path_factory):
+    """g^ = 0.95 g from a displaced start: the loop comes to rest and the rest
+    conditions of docs/method.md section 5 hold there.  On two 6-joint arms the
+    pure (3.40) ("none") has an isolated rest state (the chapter's square case:
+    no self-motion to slide along, unlike the iiwa's row 11b)."""
+    from dualarm_drake.analysis.regulation import RegulationLoop
+
+    config = station_config(key, tmp_path_factory)
+    _, _, kp, kd, _ = SCENES[key]
+    cfg = ControllerConfig(mode="filtered", kp=kp, kd=kd, null_space_projector=projector, arm_gravity_factor=0.95)
+    loop = RegulationLoop(cfg, station_config=config, log_period=0.01)
+    n = loop.nq
+    loop.set_state(loop.parts.q0 + 0.01 * np.sin(np.arange(n)))
+    loop.advance_to(4.0)
+    report = loop.rest_conditions()
+    assert report.speed < 1e-5, report.table()
+    for c in report.conditions:
+        assert c.max_abs <= 1e-3 * max(c.scale, 1.0), report.table()
+    # The arm-gravity error shows up as a steady internal force V# (J^T)# (g^ - g) (3.59), not zero.
+    assert np.abs(report.get("h_int = V# h").predicted).max() > 0.05
