@@ -1,7 +1,8 @@
-"""Authors `models/iiwa14.sdf` from the parameter table `models/iiwa14_parameters.json`.
+"""Authors `models/iiwa14.sdf` from the parameter table `models/iiwa14_parameters.json`
+(and, through dualarm_drake.tools.ur3e_model, `models/ur3e.sdf` from `models/ur3e_parameters.json`).
 
-Run `python -m dualarm_drake.tools.model_generation` after editing the table; a test
-checks that the committed model equals what this module generates.
+Run `python -m dualarm_drake.tools.model_generation` after editing a table: it regenerates
+every model; tests check that the committed models equal what these modules generate.
 
 Frame convention of the table (and of the model): the frame of link N is the
 frame of joint N; joint N is placed in link N-1 by (xyz, rpy) and turns about
@@ -15,6 +16,7 @@ from pathlib import Path
 
 from dualarm_drake.station.resources import models_dir
 from dualarm_drake.station.scene import ARM_JOINTS
+from dualarm_drake.tools.ur3e_model import write_ur3e_model
 
 ARM_LINKS = [f"iiwa_link_{i}" for i in range(8)]
 FLANGE_FRAME = "iiwa_flange"
@@ -136,6 +138,7 @@ def main() -> None:
     out = models_dir() / MODEL_FILE
     out.write_text(iiwa14_sdf_text(load_parameters()))
     print(f"wrote {out}")
+    print(f"wrote {write_ur3e_model()}")
 
 
 if __name__ == "__main__":
