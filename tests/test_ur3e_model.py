@@ -7,6 +7,7 @@ import json
 
 import numpy as np
 import pytest
+from independent_algebra import Rx, Ry, Rz, rot_axis
 from pydrake.multibody.parsing import Parser
 from pydrake.multibody.plant import MultibodyPlant
 from pydrake.multibody.tree import RevoluteJoint
@@ -20,7 +21,6 @@ from dualarm_drake.tools.ur3e_model import (
     load_ur3e_parameters,
     ur3e_sdf_text,
 )
-from tests.independent_algebra import Rx, Ry, Rz, rot_axis
 
 PARAMS = load_ur3e_parameters()
 

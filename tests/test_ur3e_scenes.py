@@ -1,0 +1,171 @@
+"""The UR3e scenes (models/dual_ur3e.dmd.yaml, models/iiwa_ur3e.dmd.yaml) and their
+shipped transport scenarios, with plain Drake plants (tests/ur3e_statics.py):
+the arms' convention, the seeds the scenarios document, and the static joint
+torques that hold the object, h = W# g_o (3.32), (3.34), against the effort
+limits along the scenario's path."""
+
+import numpy as np
+import pytest
+from independent_algebra import grasp_matrices
+from pydrake.math import RigidTransform, RollPitchYaw, RotationMatrix
+from pydrake.multibody.math import SpatialForce
+from pydrake.multibody.tree import MultibodyForces, RevoluteJoint, WeldJoint
+from ur3e_statics import SceneArms, rigid_transport_poses, static_hold
+
+from dualarm_drake.app.scenario import load_scenario
+from dualarm_drake.station.resources import model_path
+from dualarm_drake.station.singularities import jacobian_sigma_min, ur3e_singularity_measures
+
+UR3E_HOLD = [0.0, -1.2174, 2.1105, 2.2485, -1.5708, 0.0]
+IIWA_SEED = [0.0, 0.6, 0.0, -1.75, 0.0, 1.0, 0.0]
+IIWA_HOLD = [0.0, -0.2345, 0.0, -1.6002, 0.0, 0.2052, 0.0]
+
+# scenario -> (scene file, arm names, the seeds written in the scenario file,
+#              largest share of an effort limit per arm it may use, smallest sigma_min per arm)
+CASES = {
+    "transport_ur3e": ("dual_ur3e.dmd.yaml", ("ur3e_1", "ur3e_2"), (UR3E_HOLD, UR3E_HOLD), (0.30, 0.30),
+                       (0.10, 0.10)),
+    "transport_mixed": ("iiwa_ur3e.dmd.yaml", ("iiwa_1", "ur3e_2"), (IIWA_SEED, UR3E_HOLD), (0.18, 0.30),
+                        (0.07, 0.10)),
+}
+N_PATH = 21
+OFF_CENTRE_COM = [0.03, 0.02, -0.02]
+
+
+@pytest.fixture(scope="module", params=sorted(CASES))
+def case(request):
+    name = request.param
+    scene_file, names, seeds, max_share, min_sigma = CASES[name]
+    return name, SceneArms(model_path(scene_file)), names, seeds, max_share, min_sigma
+
+
+def _seeds(scenario, documented):
+    """The scenario's own per-arm seeds once the station has them (q_seeds), else
+    the ones its comment documents."""
+    q_seeds = getattr(scenario.station, "q_seeds", None)
+    return [np.asarray(s, dtype=float) for s in (q_seeds if q_seeds else documented)]
+
+
+def _grasps(scenario):
+    half = scenario.station.object.size[0] / 2
+    return RigidTransform([-half, 0.0, 0.0]), RigidTransform([half, 0.0, 0.0])
+
+
+def _X_WO0(scenario):
+    return scenario.station.object.X_WO.GetDeterministicValue()
+
+
+def _path(scenario):
+    """X_WO along the single rigid-transport waypoint (p_a = p_O and R_a = R_O:
+    the grasp frames are aligned with O and symmetric about it)."""
+    (wp,) = scenario.waypoints
+    assert wp.p_r_a is None and wp.rpy_r1_deg is None and wp.R_r1 is None  # a rigid transport
+    R1 = RotationMatrix(RollPitchYaw(np.radians(wp.rpy_Wa_deg)))
+    return rigid_transport_poses(_X_WO0(scenario), wp.p_Wa, R1, N_PATH)
+
+
+def test_scene_holds_two_arms_in_order_welded_to_the_world(case):
+    name, scene, names, *_ = case
+    plant = scene.plant
+    assert tuple(a[0] for a in scene.arms) == names  # arm 1 first, in directive order
+    n_joints = {"ur3e": 6, "iiwa": 7}
+    for arm_name, instance, _, idx in scene.arms:
+        assert len(idx) == n_joints[arm_name[:4]]
+        for j in plant.GetJointIndices(instance):
+            joint = plant.get_joint(j)
+            assert isinstance(joint, (RevoluteJoint, WeldJoint)), joint.name()
+        base = plant.GetBodyByName("ur_base_link" if arm_name.startswith("ur3e") else "iiwa_link_0", instance)
+        assert not base.is_floating_base_body()
+        assert isinstance(_joint_to_world(plant, base), WeldJoint)
+    assert plant.num_positions() == sum(len(a[3]) for a in scene.arms)
+
+
+def _joint_to_world(plant, body):
+    for index in plant.GetJointIndices():
+        joint = plant.get_joint(index)
+        if joint.child_body().index() == body.index():
+            assert joint.parent_body().index() == plant.world_body().index()
+            return joint
+    raise AssertionError(f"{body.name()} has no joint to its parent")
+
+
+def test_documented_seeds_hold_the_object_at_the_start(case):
+    """The seeds the scenario names solve the closed chain at its X_WO (to the
+    4 decimals written), with the grasp frames aligned with O (x from hand 1
+    to hand 2, z up) and G1, G2 on the -x and +x faces."""
+    name, scene, names, seeds, *_ = case
+    scenario = load_scenario(name)
+    X_WO = _X_WO0(scenario)
+    X_OG = _grasps(scenario)
+    holds = [IIWA_HOLD if n.startswith("iiwa") else UR3E_HOLD for n in names]
+    for arm, q_hold in enumerate(holds):
+        scene.set_arm(arm, q_hold)
+        X = scene.X_WG(arm)
+        X_desired = X_WO @ X_OG[arm]
+        assert np.abs(X.translation() - X_desired.translation()).max() < 5e-4
+        assert np.abs(X.rotation().matrix() - X_desired.rotation().matrix()).max() < 5e-4
+        q = scene.solve(arm, X_desired, _seeds(scenario, seeds)[arm])
+        np.testing.assert_allclose(q, q_hold, atol=6e-5)  # the seed's branch, the documented posture
+
+
+@pytest.mark.parametrize("com", [[0.0, 0.0, 0.0], OFF_CENTRE_COM], ids=["centred", "off-centre"])
+def test_static_torques_stay_inside_the_effort_limits_along_the_path(case, com):
+    """tau_i = g_i(q_i) + J_WGi^T h_i with h = W# g_o, at the start and along the
+    scenario's path, inside UR's (and the iiwa's) effort limits with margin;
+    the arms stay away from singularities (sigma_min of J_WGi, and the UR3e's
+    closed-form measures)."""
+    name, scene, names, seeds, max_share, min_sigma = case
+    scenario = load_scenario(name)
+    X_OG = _grasps(scenario)
+    mass = scenario.station.object.mass
+    q = _seeds(scenario, seeds)
+    worst = np.zeros(2)
+    lowest_sigma = np.full(2, np.inf)
+    for X_WO in _path(scenario):
+        q = [scene.solve(arm, X_WO @ X_OG[arm], q[arm]) for arm in (0, 1)]
+        tau_1, tau_2, h, W, Wp = static_hold(scene, q, mass, com, X_WO)
+        for arm, tau in enumerate((tau_1, tau_2)):
+            worst[arm] = max(worst[arm], np.max(np.abs(tau) / scene.effort_limits(arm)))
+            _, instance, frame, _ = scene.arms[arm]
+            lowest_sigma[arm] = min(lowest_sigma[arm], jacobian_sigma_min(scene.plant, scene.context, frame,
+                                                                           instance))
+            if names[arm].startswith("ur3e"):
+                m = ur3e_singularity_measures(q[arm])
+                assert m["wrist"] > 0.8 and m["elbow"] > 0.8 and m["shoulder"] > 0.18, m
+    assert np.all(worst < max_share), worst
+    assert np.all(worst > 0.05)  # the load is there at all
+    assert np.all(lowest_sigma > min_sigma), lowest_sigma
+
+
+def test_load_sharing_and_torques_against_drake_inverse_dynamics(case):
+    """At the start (off-centre COM): W W# = I, W h = g_o, the internal part
+    V# h = 0 (3.60), and tau_i equals Drake's inverse dynamics at rest with the
+    object's reaction -h_i applied to the arm at its grasp point."""
+    name, scene, names, seeds, *_ = case
+    scenario = load_scenario(name)
+    X_WO = _X_WO0(scenario)
+    X_OG = _grasps(scenario)
+    mass = scenario.station.object.mass
+    q = [scene.solve(arm, X_WO @ X_OG[arm], _seeds(scenario, seeds)[arm]) for arm in (0, 1)]
+    tau_1, tau_2, h, W, Wp = static_hold(scene, q, mass, OFF_CENTRE_COM, X_WO)
+    g_o = np.array([0.0, 0.0, mass * 9.81, 0.0, 0.0, 0.0])
+    np.testing.assert_allclose(W @ Wp, np.eye(6), atol=1e-15)
+    np.testing.assert_allclose(W @ h, g_o, atol=1e-13)
+    p1, p2 = scene.X_WG(0).translation(), scene.X_WG(1).translation()
+    _, _, _, Vd = grasp_matrices(p1, p2, X_WO @ np.asarray(OFF_CENTRE_COM))
+    np.testing.assert_allclose(Vd @ h, 0.0, atol=1e-12)
+    plant, context = scene.plant, scene.context
+    forces = MultibodyForces(plant)
+    for arm in (0, 1):
+        frame = scene.arms[arm][2]
+        body = frame.body()
+        f_i, mu_i = h[6 * arm:6 * arm + 3], h[6 * arm + 3:6 * arm + 6]
+        p_BoG_W = plant.CalcRelativeTransform(context, plant.world_frame(), body.body_frame()).rotation() @ \
+            frame.GetFixedPoseInBodyFrame().translation()
+        # -h_i at G is, about Bo, torque -(mu_i + p_BoG x f_i) and force -f_i.
+        F_Bo_W = SpatialForce(-(mu_i + np.cross(p_BoG_W, f_i)), -f_i)
+        body.AddInForce(context, np.zeros(3), F_Bo_W, plant.world_frame(), forces)
+    forces.mutable_generalized_forces()[:] += plant.CalcGravityGeneralizedForces(context)
+    tau = plant.CalcInverseDynamics(context, np.zeros(plant.num_velocities()), forces)
+    for arm, tau_arm in enumerate((tau_1, tau_2)):
+        np.testing.assert_allclose(tau[scene.arms[arm][3]], tau_arm, atol=1e-11)
