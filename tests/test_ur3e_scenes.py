@@ -16,16 +16,20 @@ from dualarm_drake.app.scenario import load_scenario
 from dualarm_drake.station.resources import model_path
 from dualarm_drake.station.singularities import jacobian_sigma_min, ur3e_singularity_measures
 
+# The UR3e's hold at X_WO (the same posture for both arms; the bases are turned
+# by 30 deg and 160 deg about z, so q1 differs).
 UR3E_HOLD = [0.0, -1.2174, 2.1105, 2.2485, -1.5708, 0.0]
+UR3E_1_HOLD = [-0.5236] + UR3E_HOLD[1:]
+UR3E_2_HOLD = [0.3491] + UR3E_HOLD[1:]
 IIWA_SEED = [0.0, 0.6, 0.0, -1.75, 0.0, 1.0, 0.0]
 IIWA_HOLD = [0.0, -0.2345, 0.0, -1.6002, 0.0, 0.2052, 0.0]
 
 # scenario -> (scene file, arm names, the seeds written in the scenario file,
 #              largest share of an effort limit per arm it may use, smallest sigma_min per arm)
 CASES = {
-    "transport_ur3e": ("dual_ur3e.dmd.yaml", ("ur3e_1", "ur3e_2"), (UR3E_HOLD, UR3E_HOLD), (0.30, 0.30),
+    "transport_ur3e": ("dual_ur3e.dmd.yaml", ("ur3e_1", "ur3e_2"), (UR3E_1_HOLD, UR3E_2_HOLD), (0.30, 0.30),
                        (0.10, 0.10)),
-    "transport_mixed": ("iiwa_ur3e.dmd.yaml", ("iiwa_1", "ur3e_2"), (IIWA_SEED, UR3E_HOLD), (0.18, 0.30),
+    "transport_mixed": ("iiwa_ur3e.dmd.yaml", ("iiwa_1", "ur3e_2"), (IIWA_SEED, UR3E_2_HOLD), (0.18, 0.30),
                         (0.07, 0.10)),
 }
 N_PATH = 21
@@ -97,7 +101,8 @@ def test_documented_seeds_hold_the_object_at_the_start(case):
     scenario = load_scenario(name)
     X_WO = _X_WO0(scenario)
     X_OG = _grasps(scenario)
-    holds = [IIWA_HOLD if n.startswith("iiwa") else UR3E_HOLD for n in names]
+    holds = {"iiwa_1": IIWA_HOLD, "ur3e_1": UR3E_1_HOLD, "ur3e_2": UR3E_2_HOLD}
+    holds = [holds[n] for n in names]
     for arm, q_hold in enumerate(holds):
         scene.set_arm(arm, q_hold)
         X = scene.X_WG(arm)

@@ -16,7 +16,7 @@
 # Closed-chain seeds, one per arm (rad):
 #   iiwa_1: [0.0, 0.6, 0.0, -1.75, 0.0, 1.0, 0.0]   (the project's iiwa seed; the
 #           hold at X_WO nearest it is [0, -0.2345, 0, -1.6002, 0, 0.2052, 0])
-#   ur3e_2: [0.0, -1.2174, 2.1105, 2.2485, -1.5708, 0.0]
+#   ur3e_2: [0.3491, -1.2174, 2.1105, 2.2485, -1.5708, 0.0]
 # The grasp poses are the scene's default ones, the centres of the box's -x and
 # +x faces, aligned with the box: X_OG1 = [-0.08, 0, 0], X_OG2 = [0.08, 0, 0].
 name: transport_mixed

@@ -15,8 +15,9 @@
 #
 # Closed-chain seeds, one per arm (the postures that hold the box at X_WO, the
 # elbow up and the wrist 2 joint at -pi/2; rad):
-#   ur3e_1: [0.0, -1.2174, 2.1105, 2.2485, -1.5708, 0.0]
-#   ur3e_2: [0.0, -1.2174, 2.1105, 2.2485, -1.5708, 0.0]
+#   ur3e_1: [-0.5236, -1.2174, 2.1105, 2.2485, -1.5708, 0.0]
+#   ur3e_2: [0.3491, -1.2174, 2.1105, 2.2485, -1.5708, 0.0]
+# (the same posture: the bases are turned by 30 deg and 160 deg).
 # The grasp poses are the scene's default ones, the centres of the box's -x and
 # +x faces, aligned with the box: X_OG1 = [-0.08, 0, 0], X_OG2 = [0.08, 0, 0].
 name: transport_ur3e
