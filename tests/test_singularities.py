@@ -23,8 +23,8 @@ from dualarm_drake.station.singularities import (
 # The scenario postures (transport_ur3e and transport_mixed: the hold at the start
 # and at the end of the carry, tests/test_ur3e_scenes.py) and the table's nominal.
 HOLD = [0.0, -1.2174, 2.1105, 2.2485, -1.5708, 0.0]
-END_ARM_1 = [-0.1713, -1.0486, 1.4259, 2.7643, -2.1849, 0.0]
-END_ARM_2 = [0.3607, -1.5118, 2.0577, 2.5958, -1.8443, 0.0]
+END_ARM_1 = [0.3523, -1.0486, 1.4259, 2.7643, -2.1849, 0.0]
+END_ARM_2 = [0.0117, -1.5118, 2.0577, 2.5958, -1.8443, 0.0]
 NOMINAL = [0.0, -1.2, 1.6, -1.97, -1.5708, 0.0]
 
 

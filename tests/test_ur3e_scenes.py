@@ -4,32 +4,32 @@ the arms' convention, the seeds the scenarios document, and the static joint
 torques that hold the object, h = W# g_o (3.32), (3.34), against the effort
 limits along the scenario's path."""
 
+from types import SimpleNamespace
+
 import numpy as np
 import pytest
+import yaml
 from independent_algebra import grasp_matrices
 from pydrake.math import RigidTransform, RollPitchYaw, RotationMatrix
 from pydrake.multibody.math import SpatialForce
 from pydrake.multibody.tree import MultibodyForces, RevoluteJoint, WeldJoint
 from ur3e_statics import SceneArms, rigid_transport_poses, static_hold
 
-from dualarm_drake.app.scenario import load_scenario
+from dualarm_drake.app.scenario import SCENARIO_DIR
 from dualarm_drake.station.resources import model_path
 from dualarm_drake.station.singularities import jacobian_sigma_min, ur3e_singularity_measures
 
-# The UR3e's hold at X_WO (the same posture for both arms; the bases are turned
-# by 30 deg and 160 deg about z, so q1 differs).
+# The arms' holds at the default X_WO (the scenarios' seeds): a UR3e of either
+# scene, and the iiwa of iiwa_ur3e (the hold nearest the project's iiwa seed).
 UR3E_HOLD = [0.0, -1.2174, 2.1105, 2.2485, -1.5708, 0.0]
-UR3E_1_HOLD = [-0.5236] + UR3E_HOLD[1:]
-UR3E_2_HOLD = [0.3491] + UR3E_HOLD[1:]
-IIWA_SEED = [0.0, 0.6, 0.0, -1.75, 0.0, 1.0, 0.0]
 IIWA_HOLD = [0.0, -0.2345, 0.0, -1.6002, 0.0, 0.2052, 0.0]
 
 # scenario -> (scene file, arm names, the seeds written in the scenario file,
 #              largest share of an effort limit per arm it may use, smallest sigma_min per arm)
 CASES = {
-    "transport_ur3e": ("dual_ur3e.dmd.yaml", ("ur3e_1", "ur3e_2"), (UR3E_1_HOLD, UR3E_2_HOLD), (0.30, 0.30),
+    "transport_ur3e": ("dual_ur3e.dmd.yaml", ("ur3e_1", "ur3e_2"), (UR3E_HOLD, UR3E_HOLD), (0.30, 0.30),
                        (0.10, 0.10)),
-    "transport_mixed": ("iiwa_ur3e.dmd.yaml", ("iiwa_1", "ur3e_2"), (IIWA_SEED, UR3E_2_HOLD), (0.18, 0.30),
+    "transport_mixed": ("iiwa_ur3e.dmd.yaml", ("iiwa_1", "ur3e_2"), (IIWA_HOLD, UR3E_HOLD), (0.18, 0.30),
                         (0.07, 0.10)),
 }
 N_PATH = 21
@@ -43,33 +43,47 @@ def case(request):
     return name, SceneArms(model_path(scene_file)), names, seeds, max_share, min_sigma
 
 
+def load_scenario(name):
+    """The fields of a shipped scenario file that these tests use, read as plain
+    YAML (the files use no tags), so that the tests do not depend on the
+    station's config types: the object, the per-arm seeds, the waypoint."""
+    raw = yaml.safe_load((SCENARIO_DIR / f"{name}.yaml").read_text())
+    station, obj = raw["station"], raw["station"]["object"]
+    assert set(obj["X_WO"]) == {"translation"}
+    (wp,) = raw["waypoints"]
+    assert set(wp) == {"name", "duration", "p_Wa", "rpy_Wa_deg"}  # a rigid transport of the absolute frame
+    return SimpleNamespace(mass=float(obj["mass"]), size=obj["size"], X_WO=RigidTransform(obj["X_WO"]["translation"]),
+                           q_seeds=[np.asarray(q, dtype=float) for q in station["q_seeds"]], waypoint=wp,
+                           scene_file=station["scene_file"])
+
+
 def _seeds(scenario, documented):
-    """The scenario's own per-arm seeds once the station has them (q_seeds), else
-    the ones its comment documents."""
-    q_seeds = getattr(scenario.station, "q_seeds", None)
-    return [np.asarray(s, dtype=float) for s in (q_seeds if q_seeds else documented)]
+    """The scenario's per-arm seeds, which must be the ones documented here."""
+    for q, q_doc in zip(scenario.q_seeds, documented):
+        np.testing.assert_array_equal(q, q_doc)
+    return scenario.q_seeds
 
 
 def _grasps(scenario):
-    half = scenario.station.object.size[0] / 2
+    half = scenario.size[0] / 2
     return RigidTransform([-half, 0.0, 0.0]), RigidTransform([half, 0.0, 0.0])
 
 
 def _X_WO0(scenario):
-    return scenario.station.object.X_WO.GetDeterministicValue()
+    return scenario.X_WO
 
 
 def _path(scenario):
     """X_WO along the single rigid-transport waypoint (p_a = p_O and R_a = R_O:
     the grasp frames are aligned with O and symmetric about it)."""
-    (wp,) = scenario.waypoints
-    assert wp.p_r_a is None and wp.rpy_r1_deg is None and wp.R_r1 is None  # a rigid transport
-    R1 = RotationMatrix(RollPitchYaw(np.radians(wp.rpy_Wa_deg)))
-    return rigid_transport_poses(_X_WO0(scenario), wp.p_Wa, R1, N_PATH)
+    wp = scenario.waypoint
+    R1 = RotationMatrix(RollPitchYaw(np.radians(wp["rpy_Wa_deg"])))
+    return rigid_transport_poses(_X_WO0(scenario), wp["p_Wa"], R1, N_PATH)
 
 
 def test_scene_holds_two_arms_in_order_welded_to_the_world(case):
     name, scene, names, *_ = case
+    assert load_scenario(name).scene_file == f"package://dualarm_drake/{CASES[name][0]}"
     plant = scene.plant
     assert tuple(a[0] for a in scene.arms) == names  # arm 1 first, in directive order
     n_joints = {"ur3e": 6, "iiwa": 7}
@@ -101,8 +115,7 @@ def test_documented_seeds_hold_the_object_at_the_start(case):
     scenario = load_scenario(name)
     X_WO = _X_WO0(scenario)
     X_OG = _grasps(scenario)
-    holds = {"iiwa_1": IIWA_HOLD, "ur3e_1": UR3E_1_HOLD, "ur3e_2": UR3E_2_HOLD}
-    holds = [holds[n] for n in names]
+    holds = [IIWA_HOLD if n.startswith("iiwa") else UR3E_HOLD for n in names]
     for arm, q_hold in enumerate(holds):
         scene.set_arm(arm, q_hold)
         X = scene.X_WG(arm)
@@ -122,7 +135,7 @@ def test_static_torques_stay_inside_the_effort_limits_along_the_path(case, com):
     name, scene, names, seeds, max_share, min_sigma = case
     scenario = load_scenario(name)
     X_OG = _grasps(scenario)
-    mass = scenario.station.object.mass
+    mass = scenario.mass
     q = _seeds(scenario, seeds)
     worst = np.zeros(2)
     lowest_sigma = np.full(2, np.inf)
@@ -150,7 +163,7 @@ def test_load_sharing_and_torques_against_drake_inverse_dynamics(case):
     scenario = load_scenario(name)
     X_WO = _X_WO0(scenario)
     X_OG = _grasps(scenario)
-    mass = scenario.station.object.mass
+    mass = scenario.mass
     q = [scene.solve(arm, X_WO @ X_OG[arm], _seeds(scenario, seeds)[arm]) for arm in (0, 1)]
     tau_1, tau_2, h, W, Wp = static_hold(scene, q, mass, OFF_CENTRE_COM, X_WO)
     g_o = np.array([0.0, 0.0, mass * 9.81, 0.0, 0.0, 0.0])
@@ -174,3 +187,20 @@ def test_load_sharing_and_torques_against_drake_inverse_dynamics(case):
     tau = plant.CalcInverseDynamics(context, np.zeros(plant.num_velocities()), forces)
     for arm, tau_arm in enumerate((tau_1, tau_2)):
         np.testing.assert_allclose(tau[scene.arms[arm][3]], tau_arm, atol=1e-11)
+
+
+def test_rotated_scene_holds_in_the_same_posture_with_the_same_torques():
+    """dual_ur3e_rotated turns the bases by 30 deg and 160 deg about z where
+    dual_ur3e has 0 and 180 deg: the hold at the same X_WO is the same posture
+    with q1 = -30 deg and +20 deg, and the static joint torques are the same."""
+    plain, rotated = SceneArms(model_path("dual_ur3e.dmd.yaml")), SceneArms(model_path("dual_ur3e_rotated.dmd.yaml"))
+    assert [a[0] for a in rotated.arms] == ["ur3e_1", "ur3e_2"]
+    X_WO = RigidTransform([0.0, 0.0, 0.85])
+    X_OG = RigidTransform([-0.08, 0.0, 0.0]), RigidTransform([0.08, 0.0, 0.0])
+    q_plain = [plain.solve(arm, X_WO @ X_OG[arm], np.array(UR3E_HOLD)) for arm in (0, 1)]
+    q_rot = [rotated.solve(arm, X_WO @ X_OG[arm], np.array(UR3E_HOLD)) for arm in (0, 1)]
+    for arm, turn in ((0, np.radians(30.0)), (1, np.radians(-20.0))):
+        np.testing.assert_allclose(q_rot[arm], q_plain[arm] - np.eye(6)[0] * turn, atol=1e-10)
+    tau_plain = static_hold(plain, q_plain, 1.5, OFF_CENTRE_COM, X_WO)[:2]
+    tau_rot = static_hold(rotated, q_rot, 1.5, OFF_CENTRE_COM, X_WO)[:2]
+    np.testing.assert_allclose(np.concatenate(tau_rot), np.concatenate(tau_plain), atol=1e-10)

@@ -13,11 +13,6 @@
 # start), |sin q5| >= 0.81 (wrist), |sin q3| >= 0.85 (elbow) and the wrist
 # point stays >= 0.19 m from the pan axis (shoulder).
 #
-# Closed-chain seeds, one per arm (the postures that hold the box at X_WO, the
-# elbow up and the wrist 2 joint at -pi/2; rad):
-#   ur3e_1: [-0.5236, -1.2174, 2.1105, 2.2485, -1.5708, 0.0]
-#   ur3e_2: [0.3491, -1.2174, 2.1105, 2.2485, -1.5708, 0.0]
-# (the same posture: the bases are turned by 30 deg and 160 deg).
 # The grasp poses are the scene's default ones, the centres of the box's -x and
 # +x faces, aligned with the box: X_OG1 = [-0.08, 0, 0], X_OG2 = [0.08, 0, 0].
 name: transport_ur3e
@@ -30,9 +25,25 @@ station:
     size: [0.16, 0.12, 0.12]
     X_WO:
       translation: [0.0, 0.0, 0.85]
+  # Closed-chain seeds, one per arm (rad): the postures that hold the box at
+  # X_WO (for a UR3e: the elbow up, the wrist 2 joint at -pi/2).
+  q_seeds:
+  - [0.0, -1.2174, 2.1105, 2.2485, -1.5708, 0.0]  # ur3e_1
+  - [0.0, -1.2174, 2.1105, 2.2485, -1.5708, 0.0]  # ur3e_2
 controller:
   mode: filtered
   inertia_feedforward: true
+  # UR3e gains (joints 1-6 of each UR3e):
+  # kp = w^2 m_ii and kd = 2 w m_ii (w = 25 rad/s, critical damping), rounded,
+  # with m_ii the diagonal of the arm's mass matrix plus half the box's inertia
+  # reflected through J_WG, at the hold.  The iiwa's (its first six, kp 800..200)
+  # make the UR3e's wrist 3 (m_ii = 0.002 kg m^2) oscillate: 110 N m commanded
+  # against its 12 N m within a second.
+  # Measured with this file on the arms branch (1070ad7, filtered law, 4.5 s):
+  # no saturated sample, peak commanded torque 28 % of a limit (arm 1's elbow),
+  # tracking error 1e-5 m / 2.5e-5 rad, internal force 0.03 N.
+  kp: [250.0, 250.0, 120.0, 35.0, 25.0, 2.0, 250.0, 250.0, 120.0, 35.0, 25.0, 2.0]
+  kd: [20.0, 20.0, 10.0, 2.5, 2.0, 0.15, 20.0, 20.0, 10.0, 2.5, 2.0, 0.15]
 waypoints:
 - name: carry
   duration: 3.0
