@@ -204,3 +204,41 @@ def test_rotated_scene_holds_in_the_same_posture_with_the_same_torques():
     tau_plain = static_hold(plain, q_plain, 1.5, OFF_CENTRE_COM, X_WO)[:2]
     tau_rot = static_hold(rotated, q_rot, 1.5, OFF_CENTRE_COM, X_WO)[:2]
     np.testing.assert_allclose(np.concatenate(tau_rot), np.concatenate(tau_plain), atol=1e-10)
+
+
+@pytest.mark.parametrize("name", sorted(CASES))
+def test_ur3e_gains_follow_their_rule(name):
+    """kp = w^2 m_ii and kd = 2 w m_ii (w = 25 rad/s) for each UR3e joint, m_ii the
+    diagonal of the arm's mass matrix plus half the box's spatial inertia about
+    its grasp point reflected through J_WG (M_G / 2 mapped by J^T M J), at the
+    hold; the scenario's numbers are these rounded (within -20 % / +70 %: wrist
+    3's kp = 1.24 N m/rad is rounded up to 2)."""
+    scene_file, names, seeds, *_ = CASES[name]
+    scene = SceneArms(model_path(scene_file))
+    raw = yaml.safe_load((SCENARIO_DIR / f"{name}.yaml").read_text())["controller"]
+    scenario = load_scenario(name)
+    X_OG = _grasps(scenario)
+    start = 0
+    for arm, (arm_name, _, _, idx) in enumerate(scene.arms):
+        n = len(idx)
+        kp, kd = np.array(raw["kp"][start:start + n]), np.array(raw["kd"][start:start + n])
+        start += n
+        if not arm_name.startswith("ur3e"):
+            continue
+        q = scene.solve(arm, scenario.X_WO @ X_OG[arm], seeds[arm])
+        scene.set_arm(arm, q)
+        M_arm = scene.plant.CalcMassMatrix(scene.context)[np.ix_(idx, idx)]
+        # The box (solid, size s, mass m) about grasp point Gi, in W (O aligned with W here),
+        # linear rows first: [[m I, -m S(c)], [m S(c), I_G]] with c = p_GO.
+        m, (sx, sy, sz) = scenario.mass, scenario.size
+        c = -X_OG[arm].translation()
+        S = np.array([[0.0, -c[2], c[1]], [c[2], 0.0, -c[0]], [-c[1], c[0], 0.0]])
+        I_O = m / 12 * np.diag([sy**2 + sz**2, sx**2 + sz**2, sx**2 + sy**2])
+        I_G = I_O + m * (c @ c * np.eye(3) - np.outer(c, c))
+        M_G = np.block([[m * np.eye(3), -m * S], [m * S, I_G]])
+        J = scene.J_WG(arm)
+        m_ii = np.diag(M_arm) + np.diag(J.T @ (M_G / 2) @ J)
+        w = 25.0
+        for gains, rule in ((kp, w**2 * m_ii), (kd, 2 * w * m_ii)):
+            ratio = gains / rule
+            assert np.all(ratio > 0.8) and np.all(ratio < 1.7), (arm_name, np.round(ratio, 2))
