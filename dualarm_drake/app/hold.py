@@ -58,6 +58,9 @@ def run_static_hold(
     """Holds the object at the station's q0 (constant q_d = q0, qdot_d = 0) for
     `duration` s.  controller: default PD at the station's time step; a given
     one must have period = the station's time_step."""
+    if isinstance(duration, bool) or not isinstance(duration, (int, float)) or not (np.isfinite(duration)
+                                                                                   and duration > 0):
+        raise ValueError(f"duration must be a positive, finite number of seconds, got {duration!r}")
     parts = MakeDualArmStation(config or StationConfig())
     controller = controller or ControllerConfig(mode="pd", period=parts.config.time_step)
     builder = DiagramBuilder()

@@ -6,28 +6,62 @@ Before the typed load, the raw YAML is checked against the schema so that an
 unknown key, a wrong type, a missing field or a NaN is reported with its path
 (e.g. `waypoints[1].duration`), and after it every waypoint is checked to be
 reachable by both arms.
+
+Bad input is refused before anything runs or is written (issue 11): duplicate
+keys, nesting deeper than MAX_NESTING, an empty file, a `name` that is not one
+plain folder name, a NaN or inf anywhere, a run longer than its `limits`
+(simulated time, plant ticks, log samples), and a scenario that breaks one of
+the analytic stability conditions (`analytic_checks`: an error, or with
+`checks: warn` a warning that states the bound).
 """
 
 import dataclasses
 import math
+import re
 import typing
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 import yaml
+from pydrake.common import schema
 from pydrake.common.yaml import yaml_load_typed
 
-from dualarm_drake.station.station import StationConfig
+from dualarm_drake.station.station import ObjectConfig, StationConfig
 from dualarm_drake.systems.clik import ClikConfig
 from dualarm_drake.systems.controller import ControllerConfig
-from dualarm_drake.systems.waypoints import Waypoint, check_schema_yaml, validate_waypoints
+from dualarm_drake.systems.waypoints import Waypoint, check_schema_yaml, schema_transform_pose, validate_waypoints
 
 SCENARIO_DIR = Path(__file__).resolve().parents[1] / "scenarios"
 
 
 class ScenarioError(ValueError):
     """A scenario file that cannot be run, with the field or waypoint at fault."""
+
+
+#: Deepest YAML nesting accepted (a scenario needs 6 levels); deeper input is
+#: refused before the recursive YAML composer could exhaust the stack.
+MAX_NESTING = 64
+
+#: What `checks` may say: an analytic condition broken before the run is an error, or a warning.
+CHECKS = ("error", "warn")
+
+# A scenario's name names its results folder (results/<name>): one plain folder name.
+_NAME = re.compile(r"^[A-Za-z0-9_][A-Za-z0-9_.-]{0,99}$")
+
+
+@dataclass
+class RunLimits:
+    """Guards that keep a run from not ending or not fitting in memory; raise
+    them (here or with the CLI's --max-duration, --max-ticks, --max-log-samples)
+    to run longer."""
+
+    # Simulated time (s) of one run.
+    max_duration: float = 600.0
+    # Plant steps, duration / station.time_step (a tick is about 0.4 ms of wall time).
+    max_ticks: int = 1_000_000
+    # Logged samples, duration / log_period (about 1.3 kB each in memory, more in the metrics).
+    max_log_samples: int = 250_000
 
 
 @dataclass
@@ -44,23 +78,60 @@ class Scenario:
     waypoints: list[Waypoint] = field(default_factory=list)
     # Record a Meshcat replay (HTML) of the run.
     replay: bool = True
+    # Analytic stability conditions broken before the run (`analytic_checks`): "error" or "warn".
+    checks: str = "error"
+    limits: RunLimits = field(default_factory=RunLimits)
+    # Simulated time (s) between two flushes of the logs and metrics to the output folder.
+    flush_period: float = 1.0
 
 
 # Fields that a scenario file must give (a dataclass default cannot say it).
+# Fields that a scenario file must give (a dataclass default cannot say it).
 _REQUIRED = {Waypoint: ("duration",)}
+
+# List fields of a fixed length: (dataclass, field) -> entries.
+_LENGTHS = {
+    (ObjectConfig, "size"): 3,
+    (ObjectConfig, "p_OoOcm_O"): 3,
+    (StationConfig, "q_seed"): 7,
+    (ControllerConfig, "kp"): 14,
+    (ControllerConfig, "kd"): 14,
+    (ControllerConfig, "h_int_d"): 6,
+    (ControllerConfig, "initial_h_int"): 6,
+    (ClikConfig, "q_posture"): 14,
+}
+
+_INT64 = 2**63
 
 
 def _type_name(tp) -> str:
     return getattr(tp, "__name__", str(tp))
 
 
+# A checker's message that starts with field names ("translation[1] must be ...",
+# "rotation: deg[0] must be ...") is joined onto the path: "X_WO.translation[1]: must be ...".
+_LEADING_FIELD = re.compile(r"([A-Za-z_]\w*(?:\[\d+\])*)(?:: | (?=must ))(.*)$", re.S)
+
+
+def _at(path: str, message: str) -> str:
+    parts = [path] if path else []
+    while (m := _LEADING_FIELD.match(message)) is not None:
+        parts.append(m[1])
+        message = m[2]
+    return f"{'.'.join(parts)}: {message}"
+
+
 def _check(value, tp, path: str) -> None:
     """Checks raw YAML `value` against type `tp`, raising ScenarioError at `path`."""
+    if tp is schema.Transform:  # a pose that must be given (e.g. station.object.X_WO)
+        if value is None:
+            raise ScenarioError(f"{path}: expected a Transform mapping, got null")
+        tp = typing.Optional[schema.Transform]
     try:
-        if check_schema_yaml(value, tp):  # a waypoint's Drake schema rotation or transform
+        if check_schema_yaml(value, tp):  # a Drake schema rotation or transform
             return
     except ValueError as e:
-        raise ScenarioError(f"{path}: {e}") from None
+        raise ScenarioError(_at(path, str(e))) from None
     origin = typing.get_origin(tp)
     if origin is typing.Union:
         args = [a for a in typing.get_args(tp) if a is not type(None)]
@@ -69,19 +140,23 @@ def _check(value, tp, path: str) -> None:
         return _check(value, args[0], path)
     if dataclasses.is_dataclass(tp):
         if not isinstance(value, dict):
-            raise ScenarioError(f"{path}: expected a mapping of {_type_name(tp)} fields, got {value!r}")
+            raise ScenarioError(f"{path or 'scenario'}: expected a mapping of {_type_name(tp)} fields, got {value!r}")
         fields = {f.name: f for f in dataclasses.fields(tp)}
-        unknown = sorted(set(value) - set(fields))
+        unknown = sorted(set(value) - set(fields), key=str)
         if unknown:
-            raise ScenarioError(f"{path}: unknown key(s) {unknown}; known keys: {sorted(fields)}")
+            raise ScenarioError(f"{path or 'scenario'}: unknown key(s) {unknown}; known keys: {sorted(fields)}")
         for name in _REQUIRED.get(tp, ()):
             if name not in value:
                 raise ScenarioError(f"{path}: missing required field '{name}'")
         hints = typing.get_type_hints(tp)
         for name, item in value.items():
-            _check(item, hints[name], f"{path}.{name}" if path else name)
+            where = f"{path}.{name}" if path else name
+            _check(item, hints[name], where)
+            n = _LENGTHS.get((tp, name))
+            if n is not None and isinstance(item, list) and len(item) != n:
+                raise ScenarioError(f"{where}: expected {n} numbers, got {len(item)}")
         return
-    if origin in (list, list):
+    if origin is list:
         if not isinstance(value, list):
             raise ScenarioError(f"{path}: expected a list, got {value!r}")
         (item_tp,) = typing.get_args(tp) or (typing.Any,)
@@ -91,12 +166,16 @@ def _check(value, tp, path: str) -> None:
     if tp is float:
         if isinstance(value, bool) or not isinstance(value, (int, float)):
             raise ScenarioError(f"{path}: expected a number, got {value!r}")
+        if isinstance(value, int) and abs(value) >= _INT64:
+            raise ScenarioError(f"{path}: {value:.3e} is out of range")
         if not math.isfinite(value):
             raise ScenarioError(f"{path}: must be finite, got {value!r}")
         return
     if tp is int:
         if isinstance(value, bool) or not isinstance(value, int):
             raise ScenarioError(f"{path}: expected an integer, got {value!r}")
+        if abs(value) >= _INT64:
+            raise ScenarioError(f"{path}: {value:.3e} is out of range")
         return
     if tp is bool:
         if not isinstance(value, bool):
@@ -105,38 +184,113 @@ def _check(value, tp, path: str) -> None:
     if tp is str:
         if not isinstance(value, str):
             raise ScenarioError(f"{path}: expected a string, got {value!r}")
+        if "\0" in value:
+            raise ScenarioError(f"{path}: must not contain a NUL character")
         return
-    # Drake schema types (e.g. Transform) are checked by yaml_load_typed below.
+    raise ScenarioError(f"{path}: no rule for checking type {_type_name(tp)}")  # a field added without one
 
 
 class _Loader(yaml.SafeLoader):
-    """Accepts Drake's YAML tags (!Rpy, !AngleAxis, ...) as plain mappings."""
+    """Accepts Drake's YAML tags (!Rpy, !AngleAxis, ...) as plain mappings;
+    refuses duplicate keys and nesting deeper than MAX_NESTING."""
+
+    _depth = 0
+
+    def compose_node(self, parent, index):
+        # PyYAML composes recursively: without this, 20 000 nested levels end in RecursionError.
+        self._depth += 1
+        try:
+            if self._depth > MAX_NESTING:
+                mark = self.peek_event().start_mark
+                raise ScenarioError(f"line {mark.line + 1}: nested deeper than {MAX_NESTING} levels")
+            return super().compose_node(parent, index)
+        finally:
+            self._depth -= 1
+
+    def construct_mapping(self, node, deep=False):
+        seen = set()
+        for key_node, _ in node.value:
+            if isinstance(key_node, yaml.ScalarNode) and key_node.tag != "tag:yaml.org,2002:merge":
+                key = key_node.value
+                if key in seen:
+                    raise ScenarioError(f"line {key_node.start_mark.line + 1}: duplicate key '{key}'")
+                seen.add(key)
+        return super().construct_mapping(node, deep=deep)
 
 
 # The tag is kept as "_tag", as pydrake.common.yaml.yaml_load keeps it, so that errors name the form.
-_Loader.add_multi_constructor(
-    "!", lambda loader, suffix, node: {**loader.construct_mapping(node, deep=True), "_tag": "!" + suffix}
+def _construct_tagged(loader, suffix, node):
+    if not isinstance(node, yaml.MappingNode):
+        raise ScenarioError(f"line {node.start_mark.line + 1}: the tag !{suffix} must tag a mapping")
+    return {**loader.construct_mapping(node, deep=True), "_tag": "!" + suffix}
+
+
+_Loader.add_multi_constructor("!", _construct_tagged)
+# YAML 1.2 floats without a dot (1e9, 1e-7), which PyYAML's YAML 1.1 reads as strings and Drake as numbers.
+_Loader.add_implicit_resolver(
+    "tag:yaml.org,2002:float",
+    re.compile(r"^[-+]?(?:\.[0-9]+|[0-9][0-9_]*(?:\.[0-9_]*)?)[eE][-+]?[0-9]+$"),
+    list("-+0123456789."),
 )
 
 
-def load_scenario(path_or_name) -> Scenario:
-    """Loads a scenario from a YAML file, or a shipped one by name (e.g. "transport")."""
-    path = resolve_scenario(path_or_name)
-    text = path.read_text()
+def _read_yaml(path: Path, what: str):
+    """(text, raw YAML) of a file, or ScenarioError saying why it cannot be read."""
+    try:
+        text = path.read_text(encoding="utf-8")
+    except UnicodeDecodeError as e:
+        raise ScenarioError(f"{path}: {what} is not UTF-8 text ({e.reason} at byte {e.start})") from None
+    except OSError as e:
+        raise ScenarioError(f"{path}: {what} cannot be read: {e.strerror or e}") from None
     try:
         raw = yaml.load(text, Loader=_Loader)
-    except yaml.YAMLError as e:
-        raise ScenarioError(f"{path}: not valid YAML: {e}") from None
-    if raw is None:
-        raw = {}
-    _check(raw, Scenario, "")
-    try:
-        scenario = yaml_load_typed(schema=Scenario, data=text)
-    except (RuntimeError, ValueError) as e:
+    except ScenarioError as e:
         raise ScenarioError(f"{path}: {e}") from None
+    except yaml.YAMLError as e:
+        raise ScenarioError(f"{path}: not valid YAML: {' '.join(str(e).split())}") from None
+    except RecursionError:  # a MAX_NESTING above what the stack allows
+        raise ScenarioError(f"{path}: nested too deeply") from None
+    if raw is None:
+        raise ScenarioError(f"{path}: the {what} is empty")
+    return text, raw
+
+
+def _load_typed(text, raw, schema_type):
+    _check(raw, schema_type, "")
+    try:
+        return yaml_load_typed(schema=schema_type, data=text)
+    except (RuntimeError, ValueError, TypeError) as e:
+        raise ScenarioError(" ".join(str(e).split())) from None
+
+
+def load_scenario(path_or_name, checks: str | None = None) -> Scenario:
+    """Loads a scenario from a YAML file, or a shipped one by name (e.g. "transport").
+    checks: overrides the file's `checks` ("error" or "warn")."""
+    path = resolve_scenario(path_or_name)
+    text, raw = _read_yaml(path, "scenario file")
+    try:
+        scenario = _load_typed(text, raw, Scenario)
+    except ScenarioError as e:
+        raise ScenarioError(f"{path}: {e}") from None
+    if checks is not None:
+        scenario.checks = checks
     _derive_periods(scenario, raw)
     validate_scenario(scenario, where=str(path))
     return scenario
+
+
+def load_station_config(path) -> StationConfig:
+    """A StationConfig from a YAML file (e.g. `dualarm hold --config`), checked as a scenario's station is."""
+    path = Path(path)
+    if not path.is_file():
+        raise ScenarioError(f"--config '{path}' is not a file")
+    try:
+        text, raw = _read_yaml(path, "station config")
+        config = _load_typed(text, raw, StationConfig)
+        validate_station(config, prefix="")
+    except ScenarioError as e:
+        raise ScenarioError(f"--config {path}: {e}") from None
+    return config
 
 
 def _derive_periods(scenario: Scenario, raw: dict) -> None:
@@ -148,13 +302,15 @@ def _derive_periods(scenario: Scenario, raw: dict) -> None:
 
 
 def resolve_scenario(path_or_name) -> Path:
-    path = Path(path_or_name)
-    if path.is_file():
-        return path
-    shipped = SCENARIO_DIR / f"{path_or_name}.yaml"
-    if shipped.is_file():
-        return shipped
-    names = sorted(p.stem for p in SCENARIO_DIR.glob("*.yaml"))
+    try:
+        path = Path(path_or_name)
+        if path.is_file():
+            return path
+    except (ValueError, OSError) as e:  # e.g. an embedded NUL byte, a name too long
+        raise ScenarioError(f"scenario '{path_or_name!s:.80}' is no usable path: {e}") from None
+    names = shipped_scenarios()
+    if str(path_or_name) in names:
+        return SCENARIO_DIR / f"{path_or_name}.yaml"
     raise FileNotFoundError(f"scenario '{path_or_name}' is neither a file nor a shipped scenario {names}")
 
 
@@ -162,20 +318,148 @@ def shipped_scenarios() -> list[str]:
     return sorted(p.stem for p in SCENARIO_DIR.glob("*.yaml"))
 
 
-def validate_scenario(scenario: Scenario, where: str = "scenario") -> None:
-    """Value checks that the types cannot express (run also on scenarios built in code)."""
-    for name in ("duration", "log_period"):
+def _number(value, what, positive=False, non_negative=False) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
+        raise ScenarioError(f"{what}: expected a number, got {value!r}")
+    if not math.isfinite(value):
+        raise ScenarioError(f"{what}: must be finite, got {value!r}")
+    if positive and not value > 0:
+        raise ScenarioError(f"{what}: must be positive, got {value!r}")
+    if non_negative and not value >= 0:
+        raise ScenarioError(f"{what}: must be non-negative, got {value!r}")
+    return float(value)
+
+
+def _vector(value, n, what) -> np.ndarray:
+    try:
+        v = np.asarray(value, dtype=float)
+    except (TypeError, ValueError, OverflowError):
+        raise ScenarioError(f"{what}: expected {n} numbers, got {value!r}") from None
+    if v.shape != (n,):
+        raise ScenarioError(f"{what}: expected {n} numbers, got shape {v.shape}")
+    bad = np.flatnonzero(~np.isfinite(v))
+    if bad.size:
+        raise ScenarioError(f"{what}[{bad[0]}]: must be finite, got {v[bad[0]]}")
+    return v
+
+
+def validate_station(config: StationConfig, prefix: str = "station") -> None:
+    """The station's values, each error naming its field (prefix.object.mass, ...)."""
+    at = (lambda name: f"{prefix}.{name}") if prefix else (lambda name: name)
+    if not isinstance(config.scene_file, str) or not config.scene_file:
+        raise ScenarioError(f"{at('scene_file')}: expected a file name or package:// URL, got {config.scene_file!r}")
+    _number(config.time_step, at("time_step"), positive=True)
+    if config.use_sampled_output_ports is not True:
+        raise ScenarioError(
+            f"{at('use_sampled_output_ports')}: must be true: with unsampled ports the wrist reading the "
+            "controller uses is computed from the actuation it produces, an algebraic loop (docs/method.md section 7)"
+        )
+    obj = config.object
+    _number(obj.mass, at("object.mass"), positive=True)
+    size = _vector(obj.size, 3, at("object.size"))
+    if np.any(size <= 0):
+        raise ScenarioError(f"{at('object.size')}: must be three positive lengths, got {obj.size}")
+    com = _vector(obj.p_OoOcm_O, 3, at("object.p_OoOcm_O"))
+    if np.any(np.abs(com) > size / 2):
+        raise ScenarioError(f"{at('object.p_OoOcm_O')}: {obj.p_OoOcm_O} lies outside the box of size {obj.size}")
+    try:
+        p, _ = schema_transform_pose(obj.X_WO)
+    except ValueError as e:
+        raise ScenarioError(_at(at("object.X_WO"), str(e))) from None
+    _vector(p, 3, at("object.X_WO.translation"))
+    _vector(config.q_seed, 7, at("q_seed"))
+
+
+def check_run_limits(scenario: Scenario, where: str = "scenario") -> None:
+    """The guards of `RunLimits`: simulated time, plant ticks and log samples."""
+    lim = scenario.limits
+    _number(lim.max_duration, f"{where}: limits.max_duration", positive=True)
+    for name in ("max_ticks", "max_log_samples"):
+        v = getattr(lim, name)
+        if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v <= 0:
+            raise ScenarioError(f"{where}: limits.{name}: must be a positive integer, got {v!r}")
+    d = scenario.duration
+    if d > lim.max_duration:
+        raise ScenarioError(f"{where}: duration: {d:g} s exceeds limits.max_duration = {lim.max_duration:g} s "
+                            "(raise it with limits.max_duration or --max-duration)")
+    ticks = d / scenario.station.time_step
+    if ticks > lim.max_ticks:
+        raise ScenarioError(f"{where}: duration / station.time_step = {ticks:.4g} plant ticks exceeds "
+                            f"limits.max_ticks = {lim.max_ticks} (raise it with limits.max_ticks or --max-ticks)")
+    samples = d / scenario.log_period
+    if samples > lim.max_log_samples:
+        raise ScenarioError(f"{where}: duration / log_period = {samples:.4g} log samples exceeds limits.max_log_samples"
+                            f" = {lim.max_log_samples} (raise log_period, or limits.max_log_samples or "
+                            "--max-log-samples)")
+
+
+def check_hold_limits(config: StationConfig, duration: float, limits: RunLimits) -> None:
+    """The guards of `RunLimits` for `dualarm hold --duration`."""
+    if duration > limits.max_duration:
+        raise ScenarioError(f"--duration: {duration:g} s exceeds {limits.max_duration:g} s "
+                            "(raise it with --max-duration)")
+    ticks = duration / config.time_step
+    if ticks > limits.max_ticks:
+        raise ScenarioError(f"--duration / time_step = {ticks:.4g} plant ticks exceeds {limits.max_ticks} "
+                            "(raise it with --max-ticks)")
+
+
+def analytic_checks(scenario: Scenario) -> list[str]:
+    """The stability conditions the theory states, one message (with its bound)
+    for each that the scenario breaks:
+
+    - the force loop, K_F < (1 + a)/(1 - a) (a = force_filter_a; rigid grasp,
+      one-step-old wrist reading; docs/method.md section 5);
+    - the discrete CLIK, k T < 2 for each task gain k and, with the posture
+      criterion, k_null: the Euler step multiplies each error by 1 - k T
+      (docs/method.md section 3)."""
+    broken = []
+    c = scenario.controller
+    if c.force_loop:
+        a = c.force_filter_a
+        bound = (1 + a) / (1 - a)
+        if not c.k_f < bound:
+            broken.append(
+                f"controller.k_f = {c.k_f:g} breaks the force loop's stability bound K_F < (1 + a)/(1 - a) = "
+                f"{bound:.6g} (a = controller.force_filter_a = {a:g}): the internal force diverges"
+            )
+    clik = scenario.clik
+    gains = ["k_abs_position", "k_abs_orientation", "k_rel_position", "k_rel_orientation"]
+    if clik.null_space_criterion == "posture":
+        gains.append("k_null")
+    for name in gains:
+        kT = getattr(clik, name) * clik.period
+        if not kT < 2:
+            broken.append(
+                f"clik.{name} * clik.period = {kT:g} breaks the discrete CLIK's bound k T < 2: "
+                f"the Euler step multiplies the error by 1 - k T = {1 - kT:g} each step"
+            )
+    return broken
+
+
+def validate_scenario(scenario: Scenario, where: str = "scenario") -> list[str]:
+    """Value checks that the types cannot express (run also on scenarios built in
+    code).  Returns the warnings of `analytic_checks` when `checks` is "warn";
+    with "error" the first broken condition raises."""
+    for name in ("duration", "log_period", "flush_period"):
         value = getattr(scenario, name)
-        if not (np.isfinite(value) and value > 0):
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or not (math.isfinite(value) and value > 0):
             raise ScenarioError(f"{where}: {name} must be a positive number of seconds, got {value}")
     if scenario.log_period > scenario.duration:
         raise ScenarioError(f"{where}: log_period {scenario.log_period} exceeds duration {scenario.duration}")
+    if not isinstance(scenario.name, str) or not _NAME.match(scenario.name) or scenario.name in (".", ".."):
+        raise ScenarioError(f"{where}: name: {scenario.name!r} must be one plain folder name (letters, digits, "
+                            "'_', '.', '-'; it names the results folder results/<name>)")
+    if scenario.checks not in CHECKS:
+        raise ScenarioError(f"{where}: checks must be one of {CHECKS}, got {scenario.checks!r}")
     try:
+        validate_station(scenario.station)
         validate_waypoints(scenario.waypoints)
         scenario.clik.validate()
         scenario.controller.validate()
     except ValueError as e:
         raise ScenarioError(f"{where}: {e}") from None
+    check_run_limits(scenario, where)
     # The force loop's stability bound K_F < (1 + a)/(1 - a) and the feed-forward's
     # difference quotient assume that the plant, the CLIK and the controller share
     # one time step (docs/method.md, the force loop).
@@ -188,3 +472,7 @@ def validate_scenario(scenario: Scenario, where: str = "scenario") -> None:
                 "the plant, the CLIK and the controller run at one time step: leave the period out "
                 "(it is then the station's time step) or make them equal"
             )
+    broken = analytic_checks(scenario)
+    if broken and scenario.checks == "error":
+        raise ScenarioError(f"{where}: {broken[0]} (set `checks: warn` to run it anyway)")
+    return broken

@@ -11,7 +11,9 @@ diagram stays legible.  Every signal worth a plot is logged at the scenario's
 log period.
 """
 
+import signal
 import sys
+import threading
 import time
 from dataclasses import dataclass
 
@@ -20,7 +22,7 @@ from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import Multiplexer, VectorLogSink
 
-from dualarm_drake.app.scenario import Scenario, ScenarioError, validate_scenario
+from dualarm_drake.app.scenario import Scenario, ScenarioError, check_run_limits, validate_scenario
 from dualarm_drake.diagram.loop import AddDualArmLoop, DualArmLoop, initial_task_state
 from dualarm_drake.math.cooperative import CooperativeState, grasp_poses_from_task
 from dualarm_drake.station.closed_chain_ik import UnreachableError, solve_grasp_configuration
@@ -141,6 +143,46 @@ class SimulationFailed(RuntimeError):
         self.result = result
 
 
+class SimulationInterrupted(SimulationFailed):
+    """The run was stopped by a signal (SIGINT, SIGTERM); `result` holds the
+    logs and metrics up to then, `signal` the signal's number."""
+
+    def __init__(self, message, result, signum):
+        super().__init__(message, result)
+        self.signal = signum
+
+
+#: Simulated time (s) of one Simulator.AdvanceTo: the run checks for a signal,
+#: a diverged state and a due flush between two chunks.
+CHUNK = 0.05
+
+
+class _StopSignals:
+    """While active (main thread only), SIGINT and SIGTERM only set `signum`,
+    so the run stops between two chunks with its logs intact; a second signal
+    of the same kind gets the previous handler (Ctrl-C twice aborts)."""
+
+    def __init__(self, enabled: bool):
+        self.enabled = enabled and threading.current_thread() is threading.main_thread()
+        self.signum = None
+        self._previous = {}
+
+    def _handle(self, signum, frame):
+        self.signum = signum
+        signal.signal(signum, self._previous.get(signum, signal.SIG_DFL))
+
+    def __enter__(self):
+        if self.enabled:
+            for s in (signal.SIGINT, signal.SIGTERM):
+                self._previous[s] = signal.signal(s, self._handle)
+        return self
+
+    def __exit__(self, *exc):
+        for s, handler in self._previous.items():
+            signal.signal(s, handler)
+        return False
+
+
 def _progress(fraction, t, total, start, stream):
     width = 30
     filled = int(width * fraction)
@@ -150,50 +192,114 @@ def _progress(fraction, t, total, start, stream):
     stream.flush()
 
 
-def run_closed_loop(loop: ClosedLoop, progress: bool = False, stream=None) -> RunResult:
-    """Simulates the scenario.  On failure the logs up to the failure are kept
-    and SimulationFailed (carrying them) says why."""
+def new_log_samples(loop: ClosedLoop, context, start: int) -> dict:
+    """The logged samples from index `start` on, by log name (as `collect_logs`
+    names them): the chunk a periodic flush writes."""
+    log = loop.loggers["all"].FindLog(context)
+    data = log.data()  # a view on the logger's buffer, not a copy
+    chunk = {"t": log.sample_times()[start:].copy()}
+    for name, rows in loop.log_slices.items():
+        chunk[name] = data[rows, start:].T.copy()
+    return chunk
+
+
+def run_closed_loop(loop: ClosedLoop, progress: bool = False, stream=None, target_realtime_rate: float | None = None,
+                    flush=None, flush_period: float | None = None, handle_signals: bool = False) -> RunResult:
+    """Simulates the scenario, in chunks of CHUNK simulated seconds.
+
+    target_realtime_rate: slow the run down to this multiple of real time
+        (Simulator.set_target_realtime_rate), e.g. 1.0 to watch it live.
+    flush: called as flush(chunk, status) every `flush_period` simulated
+        seconds (default scenario.flush_period) and once at the end, with the
+        log samples since the previous call (`new_log_samples`) and a dict of
+        what is known so far (simulated time, closed-chain gap): a writer that
+        keeps the logs on disk while the run goes on.
+    handle_signals: SIGINT and SIGTERM stop the run between two chunks instead
+        of killing it (see `_StopSignals`).
+
+    On failure (an exception in the simulation, a diverged state) the logs up
+    to the failure are kept and SimulationFailed (carrying them) says why; on
+    a signal, or a KeyboardInterrupt, SimulationInterrupted does."""
     stream = stream or sys.stderr
     scenario = loop.scenario
+    check_run_limits(scenario)
+    flush_period = scenario.flush_period if flush_period is None else flush_period
+    if not (np.isfinite(flush_period) and flush_period > 0):
+        raise ValueError(f"flush_period must be a positive number of seconds, got {flush_period}")
     simulator = Simulator(loop.diagram)
+    if target_realtime_rate is not None:
+        if not (np.isfinite(target_realtime_rate) and target_realtime_rate > 0):
+            raise ValueError(f"target_realtime_rate must be a positive number, got {target_realtime_rate}")
+        simulator.set_target_realtime_rate(target_realtime_rate)
     context = simulator.get_mutable_context()
     plant = loop.station.plant
     plant_context = plant.GetMyContextFromRoot(context)
     if loop.visualizer is not None:
         loop.visualizer.StartRecording(False)
     simulator.Initialize()
-    chunks = max(1, int(np.ceil(scenario.duration / 0.05)))
+    chunks = max(1, int(np.ceil(scenario.duration / CHUNK)))
     gap = 0.0
     failure = None
+    interrupted = None  # the signal's number
+    flushed, next_flush = 0, flush_period
     start = time.perf_counter()
-    for k in range(1, chunks + 1):
-        t = min(scenario.duration, k * scenario.duration / chunks)
-        try:
-            simulator.AdvanceTo(t)
-        except Exception as e:  # the cause is reported, with the logs so far
-            failure = f"simulation failed at t = {context.get_time():.4f} s: {type(e).__name__}: {e}"
-            break
-        gap = max(gap, closed_chain_gap(loop.station, plant_context))
-        if not np.all(np.isfinite(plant.GetPositionsAndVelocities(plant_context))):
-            failure = f"simulation diverged at t = {context.get_time():.4f} s: the plant state is not finite"
-            break
+
+    def do_flush():
+        nonlocal flushed
+        chunk = new_log_samples(loop, context, flushed)
+        flushed += len(chunk["t"])
+        flush(chunk, {"simulated_time_s": float(context.get_time()), "closed_chain_gap_max_m": float(gap),
+                      "wall_time_s": time.perf_counter() - start})
+
+    with _StopSignals(handle_signals) as signals:
+        for k in range(1, chunks + 1):
+            t = min(scenario.duration, k * scenario.duration / chunks)
+            try:
+                simulator.AdvanceTo(t)
+            except KeyboardInterrupt:
+                interrupted = signal.SIGINT
+                break
+            except Exception as e:  # the cause is reported, with the logs so far
+                failure = f"simulation failed at t = {context.get_time():.4f} s: {type(e).__name__}: {e}"
+                break
+            gap = max(gap, closed_chain_gap(loop.station, plant_context))
+            if not np.all(np.isfinite(plant.GetPositionsAndVelocities(plant_context))):
+                failure = f"simulation diverged at t = {context.get_time():.4f} s: the plant state is not finite"
+                break
+            if progress:
+                _progress(k / chunks, t, scenario.duration, start, stream)
+            if signals.signum is not None:
+                interrupted = signals.signum
+                break
+            if flush is not None and t >= next_flush - 1e-12 and k < chunks:
+                do_flush()
+                next_flush += flush_period
+        if interrupted is None and signals.signum is not None:
+            interrupted = signals.signum
         if progress:
-            _progress(k / chunks, t, scenario.duration, start, stream)
-    if progress:
-        stream.write("\n")
-    wall = time.perf_counter() - start
-    if loop.visualizer is not None:
-        loop.visualizer.StopRecording()
-        loop.visualizer.PublishRecording()
-    logs = collect_logs(loop, context)
-    metrics, traces = compute_metrics(loop, logs, gap)
+            stream.write("\n")
+        wall = time.perf_counter() - start
+        if loop.visualizer is not None:
+            loop.visualizer.StopRecording()
+            loop.visualizer.PublishRecording()
+        if flush is not None:
+            do_flush()
+        logs = collect_logs(loop, context)
+        metrics, traces = compute_metrics(loop, logs, gap)
     logs.update(traces)
     result = RunResult(logs, metrics, failure, wall)
     metrics["wall_time_s"] = wall
     metrics["real_time_factor"] = float(context.get_time() / wall) if wall > 0 else float("nan")
+    if interrupted is not None:
+        name = signal.Signals(interrupted).name
+        cause = f"interrupted by {name} at t = {context.get_time():.4f} s of {scenario.duration:g} s"
+        metrics["status"], metrics["cause"] = "interrupted", cause
+        raise SimulationInterrupted(cause, result, int(interrupted))
     if failure:
         metrics["failure"] = failure
+        metrics["status"], metrics["cause"] = "failed", failure
         raise SimulationFailed(failure, result)
+    metrics["status"], metrics["cause"] = "complete", None
     return result
 
 

@@ -142,6 +142,8 @@ class ControllerConfig:
             v = getattr(self, name)
             if not np.isfinite(v):
                 raise ValueError(f"controller.{name} must be finite, got {v}")
+            if v < 0:  # a negative estimate or gain reverses the term it scales
+                raise ValueError(f"controller.{name} must be non-negative, got {v}")
         h = np.asarray(self.h_int_d, dtype=float)
         if h.shape != (6,) or not np.all(np.isfinite(h)):
             raise ValueError(f"controller.h_int_d must be 6 finite numbers, got {self.h_int_d}")
