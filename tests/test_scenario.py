@@ -85,7 +85,8 @@ def test_unreachable_waypoint_is_named(tmp_path):
 def test_failed_simulation_keeps_logs_and_says_why(tmp_path):
     """A CLIK gain with k * period > 2 makes the discrete CLIK unstable: the run
     must stop with the CLIK's own error, and keep the logs up to then."""
-    text = GOOD.replace("duration: 0.2", "duration: 1.0") + (
+    # k T = 2.5 breaks the CLIK's bound k T < 2, which the loader refuses unless `checks: warn`.
+    text = GOOD.replace("duration: 0.2", "duration: 1.0") + "checks: warn\n" + (
         "clik:\n  k_abs_position: 2500.0\n  k_abs_orientation: 2500.0\n"
         "  k_rel_position: 2500.0\n  k_rel_orientation: 2500.0\n"
     )

@@ -67,6 +67,9 @@ def cmd_hold(args):
     _apply_limits(limits, args)
     check_hold_limits(config, args.duration, limits)
     check_out_dir(args.out, args.overwrite)
+    if args.check:
+        print(f"hold config is valid ({args.duration:g} s); nothing was written")
+        return 0
     print(f"static hold: {args.duration} s, object {config.object.mass} kg ...", flush=True)
     result = run_static_hold(config, duration=args.duration)
     out = prepare_out_dir(args.out, args.overwrite)
@@ -87,7 +90,9 @@ def _load_for_simulate(args):
     """The scenario with the command line's overrides applied and validated, and its warnings."""
     from dualarm_drake.app.scenario import load_scenario, validate_scenario
 
-    scenario = load_scenario(args.scenario, checks=args.checks)
+    scenario = load_scenario(args.scenario, validate=False)
+    if args.checks is not None:
+        scenario.checks = args.checks
     if args.duration is not None:
         scenario.duration = args.duration
     if args.no_replay:
@@ -160,6 +165,7 @@ def main(argv=None):
     p.add_argument("--config", help="station config YAML (StationConfig fields); default scene if omitted")
     p.add_argument("--duration", type=_seconds, default=2.0)
     p.add_argument("--out", default="results/hold")
+    p.add_argument("--check", action="store_true", help="validate --config, --duration and --out, and stop")
     _add_limit_flags(p)
     p.set_defaults(func=cmd_hold)
     p = sub.add_parser("simulate", help="simulate a scenario (a YAML file, or a shipped one by name)")

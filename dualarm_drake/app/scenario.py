@@ -167,7 +167,7 @@ def _check(value, tp, path: str) -> None:
         if isinstance(value, bool) or not isinstance(value, (int, float)):
             raise ScenarioError(f"{path}: expected a number, got {value!r}")
         if isinstance(value, int) and abs(value) >= _INT64:
-            raise ScenarioError(f"{path}: {value:.3e} is out of range")
+            raise ScenarioError(f"{path}: an integer of {value.bit_length()} bits is out of range")
         if not math.isfinite(value):
             raise ScenarioError(f"{path}: must be finite, got {value!r}")
         return
@@ -175,7 +175,7 @@ def _check(value, tp, path: str) -> None:
         if isinstance(value, bool) or not isinstance(value, int):
             raise ScenarioError(f"{path}: expected an integer, got {value!r}")
         if abs(value) >= _INT64:
-            raise ScenarioError(f"{path}: {value:.3e} is out of range")
+            raise ScenarioError(f"{path}: an integer of {value.bit_length()} bits is out of range")
         return
     if tp is bool:
         if not isinstance(value, bool):
@@ -263,19 +263,20 @@ def _load_typed(text, raw, schema_type):
         raise ScenarioError(" ".join(str(e).split())) from None
 
 
-def load_scenario(path_or_name, checks: str | None = None) -> Scenario:
+def load_scenario(path_or_name, validate: bool = True) -> Scenario:
     """Loads a scenario from a YAML file, or a shipped one by name (e.g. "transport").
-    checks: overrides the file's `checks` ("error" or "warn")."""
+    validate=False checks only the file's form (keys, types, finite numbers); the
+    caller then changes it (e.g. the command line's overrides) and calls
+    `validate_scenario`."""
     path = resolve_scenario(path_or_name)
     text, raw = _read_yaml(path, "scenario file")
     try:
         scenario = _load_typed(text, raw, Scenario)
     except ScenarioError as e:
         raise ScenarioError(f"{path}: {e}") from None
-    if checks is not None:
-        scenario.checks = checks
     _derive_periods(scenario, raw)
-    validate_scenario(scenario, where=str(path))
+    if validate:
+        validate_scenario(scenario, where=str(path))
     return scenario
 
 
