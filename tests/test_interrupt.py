@@ -1,0 +1,133 @@
+"""Issue 11, nothing lost: `dualarm simulate` keeps its logs and metrics on disk
+while it runs (partial/logs_NNNN.npz and a "running" metrics.json every
+flush_period simulated seconds); SIGINT and SIGTERM stop it with the logs, the
+metrics and the cause written (exit codes 130 and 143); SIGKILL leaves the
+flushed chunks, which `read_logs` joins; an exception in the simulation is
+recorded as the cause of a failed run (exit code 1)."""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from dualarm_drake.app.cli import main
+from dualarm_drake.app.run import read_logs
+
+REPO = Path(__file__).resolve().parents[1]
+LOG_PERIOD = 0.005
+FLUSH = 0.1
+DURATION = 30.0  # long enough that the signal always lands mid-run
+
+
+def _scenario(tmp_path) -> Path:
+    path = tmp_path / "long_transport.yaml"
+    text = (REPO / "dualarm_drake" / "scenarios" / "transport.yaml").read_text()
+    text = text.replace("name: transport", "name: long_transport").replace("duration: 4.5", f"duration: {DURATION}")
+    path.write_text(text + f"flush_period: {FLUSH}\nlog_period: {LOG_PERIOD}\n")
+    return path
+
+
+def _start(tmp_path):
+    out = tmp_path / "out"
+    env = {**os.environ, "PYTHONPATH": str(REPO) + os.pathsep + os.environ.get("PYTHONPATH", "")}
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "dualarm_drake.app.cli", "simulate", str(_scenario(tmp_path)), "--out", str(out),
+         "--no-replay"],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env, cwd=tmp_path,
+    )
+    return proc, out
+
+
+def _wait_for_flushes(proc, out, count, timeout=600.0):
+    """Waits until `count` chunks are on disk (the first run after a source change compiles for ~35 s)."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if proc.poll() is not None:
+            pytest.fail(f"the run ended before its flushes: {proc.returncode}\n{proc.stderr.read()}")
+        chunks = sorted((out / "partial").glob("logs_*.npz")) if (out / "partial").is_dir() else []
+        if len(chunks) >= count:
+            return chunks
+        time.sleep(0.02)
+    proc.kill()
+    pytest.fail("no flush within the timeout")
+
+
+def _sample_times(n):
+    return np.arange(n) * LOG_PERIOD
+
+
+@pytest.mark.parametrize("signum,code", [(signal.SIGINT, 130), (signal.SIGTERM, 143)], ids=["SIGINT", "SIGTERM"])
+def test_a_signal_stops_the_run_and_keeps_logs_and_metrics_with_the_cause(tmp_path, signum, code):
+    proc, out = _start(tmp_path)
+    chunks = _wait_for_flushes(proc, out, 2)
+    with np.load(chunks[0]) as f:
+        first = dict(f)  # what the first flush put on disk
+    running = json.loads((out / "metrics.json").read_text())
+    assert running["status"] == "running" and running["simulated_time_s"] >= FLUSH - 1e-9
+    proc.send_signal(signum)
+    try:
+        _, err = proc.communicate(timeout=120)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        pytest.fail("the run did not stop after the signal")
+    assert proc.returncode == code, err
+    assert f"interrupted by {signal.Signals(signum).name}" in err
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert metrics["status"] == "interrupted"
+    assert metrics["cause"].startswith(f"interrupted by {signal.Signals(signum).name} at t = ")
+    t_stop = float(metrics["cause"].split("t = ")[1].split(" s")[0])
+    assert 2 * FLUSH - 1e-9 <= t_stop < DURATION
+    logs = np.load(out / "logs.npz")
+    t = logs["t"]
+    # Every sample up to the stop, on the log period's grid, none lost and none twice.
+    np.testing.assert_allclose(t, _sample_times(len(t)), rtol=0, atol=1e-9)
+    assert t[-1] == pytest.approx(t_stop, abs=LOG_PERIOD)
+    assert logs["x"].shape == (len(t), 28) and np.all(np.isfinite(logs["x"]))
+    # The first flushed chunk is the start of the final logs, sample for sample.
+    n = len(first["t"])
+    assert n >= round(FLUSH / LOG_PERIOD)
+    for key in ("t", "x", "h", "tau", "q_d"):
+        np.testing.assert_array_equal(first[key], logs[key][:n], err_msg=key)
+    assert metrics["duration_s"] == pytest.approx(t[-1])
+    assert not (out / "partial").exists()  # the chunks were merged into logs.npz
+    assert not (out / "task_errors.png").exists()  # an interrupted run stops without its plots
+
+
+def test_a_killed_run_leaves_its_flushed_chunks(tmp_path):
+    proc, out = _start(tmp_path)
+    _wait_for_flushes(proc, out, 3)
+    proc.kill()  # SIGKILL: nothing can be written after it
+    proc.communicate(timeout=60)
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert metrics["status"] == "running"
+    logs = read_logs(out)
+    t = logs["t"]
+    assert len(t) >= 3 * round(FLUSH / LOG_PERIOD)
+    np.testing.assert_allclose(t, _sample_times(len(t)), rtol=0, atol=1e-9)
+    assert logs["x"].shape == (len(t), 28)
+    # metrics.json follows each chunk: a kill between the two leaves it one flush behind.
+    assert t[-1] - FLUSH - LOG_PERIOD <= metrics["simulated_time_s"] <= t[-1] + LOG_PERIOD
+
+
+def test_an_exception_in_the_simulation_is_the_recorded_cause(tmp_path, capsys):
+    """k T = 2.5 makes the discrete CLIK unstable (checks: warn runs it anyway): the
+    CLIK raises during the run; the logs up to then and the cause are kept, exit 1."""
+    path = tmp_path / "s.yaml"
+    path.write_text("name: unstable\nduration: 1.0\nreplay: false\nchecks: warn\nflush_period: 0.01\n"
+                    "clik: {k_abs_position: 2500.0, k_abs_orientation: 2500.0, k_rel_position: 2500.0, "
+                    "k_rel_orientation: 2500.0}\n")
+    out = tmp_path / "out"
+    assert main(["simulate", str(path), "--out", str(out)]) == 1
+    assert "simulation failed at t = " in capsys.readouterr().err
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert metrics["status"] == "failed" and metrics["cause"] == metrics["failure"]
+    assert "RuntimeError: CLIK" in metrics["cause"]
+    t = np.load(out / "logs.npz")["t"]
+    assert 0 < len(t) and t[-1] < 1.0
+    assert not (out / "partial").exists()
