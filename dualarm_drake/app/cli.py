@@ -199,7 +199,10 @@ def main(argv=None):
     # (a one-line message naming the field or argument; nothing written); 128 + signal for a
     # run stopped by a signal (130 Ctrl-C, 143 SIGTERM), its logs and metrics kept.
     try:
-        args = parser.parse_args(argv)
+        try:
+            args = parser.parse_args(argv)
+        except SystemExit as e:  # --help
+            return e.code if isinstance(e.code, int) else 0
         return args.func(args) or 0
     except _UsageError as e:
         return _error(e)
