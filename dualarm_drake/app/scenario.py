@@ -15,33 +15,21 @@ the analytic stability conditions (`analytic_checks`: an error, or with
 `checks: warn` a warning that states the bound).
 """
 
-import dataclasses
 import math
 import re
-import typing
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-import yaml
-from pydrake.common import schema
-from pydrake.common.yaml import yaml_load_typed
 
-from dualarm_drake.station.station import ObjectConfig, StationConfig
+# ScenarioError and MAX_NESTING live with the raw-YAML layer and are part of this module's API.
+from dualarm_drake.app.scenario_yaml import MAX_NESTING, ScenarioError, at_path, load_typed, read_yaml  # noqa: F401
+from dualarm_drake.station.station import StationConfig
 from dualarm_drake.systems.clik import ClikConfig
 from dualarm_drake.systems.controller import ControllerConfig
-from dualarm_drake.systems.waypoints import Waypoint, check_schema_yaml, schema_transform_pose, validate_waypoints
+from dualarm_drake.systems.waypoints import Waypoint, schema_transform_pose, validate_waypoints
 
 SCENARIO_DIR = Path(__file__).resolve().parents[1] / "scenarios"
-
-
-class ScenarioError(ValueError):
-    """A scenario file that cannot be run, with the field or waypoint at fault."""
-
-
-#: Deepest YAML nesting accepted (a scenario needs 6 levels); deeper input is
-#: refused before the recursive YAML composer could exhaust the stack.
-MAX_NESTING = 64
 
 #: What `checks` may say: an analytic condition broken before the run is an error, or a warning.
 CHECKS = ("error", "warn")
@@ -86,192 +74,15 @@ class Scenario:
 
 
 # Fields that a scenario file must give (a dataclass default cannot say it).
-# Fields that a scenario file must give (a dataclass default cannot say it).
-_REQUIRED = {Waypoint: ("duration",)}
-
-# List fields of a fixed length: (dataclass, field) -> entries.
-_LENGTHS = {
-    (ObjectConfig, "size"): 3,
-    (ObjectConfig, "p_OoOcm_O"): 3,
-    (StationConfig, "q_seed"): 7,
-    (ControllerConfig, "kp"): 14,
-    (ControllerConfig, "kd"): 14,
-    (ControllerConfig, "h_int_d"): 6,
-    (ControllerConfig, "initial_h_int"): 6,
-    (ClikConfig, "q_posture"): 14,
-}
-
-_INT64 = 2**63
-
-
-def _type_name(tp) -> str:
-    return getattr(tp, "__name__", str(tp))
-
-
-# A checker's message that starts with field names ("translation[1] must be ...",
-# "rotation: deg[0] must be ...") is joined onto the path: "X_WO.translation[1]: must be ...".
-_LEADING_FIELD = re.compile(r"([A-Za-z_]\w*(?:\[\d+\])*)(?:: | (?=must ))(.*)$", re.S)
-
-
-def _at(path: str, message: str) -> str:
-    parts = [path] if path else []
-    while (m := _LEADING_FIELD.match(message)) is not None:
-        parts.append(m[1])
-        message = m[2]
-    return f"{'.'.join(parts)}: {message}"
-
-
-def _check(value, tp, path: str) -> None:
-    """Checks raw YAML `value` against type `tp`, raising ScenarioError at `path`."""
-    if tp is schema.Transform:  # a pose that must be given (e.g. station.object.X_WO)
-        if value is None:
-            raise ScenarioError(f"{path}: expected a Transform mapping, got null")
-        tp = typing.Optional[schema.Transform]
-    try:
-        if check_schema_yaml(value, tp):  # a Drake schema rotation or transform
-            return
-    except ValueError as e:
-        raise ScenarioError(_at(path, str(e))) from None
-    origin = typing.get_origin(tp)
-    if origin is typing.Union:
-        args = [a for a in typing.get_args(tp) if a is not type(None)]
-        if value is None:
-            return
-        return _check(value, args[0], path)
-    if dataclasses.is_dataclass(tp):
-        if not isinstance(value, dict):
-            raise ScenarioError(f"{path or 'scenario'}: expected a mapping of {_type_name(tp)} fields, got {value!r}")
-        fields = {f.name: f for f in dataclasses.fields(tp)}
-        unknown = sorted(set(value) - set(fields), key=str)
-        if unknown:
-            raise ScenarioError(f"{path or 'scenario'}: unknown key(s) {unknown}; known keys: {sorted(fields)}")
-        for name in _REQUIRED.get(tp, ()):
-            if name not in value:
-                raise ScenarioError(f"{path}: missing required field '{name}'")
-        hints = typing.get_type_hints(tp)
-        for name, item in value.items():
-            where = f"{path}.{name}" if path else name
-            _check(item, hints[name], where)
-            n = _LENGTHS.get((tp, name))
-            if n is not None and isinstance(item, list) and len(item) != n:
-                raise ScenarioError(f"{where}: expected {n} numbers, got {len(item)}")
-        return
-    if origin is list:
-        if not isinstance(value, list):
-            raise ScenarioError(f"{path}: expected a list, got {value!r}")
-        (item_tp,) = typing.get_args(tp) or (typing.Any,)
-        for i, item in enumerate(value):
-            _check(item, item_tp, f"{path}[{i}]")
-        return
-    if tp is float:
-        if isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise ScenarioError(f"{path}: expected a number, got {value!r}")
-        if isinstance(value, int) and abs(value) >= _INT64:
-            raise ScenarioError(f"{path}: an integer of {value.bit_length()} bits is out of range")
-        if not math.isfinite(value):
-            raise ScenarioError(f"{path}: must be finite, got {value!r}")
-        return
-    if tp is int:
-        if isinstance(value, bool) or not isinstance(value, int):
-            raise ScenarioError(f"{path}: expected an integer, got {value!r}")
-        if abs(value) >= _INT64:
-            raise ScenarioError(f"{path}: an integer of {value.bit_length()} bits is out of range")
-        return
-    if tp is bool:
-        if not isinstance(value, bool):
-            raise ScenarioError(f"{path}: expected true or false, got {value!r}")
-        return
-    if tp is str:
-        if not isinstance(value, str):
-            raise ScenarioError(f"{path}: expected a string, got {value!r}")
-        if "\0" in value:
-            raise ScenarioError(f"{path}: must not contain a NUL character")
-        return
-    raise ScenarioError(f"{path}: no rule for checking type {_type_name(tp)}")  # a field added without one
-
-
-class _Loader(yaml.SafeLoader):
-    """Accepts Drake's YAML tags (!Rpy, !AngleAxis, ...) as plain mappings;
-    refuses duplicate keys and nesting deeper than MAX_NESTING."""
-
-    _depth = 0
-
-    def compose_node(self, parent, index):
-        # PyYAML composes recursively: without this, 20 000 nested levels end in RecursionError.
-        self._depth += 1
-        try:
-            if self._depth > MAX_NESTING:
-                mark = self.peek_event().start_mark
-                raise ScenarioError(f"line {mark.line + 1}: nested deeper than {MAX_NESTING} levels")
-            return super().compose_node(parent, index)
-        finally:
-            self._depth -= 1
-
-    def construct_mapping(self, node, deep=False):
-        seen = set()
-        for key_node, _ in node.value:
-            if isinstance(key_node, yaml.ScalarNode) and key_node.tag != "tag:yaml.org,2002:merge":
-                key = key_node.value
-                if key in seen:
-                    raise ScenarioError(f"line {key_node.start_mark.line + 1}: duplicate key '{key}'")
-                seen.add(key)
-        return super().construct_mapping(node, deep=deep)
-
-
-# The tag is kept as "_tag", as pydrake.common.yaml.yaml_load keeps it, so that errors name the form.
-def _construct_tagged(loader, suffix, node):
-    if not isinstance(node, yaml.MappingNode):
-        raise ScenarioError(f"line {node.start_mark.line + 1}: the tag !{suffix} must tag a mapping")
-    return {**loader.construct_mapping(node, deep=True), "_tag": "!" + suffix}
-
-
-_Loader.add_multi_constructor("!", _construct_tagged)
-# YAML 1.2 floats without a dot (1e9, 1e-7), which PyYAML's YAML 1.1 reads as strings and Drake as numbers.
-_Loader.add_implicit_resolver(
-    "tag:yaml.org,2002:float",
-    re.compile(r"^[-+]?(?:\.[0-9]+|[0-9][0-9_]*(?:\.[0-9_]*)?)[eE][-+]?[0-9]+$"),
-    list("-+0123456789."),
-)
-
-
-def _read_yaml(path: Path, what: str):
-    """(text, raw YAML) of a file, or ScenarioError saying why it cannot be read."""
-    try:
-        text = path.read_text(encoding="utf-8")
-    except UnicodeDecodeError as e:
-        raise ScenarioError(f"{path}: {what} is not UTF-8 text ({e.reason} at byte {e.start})") from None
-    except OSError as e:
-        raise ScenarioError(f"{path}: {what} cannot be read: {e.strerror or e}") from None
-    try:
-        raw = yaml.load(text, Loader=_Loader)
-    except ScenarioError as e:
-        raise ScenarioError(f"{path}: {e}") from None
-    except yaml.YAMLError as e:
-        raise ScenarioError(f"{path}: not valid YAML: {' '.join(str(e).split())}") from None
-    except RecursionError:  # a MAX_NESTING above what the stack allows
-        raise ScenarioError(f"{path}: nested too deeply") from None
-    if raw is None:
-        raise ScenarioError(f"{path}: the {what} is empty")
-    return text, raw
-
-
-def _load_typed(text, raw, schema_type):
-    _check(raw, schema_type, "")
-    try:
-        return yaml_load_typed(schema=schema_type, data=text)
-    except (RuntimeError, ValueError, TypeError) as e:
-        raise ScenarioError(" ".join(str(e).split())) from None
-
-
 def load_scenario(path_or_name, validate: bool = True) -> Scenario:
     """Loads a scenario from a YAML file, or a shipped one by name (e.g. "transport").
     validate=False checks only the file's form (keys, types, finite numbers); the
     caller then changes it (e.g. the command line's overrides) and calls
     `validate_scenario`."""
     path = resolve_scenario(path_or_name)
-    text, raw = _read_yaml(path, "scenario file")
+    text, raw = read_yaml(path, "scenario file")
     try:
-        scenario = _load_typed(text, raw, Scenario)
+        scenario = load_typed(text, raw, Scenario)
     except ScenarioError as e:
         raise ScenarioError(f"{path}: {e}") from None
     _derive_periods(scenario, raw)
@@ -286,8 +97,8 @@ def load_station_config(path) -> StationConfig:
     if not path.is_file():
         raise ScenarioError(f"--config '{path}' is not a file")
     try:
-        text, raw = _read_yaml(path, "station config")
-        config = _load_typed(text, raw, StationConfig)
+        text, raw = read_yaml(path, "station config")
+        config = load_typed(text, raw, StationConfig)
         validate_station(config, prefix="")
     except ScenarioError as e:
         raise ScenarioError(f"--config {path}: {e}") from None
@@ -366,7 +177,7 @@ def validate_station(config: StationConfig, prefix: str = "station") -> None:
     try:
         p, _ = schema_transform_pose(obj.X_WO)
     except ValueError as e:
-        raise ScenarioError(_at(at("object.X_WO"), str(e))) from None
+        raise ScenarioError(at_path(at("object.X_WO"), str(e))) from None
     _vector(p, 3, at("object.X_WO.translation"))
     _vector(config.q_seed, 7, at("q_seed"))
 
