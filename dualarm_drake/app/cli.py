@@ -3,7 +3,9 @@
 import argparse
 import json
 import math
+import signal
 import sys
+import threading
 from pathlib import Path
 
 
@@ -198,12 +200,20 @@ def main(argv=None):
     # Exit codes: 0 done; 1 the run failed (diverged, or the simulator raised); 2 bad input
     # (a one-line message naming the field or argument; nothing written); 128 + signal for a
     # run stopped by a signal (130 Ctrl-C, 143 SIGTERM), its logs and metrics kept.
+    # SIGTERM outside a run's simulation (which stops between two chunks, keeping its logs) ends the
+    # command with exit code 143 and a message instead of killing it.
+    previous = _UNSET
+    if threading.current_thread() is threading.main_thread():
+        previous = signal.signal(signal.SIGTERM, _on_sigterm)
     try:
         try:
             args = parser.parse_args(argv)
         except SystemExit as e:  # --help
             return e.code if isinstance(e.code, int) else 0
         return args.func(args) or 0
+    except _Terminated:
+        print("dualarm: terminated by SIGTERM", file=sys.stderr)
+        return 128 + signal.SIGTERM
     except _UsageError as e:
         return _error(e)
     except (ValueError, FileNotFoundError) as e:  # ScenarioError, OutputDirError, ... name the field
@@ -213,6 +223,20 @@ def main(argv=None):
     except KeyboardInterrupt:
         print("dualarm: interrupted", file=sys.stderr)
         return 130
+    finally:
+        if previous is not _UNSET:
+            signal.signal(signal.SIGTERM, previous if previous is not None else signal.SIG_DFL)
+
+
+_UNSET = object()
+
+
+class _Terminated(BaseException):
+    """SIGTERM arrived outside a run's simulation."""
+
+
+def _on_sigterm(signum, frame):
+    raise _Terminated()
 
 
 def _error(e, code=2):

@@ -2,10 +2,10 @@
 
 A scenario file names the station (scene, object), the CLIK and controller
 settings, and the task as waypoints of the absolute and relative variables.
-Before the typed load, the raw YAML is checked against the schema so that an
-unknown key, a wrong type, a missing field or a NaN is reported with its path
-(e.g. `waypoints[1].duration`), and after it every waypoint is checked to be
-reachable by both arms.
+Before the typed load, the raw YAML is checked against the schema
+(app/scenario_yaml.py) so that an unknown key, a wrong type, a missing field or
+a NaN is reported with its path (e.g. `waypoints[1].duration`), and after it
+every waypoint is checked to be reachable by both arms.
 
 Bad input is refused before anything runs or is written (issue 11): duplicate
 keys, nesting deeper than MAX_NESTING, an empty file, a `name` that is not one
