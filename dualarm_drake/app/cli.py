@@ -104,8 +104,8 @@ def _load_for_simulate(args):
 
 
 def cmd_simulate(args):
-    from dualarm_drake.app.run import check_out_dir, run_scenario_to_dir
-    from dualarm_drake.app.simulation import SimulationInterrupted, build_closed_loop
+    from dualarm_drake.app.run import build_checked_loop, check_out_dir, run_scenario_to_dir
+    from dualarm_drake.app.simulation import SimulationInterrupted
 
     scenario, warnings = _load_for_simulate(args)
     out = Path(args.out or f"results/{scenario.name}")
@@ -114,7 +114,7 @@ def cmd_simulate(args):
         print(f"dualarm: warning: {w}", file=sys.stderr)
     if args.check:
         scenario.replay = False
-        build_closed_loop(scenario)  # every waypoint reachable
+        build_checked_loop(scenario)  # the station's pose and every waypoint reachable
         print(f"scenario '{scenario.name}' is valid ({scenario.duration:g} s); nothing was written")
         return 0
     print(f"scenario '{scenario.name}': {scenario.description}".rstrip(": "), flush=True)

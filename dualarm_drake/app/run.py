@@ -22,8 +22,9 @@ import numpy as np
 
 from dualarm_drake.app.export import write_block_diagram
 from dualarm_drake.app.plotting import plot_run
-from dualarm_drake.app.scenario import validate_scenario
+from dualarm_drake.app.scenario import ScenarioError, validate_scenario
 from dualarm_drake.app.simulation import SimulationFailed, SimulationInterrupted, build_closed_loop, run_closed_loop
+from dualarm_drake.station.closed_chain_ik import UnreachableError
 
 #: Files by which an output folder is known to hold a run (of `dualarm simulate` or `dualarm hold`).
 RUN_MARKERS = ("metrics.json", "logs.npz", "partial", "hold_summary.json", "hold.npz")
@@ -139,6 +140,15 @@ def read_logs(out_dir) -> dict:
     return {k: np.concatenate([c[k] for c in chunks]) for k in chunks[0]}
 
 
+def build_checked_loop(scenario, meshcat=None):
+    """build_closed_loop, with a station whose object pose no arm can reach
+    reported as the scenario fields at fault (station.object X_WO, size)."""
+    try:
+        return build_closed_loop(scenario, meshcat=meshcat)
+    except UnreachableError as e:  # the waypoints' own are ScenarioErrors naming the waypoint
+        raise ScenarioError(f"station.object: the arms cannot hold the object at its X_WO and size: {e}") from None
+
+
 def run_scenario_to_dir(scenario, out_dir, progress: bool = False, overwrite: bool = False,
                         target_realtime_rate: float | None = None):
     """Simulates `scenario` and writes every artefact to `out_dir`: (metrics, files).
@@ -155,7 +165,7 @@ def run_scenario_to_dir(scenario, out_dir, progress: bool = False, overwrite: bo
         from pydrake.geometry import Meshcat
 
         meshcat = Meshcat()
-    loop = build_closed_loop(scenario, meshcat=meshcat)
+    loop = build_checked_loop(scenario, meshcat=meshcat)
     out_dir = prepare_out_dir(out_dir, overwrite)
     writer = RunWriter(out_dir, scenario)
     files = write_block_diagram(loop.diagram, out_dir / "diagram")
