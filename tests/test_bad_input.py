@@ -88,7 +88,7 @@ CASES = [
     ("time-step-0", {"s.yaml": SHORT + "station: {time_step: 0.0}\n"}, ["simulate", "s.yaml"],
      ["station.time_step:", "positive"]),
     ("not-utf8", {"s.yaml": bytes(range(256))}, ["simulate", "s.yaml"], ["not UTF-8"]),
-    ("top-level-list", {"s.yaml": "- 1\n- 2\n"}, ["simulate", "s.yaml"], ["scenario: expected a mapping"]),
+    ("top-level-list", {"s.yaml": "- 1\n- 2\n"}, ["simulate", "s.yaml"], ["top level: expected a mapping"]),
     ("scalar-tag", {"s.yaml": SHORT + "station: !Rpy 5\n"}, ["simulate", "s.yaml"], ["tag !Rpy"]),
     ("checks-unknown", {"s.yaml": SHORT + "checks: maybe\n"}, ["simulate", "s.yaml"], ["checks", "maybe"]),
     ("limits-wrong-type", {"s.yaml": SHORT + "limits: {max_ticks: lots}\n"}, ["simulate", "s.yaml"],

@@ -98,6 +98,9 @@ def load_station_config(path) -> StationConfig:
         raise ScenarioError(f"--config '{path}' is not a file")
     try:
         text, raw = read_yaml(path, "station config")
+    except ScenarioError as e:  # it names the file
+        raise ScenarioError(f"--config {e}") from None
+    try:
         config = load_typed(text, raw, StationConfig)
         validate_station(config, prefix="")
     except ScenarioError as e:

@@ -87,11 +87,11 @@ def check_raw(value, tp, path: str) -> None:
         return check_raw(value, args[0], path)
     if dataclasses.is_dataclass(tp):
         if not isinstance(value, dict):
-            raise ScenarioError(f"{path or 'scenario'}: expected a mapping of {_type_name(tp)} fields, got {value!r}")
+            raise ScenarioError(f"{path or 'top level'}: expected a mapping of {_type_name(tp)} fields, got {value!r}")
         fields = {f.name: f for f in dataclasses.fields(tp)}
         unknown = sorted(set(value) - set(fields), key=str)
         if unknown:
-            raise ScenarioError(f"{path or 'scenario'}: unknown key(s) {unknown}; known keys: {sorted(fields)}")
+            raise ScenarioError(f"{path or 'top level'}: unknown key(s) {unknown}; known keys: {sorted(fields)}")
         for name in _REQUIRED.get(tp, ()):
             if name not in value:
                 raise ScenarioError(f"{path}: missing required field '{name}'")
