@@ -131,3 +131,26 @@ def test_an_exception_in_the_simulation_is_the_recorded_cause(tmp_path, capsys):
     t = np.load(out / "logs.npz")["t"]
     assert 0 < len(t) and t[-1] < 1.0
     assert not (out / "partial").exists()
+
+
+def test_an_exception_after_the_simulation_leaves_every_sample_and_the_cause(tmp_path, monkeypatch):
+    """If making the result fails (here: the metrics raise), the samples flushed
+    during the run and at its end are all on disk, and metrics.json says why."""
+    from dualarm_drake.app import simulation
+    from dualarm_drake.app.run import run_scenario_to_dir
+    from dualarm_drake.app.scenario import load_scenario
+
+    def boom(*args, **kwargs):
+        raise RuntimeError("boom")
+
+    monkeypatch.setattr(simulation, "compute_metrics", boom)
+    scenario = load_scenario("squeeze")
+    scenario.replay, scenario.duration, scenario.flush_period = False, 0.3, 0.1
+    out = tmp_path / "out"
+    with pytest.raises(RuntimeError, match="boom"):
+        run_scenario_to_dir(scenario, out)
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert metrics["status"] == "failed" and metrics["cause"] == "RuntimeError: boom"
+    t = read_logs(out)["t"]
+    np.testing.assert_allclose(t, _sample_times(len(t)), rtol=0, atol=1e-9)
+    assert t[-1] == pytest.approx(0.3)  # the end-of-run flush came before the metrics

@@ -115,6 +115,11 @@ class RunWriter:
         _write_json(self.out_dir / "metrics.json", {"status": "running", "cause": None,
                                                      "scenario": self.scenario.name, **status})
 
+    def failed(self, cause: str) -> None:
+        """Marks the run failed where no result could be made; the flushed chunks stay in partial/."""
+        _write_json(self.out_dir / "metrics.json", {"status": "failed", "cause": cause, "scenario": self.scenario.name,
+                                                     "logs": "partial/ (see read_logs)"})
+
     def finish(self, result) -> list:
         logs = self.out_dir / "logs.npz"
         _write_npz(logs, result.logs)
@@ -177,6 +182,9 @@ def run_scenario_to_dir(scenario, out_dir, progress: bool = False, overwrite: bo
         result, interrupted = e.result, e
     except SimulationFailed as e:
         result = e.result
+    except Exception as e:  # past the simulation (e.g. the metrics): the flushed logs stay, with the cause
+        writer.failed(f"{type(e).__name__}: {e}")
+        raise
     if warnings:
         result.metrics["warnings"] = warnings
     files += writer.finish(result)

@@ -219,7 +219,8 @@ def run_closed_loop(loop: ClosedLoop, progress: bool = False, stream=None, targe
 
     On failure (an exception in the simulation, a diverged state) the logs up
     to the failure are kept and SimulationFailed (carrying them) says why; on
-    a signal, or a KeyboardInterrupt, SimulationInterrupted does."""
+    a signal (handle_signals) SimulationInterrupted does.  Without
+    handle_signals, Ctrl-C raises KeyboardInterrupt as usual."""
     stream = stream or sys.stderr
     scenario = loop.scenario
     check_run_limits(scenario)
@@ -256,9 +257,6 @@ def run_closed_loop(loop: ClosedLoop, progress: bool = False, stream=None, targe
             t = min(scenario.duration, k * scenario.duration / chunks)
             try:
                 simulator.AdvanceTo(t)
-            except KeyboardInterrupt:
-                interrupted = signal.SIGINT
-                break
             except Exception as e:  # the cause is reported, with the logs so far
                 failure = f"simulation failed at t = {context.get_time():.4f} s: {type(e).__name__}: {e}"
                 break
