@@ -242,6 +242,23 @@ def test_fuzz_deep_nesting(tmp_path_factory, capsys, depth, style):
     assert code == 2 and "nested deeper than" in err
 
 
+STATION_FIELDS = [p[1:] for p in FIELDS if p[0] == "station" and len(p) > 1]
+
+
+@settings(FUZZ, max_examples=40)
+@given(changes=st.lists(st.tuples(st.sampled_from(STATION_FIELDS), values), min_size=1, max_size=3))
+def test_fuzz_hold_configs(tmp_path_factory, capsys, changes):
+    """`dualarm hold --config` with station configs of random fields and values."""
+    tmp = tmp_path_factory.mktemp("hold")
+    doc = {}
+    for path, value in changes:
+        doc = _set(doc, path, value)
+    (tmp / "c.yaml").write_text(yaml.safe_dump(doc, allow_unicode=True))
+    code, _, err = _cli(["hold", "--config", str(tmp / "c.yaml"), "--out", str(tmp / "out"), "--check"], capsys)
+    _assert_clean(code, err)
+    assert not (tmp / "out").exists()
+
+
 FLAGS = ["--duration", "--max-duration", "--max-ticks", "--max-log-samples", "--checks", "--out", "--overwrite",
          "--no-replay", "--config", "--check", "--frob", "-x"]
 flag_values = st.one_of(st.sampled_from(["0", "-1", "nan", "inf", "-inf", "1e308", "1e-300", "0.01", "2", "600",

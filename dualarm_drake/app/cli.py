@@ -70,6 +70,9 @@ def cmd_hold(args):
     check_hold_limits(config, args.duration, limits)
     check_out_dir(args.out, args.overwrite)
     if args.check:
+        from dualarm_drake.station.station import MakeDualArmStation
+
+        MakeDualArmStation(config)  # the arms can hold the object where the config puts it
         print(f"hold config is valid ({args.duration:g} s); nothing was written")
         return 0
     print(f"static hold: {args.duration} s, object {config.object.mass} kg ...", flush=True)
