@@ -271,7 +271,8 @@ def run_closed_loop(loop: ClosedLoop, progress: bool = False, stream=None, targe
                 break
             if flush is not None and t >= next_flush - 1e-12 and k < chunks:
                 do_flush()
-                next_flush += flush_period
+                while next_flush <= t + 1e-12:  # a flush_period shorter than a chunk flushes once a chunk
+                    next_flush += flush_period
         if interrupted is None and signals.signum is not None:
             interrupted = signals.signum
         if progress:
