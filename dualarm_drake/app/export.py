@@ -1,14 +1,31 @@
-"""Exporting block diagrams: DOT text always, SVG when Graphviz `dot` is installed.
+"""Exporting block diagrams (DOT, and SVG when Graphviz `dot` works) and the
+Meshcat replay (one self-contained offline HTML file).
 
 Drake names Graphviz nodes after system ids, which depend on how many systems
 the process has made; `normalized_dot` renumbers them in order of appearance
 so that an export is reproducible and can be compared with the committed one.
+
+`write_replay` adds to the recorded animation of the arms and the object:
+arrows of the hand forces f_i and moments mu_i on the object (at the grasp
+points), the internal force f_int of h_int = V# h (3.60) (+f_int at hand 1,
+-f_int at hand 2, as h = V h_int distributes it), triads of the grasp frames
+G1, G2 and the object frame O, a translucent ghost of the object at its
+reference pose, the object's path and the waypoints, and a camera framed on
+the workcell.
 """
 
 import re
 import shutil
 import subprocess
+import warnings
 from pathlib import Path
+
+import numpy as np
+
+# Replay scales: arrow length per newton and per newton metre.
+FORCE_SCALE_M_PER_N = 0.01
+MOMENT_SCALE_M_PER_NM = 0.2
+ANNOTATIONS = "/annotations"
 
 
 def normalized_dot(system, max_depth: int = 1) -> str:
@@ -47,6 +64,159 @@ def write_block_diagram(system, path_stem: Path, max_depth: int = 1) -> list[Pat
     exe = shutil.which("dot")
     if exe:
         svg_path = path_stem.with_suffix(".svg")
-        subprocess.run([exe, "-Tsvg", str(dot_path), "-o", str(svg_path)], check=True)
-        written.append(svg_path)
+        try:
+            subprocess.run([exe, "-Tsvg", str(dot_path), "-o", str(svg_path)], check=True, capture_output=True,
+                           timeout=120)
+        except (OSError, subprocess.SubprocessError) as e:
+            detail = getattr(e, "stderr", b"") or b""
+            warnings.warn(f"Graphviz `dot` failed on {dot_path} ({type(e).__name__}: "
+                          f"{detail.decode(errors='replace').strip() or e}); wrote the DOT file only", stacklevel=2)
+        else:
+            written.append(svg_path)
     return written
+
+
+# ---------------------------------------------------------------------------
+# The replay
+
+
+def _rotation_z_to(v):
+    """A rotation matrix whose z axis is along v (any v != 0)."""
+    z = v / np.linalg.norm(v)
+    a = np.array([1.0, 0.0, 0.0]) if abs(z[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
+    x = np.cross(a, z)
+    x /= np.linalg.norm(x)
+    return np.column_stack([x, np.cross(z, x), z])
+
+
+class _Arrow:
+    """A Meshcat arrow (cylinder shaft and cone head along +z of its node),
+    animated by a base point and a vector."""
+
+    HEAD = 0.03
+
+    def __init__(self, meshcat, path, rgba, radius):
+        from pydrake.geometry import Cylinder, MeshcatCone
+        from pydrake.math import RigidTransform, RollPitchYaw
+
+        self.path = path
+        meshcat.SetObject(f"{path}/shaft", Cylinder(radius, 1.0), rgba)
+        meshcat.SetObject(f"{path}/head", MeshcatCone(self.HEAD, 2.2 * radius, 2.2 * radius), rgba)
+        self._flip = RollPitchYaw(np.pi, 0.0, 0.0).ToRotationMatrix()
+        self._RigidTransform = RigidTransform
+
+    def key(self, animation, frame, base, vector):
+        from pydrake.math import RotationMatrix
+
+        RT = self._RigidTransform
+        length = float(np.linalg.norm(vector))
+        visible = length > 1e-4
+        animation.SetProperty(frame, self.path, "visible", visible)
+        if not visible:
+            return
+        animation.SetTransform(frame, self.path, RT(RotationMatrix(_rotation_z_to(vector)), base))
+        animation.SetTransform(frame, f"{self.path}/shaft", RT([0.0, 0.0, length / 2]))
+        animation.SetProperty(frame, f"{self.path}/shaft", "scale", [1.0, 1.0, length])
+        # The cone's apex is at its origin and it opens along +z: flipped, its apex is the arrow's tip.
+        animation.SetTransform(frame, f"{self.path}/head", RT(self._flip, [0.0, 0.0, length + self.HEAD]))
+
+
+def _triad(meshcat, path, length=0.1, radius=0.004, opacity=1.0):
+    """Three cylinders along x (red), y (green), z (blue) of the node at `path`."""
+    from pydrake.geometry import Cylinder, Rgba
+    from pydrake.math import RigidTransform, RollPitchYaw
+
+    for axis, rpy, colour in (("x", (0, np.pi / 2, 0), (1, 0, 0)), ("y", (-np.pi / 2, 0, 0), (0, 0.8, 0)),
+                              ("z", (0, 0, 0), (0, 0, 1))):
+        X = RigidTransform(RollPitchYaw(*rpy).ToRotationMatrix(), [0.0, 0.0, 0.0])
+        X = RigidTransform(X.rotation(), X.rotation().matrix() @ [0.0, 0.0, length / 2])
+        meshcat.SetObject(f"{path}/{axis}", Cylinder(radius, length), Rgba(*colour, opacity))
+        meshcat.SetTransform(f"{path}/{axis}", X)
+
+
+def annotate_replay(meshcat, loop, logs: dict, fps: float = 30.0) -> list[str]:
+    """Adds the annotations of the module docstring to `meshcat`'s recording
+    (from the run's logs) and republishes it; returns the annotation paths."""
+    from pydrake.geometry import Box, Rgba, Sphere
+    from pydrake.math import RigidTransform, RotationMatrix
+
+    station = loop.station
+    plant = station.plant
+    context = plant.CreateDefaultContext()
+    t, x, h, h_int = logs["t"], logs["x"], logs["h"], logs["h_int"]
+    nq = plant.num_positions()
+    measured = t >= logs["measured_from"][0]
+    G1, G2 = station.arms.grasp_frames
+    W = plant.world_frame()
+    animation = meshcat.get_mutable_recording()
+    A = ANNOTATIONS
+    hands = (Rgba(0.03, 0.19, 0.42, 1.0), Rgba(0.65, 0.21, 0.01, 1.0))
+    hands_light = (Rgba(0.42, 0.68, 0.84, 1.0), Rgba(0.99, 0.68, 0.42, 1.0))
+    arrows = {
+        "f1": _Arrow(meshcat, f"{A}/f1", hands[0], 0.006), "f2": _Arrow(meshcat, f"{A}/f2", hands[1], 0.006),
+        "mu1": _Arrow(meshcat, f"{A}/mu1", hands_light[0], 0.004),
+        "mu2": _Arrow(meshcat, f"{A}/mu2", hands_light[1], 0.004),
+        "f_int1": _Arrow(meshcat, f"{A}/f_int1", Rgba(0.8, 0.0, 0.8, 1.0), 0.008),
+        "f_int2": _Arrow(meshcat, f"{A}/f_int2", Rgba(0.8, 0.0, 0.8, 1.0), 0.008),
+    }
+    for name in ("G1", "G2"):
+        _triad(meshcat, f"{A}/{name}", 0.08, 0.003)
+    _triad(meshcat, f"{A}/O", 0.15, 0.005)
+    size = np.asarray(station.config.object.size, dtype=float)
+    meshcat.SetObject(f"{A}/reference_ghost", Box(*size), Rgba(0.2, 0.8, 0.3, 0.25))
+
+    def poses(k):
+        plant.SetPositions(context, x[k, :nq])
+        return (plant.CalcRelativeTransform(context, W, G1), plant.CalcRelativeTransform(context, W, G2),
+                plant.EvalBodyPoseInWorld(context, station.object_body))
+
+    # The object's pose in the absolute frame a, from the first sample: the ghost
+    # is the object placed at the reference's absolute pose (p_ad, R_ad).
+    _, _, X_WO0 = poses(0)
+    X_Wa0 = RigidTransform(RotationMatrix(logs["R_a"][0].reshape(3, 3)), logs["p_a"][0]) if "R_a" in logs else \
+        RigidTransform(RotationMatrix(logs["R_ad"][0].reshape(3, 3)), logs["p_ad"][0])
+    X_aO = X_Wa0.inverse() @ X_WO0
+    step = max(1, int(round(1.0 / (fps * (t[1] - t[0]))))) if len(t) > 1 else 1
+    path = []
+    for k in list(range(0, len(t), step)) + ([len(t) - 1] if (len(t) - 1) % step else []):
+        frame = animation.frame(t[k])
+        X1, X2, X_WO = poses(k)
+        path.append(X_WO.translation())
+        p1, p2 = X1.translation(), X2.translation()
+        hk = h[k] if measured[k] else np.zeros_like(h[k])
+        fk = h_int[k, :3] if measured[k] else np.zeros(3)
+        arrows["f1"].key(animation, frame, p1, FORCE_SCALE_M_PER_N * hk[0:3])
+        arrows["mu1"].key(animation, frame, p1, MOMENT_SCALE_M_PER_NM * hk[3:6])
+        arrows["f2"].key(animation, frame, p2, FORCE_SCALE_M_PER_N * hk[6:9])
+        arrows["mu2"].key(animation, frame, p2, MOMENT_SCALE_M_PER_NM * hk[9:12])
+        arrows["f_int1"].key(animation, frame, p1, FORCE_SCALE_M_PER_N * fk)
+        arrows["f_int2"].key(animation, frame, p2, -FORCE_SCALE_M_PER_N * fk)
+        animation.SetTransform(frame, f"{A}/G1", X1)
+        animation.SetTransform(frame, f"{A}/G2", X2)
+        animation.SetTransform(frame, f"{A}/O", X_WO)
+        X_Wad = RigidTransform(RotationMatrix(logs["R_ad"][k].reshape(3, 3)), logs["p_ad"][k])
+        animation.SetTransform(frame, f"{A}/reference_ghost", X_Wad @ X_aO)
+    path = np.array(path)
+    meshcat.SetLine(f"{A}/object_path", np.asfortranarray(path.T), 2.0, Rgba(0.1, 0.6, 0.2, 1.0))
+    # Waypoints: the reference object position when each waypoint is reached.
+    times = np.cumsum([0.0] + [float(w.duration) for w in loop.scenario.waypoints])
+    for i, tw in enumerate(times):
+        p_ad = np.array([np.interp(tw, t, logs["p_ad"][:, j]) for j in range(3)])
+        R_ad = logs["R_ad"][min(np.searchsorted(t, tw), len(t) - 1)].reshape(3, 3)
+        p = (RigidTransform(RotationMatrix(R_ad), p_ad) @ X_aO).translation()
+        meshcat.SetObject(f"{A}/waypoints/{i}", Sphere(0.012), Rgba(0.85, 0.1, 0.1, 0.9))
+        meshcat.SetTransform(f"{A}/waypoints/{i}", RigidTransform(p))
+    # The camera: on the workcell (the arms' bases and the object), from the front, above.
+    target = X_WO0.translation() - [0.0, 0.0, 0.2]
+    meshcat.SetCameraPose(target + np.array([1.9, -1.3, 0.9]), target)
+    meshcat.PublishRecording()
+    return sorted(f"{A}/{name}" for name in list(arrows) + ["G1", "G2", "O", "reference_ghost", "object_path"])
+
+
+def write_replay(meshcat, loop, logs: dict, path) -> Path:
+    """The annotated replay (`annotate_replay`) as one self-contained HTML file."""
+    path = Path(path)
+    if len(logs["t"]) > 1:
+        annotate_replay(meshcat, loop, logs)
+    path.write_text(meshcat.StaticHtml())
+    return path

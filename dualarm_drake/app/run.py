@@ -1,13 +1,10 @@
 """Running a scenario and writing its artefacts: logs (npz), metrics (json),
 plots (png), the block diagram (dot, svg) and a Meshcat replay (html)."""
 
-import json
 from pathlib import Path
 
-import numpy as np
-
-from dualarm_drake.app.export import write_block_diagram
-from dualarm_drake.app.plotting import plot_run
+from dualarm_drake.app.export import write_block_diagram, write_replay
+from dualarm_drake.app.results import write_run
 from dualarm_drake.app.simulation import SimulationFailed, build_closed_loop, run_closed_loop
 
 
@@ -22,20 +19,16 @@ def run_scenario_to_dir(scenario, out_dir, progress: bool = False):
 
         meshcat = Meshcat()
     loop = build_closed_loop(scenario, meshcat=meshcat)
-    files = write_block_diagram(loop.diagram, out_dir / "diagram")
     try:
         result = run_closed_loop(loop, progress=progress)
     except SimulationFailed as e:
         result = e.result
-    np.savez_compressed(out_dir / "logs.npz", **result.logs)
-    files.append(out_dir / "logs.npz")
-    (out_dir / "metrics.json").write_text(json.dumps(result.metrics, indent=2))
-    files.append(out_dir / "metrics.json")
-    if len(result.logs["t"]) > 1:
-        files += plot_run(result.logs, out_dir, title=scenario.name)
+    # Results (logs with their manifest, metrics, summary, scenario, provenance) and plots;
+    # the diagram after the run, so that a broken Graphviz costs the SVG, not the run.
+    _, files = write_run(out_dir, loop, result)
+    files += write_block_diagram(loop.diagram, out_dir / "diagram")
     if meshcat is not None:
-        (out_dir / "replay.html").write_text(meshcat.StaticHtml())
-        files.append(out_dir / "replay.html")
+        files.append(write_replay(meshcat, loop, result.logs, out_dir / "replay.html"))
     return result.metrics, files
 
 

@@ -198,6 +198,9 @@ def run_closed_loop(loop: ClosedLoop, progress: bool = False, stream=None) -> Ru
 
 
 def collect_logs(loop: ClosedLoop, context) -> dict:
+    """The logger's samples, one array per signal (rows = samples), and
+    "measured_from": the first time at which the measured wrenches are
+    measurements."""
     log = loop.loggers["all"].FindLog(context)
     logs = {"t": log.sample_times().copy()}
     data = log.data()
@@ -211,22 +214,24 @@ def collect_logs(loop: ClosedLoop, context) -> dict:
 
 def compute_metrics(loop: ClosedLoop, logs: dict, gap: float):
     """Task-space tracking of the actual (simulated) arms against the reference:
-    (summary metrics, per-sample error traces)."""
+    (summary metrics, per-sample traces).  The traces are the errors and the
+    actual cooperative variables p_a, R_a (row-major), p_r^a, R_r^1 of the
+    plant's grasp frames (3.1)-(3.6)."""
     model = loop.station.control_model
     context = model.CreateDefaultContext()
     t = logs["t"]
     n = len(t)
-    pos_err = np.zeros(n)
-    rot_err = np.zeros(n)
-    rel_pos_err = np.zeros(n)
-    rel_rot_err = np.zeros(n)
+    nq = model.plant.num_positions()
+    pos_err, rot_err, rel_pos_err, rel_rot_err = (np.zeros(n) for _ in range(4))
+    p_a, p_r_a, R_a, R_r1 = np.zeros((n, 3)), np.zeros((n, 3)), np.zeros((n, 9)), np.zeros((n, 9))
     for k in range(n):
-        model.plant.SetPositions(context, logs["x"][k, :14])
+        model.plant.SetPositions(context, logs["x"][k, :nq])
         kin = model.calc(context, with_dynamics=False)
         s = CooperativeState.from_grasp_poses(
             kin.X_WG1.translation(), kin.X_WG1.rotation().matrix(),
             kin.X_WG2.translation(), kin.X_WG2.rotation().matrix(),
         )
+        p_a[k], p_r_a[k], R_a[k], R_r1[k] = s.p_a, s.p_r_a, s.R_a.reshape(9), s.R_r1.reshape(9)
         pos_err[k] = np.linalg.norm(logs["p_ad"][k] - s.p_a)
         rot_err[k] = _angle(logs["R_ad"][k].reshape(3, 3).T @ s.R_a)
         rel_pos_err[k] = np.linalg.norm(logs["p_rd_a"][k] - s.p_r_a)
@@ -254,9 +259,15 @@ def compute_metrics(loop: ClosedLoop, logs: dict, gap: float):
         "absolute_orientation_error": rot_err,
         "relative_position_error": rel_pos_err,
         "relative_orientation_error": rel_rot_err,
+        "p_a": p_a, "R_a": R_a, "p_r_a": p_r_a, "R_r1": R_r1,
     }
 
 
 def _angle(R) -> float:
-    return float(np.arccos(np.clip((np.trace(R) - 1) / 2, -1.0, 1.0)))
-
+    """The rotation angle of R (rad, in [0, pi]): atan2 of sin = |vee(R - R^T)| / 2
+    and cos = (trace R - 1) / 2, accurate also for small angles (arccos alone
+    loses half the digits there)."""
+    R = np.asarray(R, dtype=float)
+    s = 0.5 * np.linalg.norm([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])
+    c = (np.trace(R) - 1.0) / 2
+    return float(np.arctan2(s, c))

@@ -1,0 +1,327 @@
+"""A run's results on disk, self-describing: what `dualarm simulate` writes and
+`load_results` (and `dualarm show DIR`) reads back.
+
+A results folder holds
+
+  logs.npz        one array per channel (numpy `np.load`), sample k of every
+                  channel in row k, at the times of channel "t"
+  logs.json       the manifest of logs.npz: for every channel its unit, frame,
+                  meaning and column names (e.g. ``q[iiwa_1:iiwa_joint_3]``),
+                  and the layout of the arms (which columns belong to which
+                  arm, their joint position, velocity and effort limits)
+  metrics.json    the run's metrics (simulation.compute_metrics)
+  summary.json    final and peak values with units, the predicted steady state
+                  and the verdict (app.summary)
+  scenario.yaml   the scenario as run (every field resolved, Drake's YAML)
+  run.json        provenance: package version, git commit, Drake version,
+                  Python version, command line, date
+
+Column names come from the station plant (model instance and joint names,
+actuators in actuation order), so a scene with other arms (another number
+of joints) is described as it is.
+"""
+
+import json
+import platform
+import subprocess
+import sys
+from dataclasses import dataclass, field
+from datetime import datetime, timezone
+from pathlib import Path
+
+import numpy as np
+
+FORMAT = "dualarm_drake results 1"
+MANIFEST = "logs.json"
+LOGS = "logs.npz"
+XYZ = ("x", "y", "z")
+
+
+def _joint_columns(plant, instances, kind):
+    """Names of the plant's position (kind "q") or velocity ("v") coordinates,
+    'kind[instance:joint]', in the plant's order, and the arm each belongs to."""
+    n = plant.num_positions() if kind == "q" else plant.num_velocities()
+    names = [f"{kind}[{i}]" for i in range(n)]
+    owner = [None] * n
+    for index in plant.GetJointIndices():
+        joint = plant.get_joint(index)
+        size = joint.num_positions() if kind == "q" else joint.num_velocities()
+        start = joint.position_start() if kind == "q" else joint.velocity_start()
+        instance = plant.GetModelInstanceName(joint.model_instance())
+        for k in range(size):
+            suffix = "" if size == 1 else f"/{k}"
+            names[start + k] = f"{kind}[{instance}:{joint.name()}{suffix}]"
+            if joint.model_instance() in instances:
+                owner[start + k] = instance
+    return names, owner
+
+
+def _actuator_columns(plant, kind):
+    names, owner, limits = [], [], []
+    for index in plant.GetJointActuatorIndices():
+        actuator = plant.get_joint_actuator(index)
+        joint = actuator.joint()
+        instance = plant.GetModelInstanceName(joint.model_instance())
+        names.append(f"{kind}[{instance}:{joint.name()}]")
+        owner.append(instance)
+        limits.append(actuator.effort_limit())
+    return names, owner, limits
+
+
+def describe_station(station) -> dict:
+    """The arms' layout of `station` (StationParts): for each arm its name and
+    the columns of q_d/qdot_d (control-model positions), x (station plant
+    state) and tau (actuation) that are its, and the limits."""
+    plant, model = station.plant, station.control_model
+    arm_instances = list(station.arms.instances)
+    q_names, q_owner = _joint_columns(plant, arm_instances, "q")
+    v_names, v_owner = _joint_columns(plant, arm_instances, "v")
+    qd_names, qd_owner = _joint_columns(model.plant, list(model.arms.instances), "q")
+    tau_names, tau_owner, effort = _actuator_columns(plant, "tau")
+    nq = plant.num_positions()
+    arms = []
+    for instance in arm_instances:
+        name = plant.GetModelInstanceName(instance)
+        arms.append({
+            "name": name,
+            "x_q": [i for i, o in enumerate(q_owner) if o == name],
+            "x_v": [nq + i for i, o in enumerate(v_owner) if o == name],
+            "q_d": [i for i, o in enumerate(qd_owner) if o == name],
+            "tau": [i for i, o in enumerate(tau_owner) if o == name],
+            "joints": [qd_names[i][2:-1].split(":", 1)[1] for i, o in enumerate(qd_owner) if o == name],
+        })
+    return {
+        "arms": arms,
+        "x_columns": q_names + v_names,
+        "q_d_columns": qd_names,
+        "tau_columns": tau_names,
+        # Limits of the controller's model (its arms' coordinates, the order of q_d and tau).
+        "limits": {
+            "q_lower_rad": model.q_lower.tolist(),
+            "q_upper_rad": model.q_upper.tolist(),
+            "v_upper_rad_s": model.v_upper.tolist(),
+            "effort_N_m": [float(e) for e in effort],
+        },
+        "grasp_frames": [f"{plant.GetModelInstanceName(f.model_instance())}:{f.name()}"
+                         for f in station.arms.grasp_frames],
+        "object_mass_kg": float(station.object_body.default_mass()),
+    }
+
+
+def _wrench_columns(prefix_hands):
+    cols = []
+    for hand in prefix_hands:
+        cols += [f"f_{c}[{hand}]" for c in XYZ] + [f"mu_{c}[{hand}]" for c in XYZ]
+    return cols
+
+
+def channel_manifest(logs: dict, layout: dict) -> dict:
+    """unit, frame, meaning and column names of every channel of `logs`."""
+    grasp_names = layout["grasp_frames"]
+    from dualarm_drake.systems.reference_ports import REFERENCE_PORT_SPECS
+
+    qd = layout["q_d_columns"]
+    dot = [c.replace("q[", "qdot[", 1) for c in qd]
+    specs = {
+        "t": ("s", "-", "sample times", ["t"]),
+        "x": ("rad, rad/s", "joint", "station plant state [q; v]", layout["x_columns"]),
+        "h": ("N, N m", "world", "measured hand wrenches [f1; mu1; f2; mu2] the hands apply to the object, "
+              "moments about each grasp point", _wrench_columns(grasp_names)),
+        "q_d": ("rad", "joint", "CLIK joint set point q_d", [c.replace("q[", "q_d[", 1) for c in qd]),
+        "qdot_d": ("rad/s", "joint", "CLIK joint velocity set point", [c.replace("q[", "qdot_d[", 1) for c in qd]),
+        "e": ("m, rad", "world / absolute a / frame 1", "CLIK errors [e_a pos; e_a rot; e_r pos; e_r rot] "
+              "(3.24)-(3.25)", [f"e_{part}_{c}" for part in ("ap", "ao", "rp", "ro") for c in XYZ]),
+        "sigma_min": ("-", "-", "smallest singular value of the CLIK Jacobian", ["sigma_min"]),
+        "tau": ("N m", "joint", "applied joint torque (limited to the effort limits)", layout["tau_columns"]),
+        "tau_commanded": ("N m", "joint", "commanded joint torque before the effort limits",
+                          [c.replace("tau[", "tau_commanded[", 1) for c in layout["tau_columns"]]),
+        "h_ext": ("N, N m", "world", "W h: resultant wrench on the object about its centre of mass (3.31)",
+                  [f"f_ext_{c}" for c in XYZ] + [f"mu_ext_{c}" for c in XYZ]),
+        "h_int": ("N, N m", "world", "V# h: internal (squeeze) wrench (3.60)",
+                  [f"f_int_{c}" for c in XYZ] + [f"mu_int_{c}" for c in XYZ]),
+        "V": ("J", "-", "Lyapunov function V (3.44)", ["V"]),
+        "V_o": ("J", "-", "Lyapunov function V_o (3.56), analysis.energy.lyapunov_from_log", ["V_o"]),
+        "supply": ("W", "-", "power of a moving set point qdot^T Kd qdot_d + q~^T Kp qdot_d", ["supply"]),
+        "p_a": ("m", "world", "actual absolute position (3.1)", [f"p_a_{c}" for c in XYZ]),
+        "R_a": ("-", "world", "actual absolute orientation, row-major",
+                [f"R_a[{i},{j}]" for i in range(3) for j in range(3)]),
+        "p_r_a": ("m", "absolute a", "actual relative position p_r^a", [f"p_r_a_{c}" for c in XYZ]),
+        "R_r1": ("-", "frame 1", "actual relative orientation R_r^1, row-major",
+                 [f"R_r1[{i},{j}]" for i in range(3) for j in range(3)]),
+        "dissipation": ("W", "-", "qdot^T Kd qdot (3.48)", ["dissipation"]),
+        "measured_from": ("s", "-", "first time at which h, h_ext, h_int are measurements", ["measured_from"]),
+        "absolute_position_error": ("m", "world", "|p_ad - p_a| of the simulated arms", ["absolute_position_error"]),
+        "absolute_orientation_error": ("rad", "-", "angle of R_ad^T R_a", ["absolute_orientation_error"]),
+        "relative_position_error": ("m", "absolute a", "|p_rd^a - p_r^a|", ["relative_position_error"]),
+        "relative_orientation_error": ("rad", "-", "angle of R_rd^1T R_r^1", ["relative_orientation_error"]),
+    }
+    for name, size, meaning, frame, unit in REFERENCE_PORT_SPECS:
+        if size == 9:
+            cols = [f"{name}[{i},{j}]" for i in range(3) for j in range(3)]
+        elif size == 6:
+            cols = [f"{name}_v{c}" for c in XYZ] + [f"{name}_w{c}" for c in XYZ]
+        else:
+            cols = [f"{name}_{c}" for c in XYZ][:size]
+        specs[name] = (unit, frame, meaning, cols)
+    out = {}
+    for name, array in logs.items():
+        width = 1 if np.ndim(array) == 1 else np.shape(array)[1]
+        unit, frame, meaning, cols = specs.get(name, ("?", "?", "", None))
+        if cols is None or len(cols) != width:
+            cols = [name] if width == 1 else [f"{name}[{i}]" for i in range(width)]
+        out[name] = {"unit": unit, "frame": frame, "description": meaning, "shape": list(np.shape(array)),
+                     "columns": list(cols)}
+    return out
+
+
+def provenance(command=None) -> dict:
+    """Package version, git commit (if the package sits in a git checkout), Drake
+    and Python versions, the command line and the date."""
+    from importlib import metadata
+
+    def version(dist):
+        try:
+            return metadata.version(dist)
+        except metadata.PackageNotFoundError:
+            return None
+
+    root = Path(__file__).resolve().parents[2]
+    commit = dirty = None
+    try:
+        commit = subprocess.run(["git", "-C", str(root), "rev-parse", "HEAD"], capture_output=True, text=True,
+                                timeout=10, check=True).stdout.strip() or None
+        status = subprocess.run(["git", "-C", str(root), "status", "--porcelain", "--untracked-files=no"],
+                                capture_output=True, text=True, timeout=10, check=True).stdout
+        dirty = bool(status.strip())
+    except (OSError, subprocess.SubprocessError):
+        pass
+    return {
+        "format": FORMAT,
+        "package": "dualarm-drake",
+        "package_version": version("dualarm-drake"),
+        "git_commit": commit,
+        "git_dirty": dirty,
+        "drake_version": version("drake"),
+        "python_version": platform.python_version(),
+        "command": list(sys.argv if command is None else command),
+        "date_utc": datetime.now(timezone.utc).isoformat(timespec="seconds"),
+    }
+
+
+def _jsonable(value):
+    if isinstance(value, dict):
+        return {k: _jsonable(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_jsonable(v) for v in value]
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    if isinstance(value, np.generic):
+        return value.item()
+    return value
+
+
+def save_results(out_dir, logs: dict, metrics: dict, scenario, station, summary: dict | None = None,
+                 command=None) -> list[Path]:
+    """Writes logs.npz, logs.json, metrics.json, summary.json (if given),
+    scenario.yaml and run.json to `out_dir`; returns the files."""
+    from pydrake.common.yaml import yaml_dump_typed
+
+    from dualarm_drake.app.scenario import Scenario
+
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    layout = describe_station(station)
+    files = []
+
+    def write(name, text):
+        (out / name).write_text(text)
+        files.append(out / name)
+
+    np.savez_compressed(out / LOGS, **logs)
+    files.append(out / LOGS)
+    write(MANIFEST, json.dumps({"format": FORMAT, "logs": LOGS, "time": "t", "layout": layout,
+                                "channels": channel_manifest(logs, layout)}, indent=1))
+    write("metrics.json", json.dumps(_jsonable(metrics), indent=2))
+    if summary is not None:
+        write("summary.json", json.dumps(_jsonable(summary), indent=2))
+    write("scenario.yaml", yaml_dump_typed(scenario, schema=Scenario))
+    write("run.json", json.dumps(provenance(command), indent=2))
+    return files
+
+
+@dataclass
+class Results:
+    """A saved run (see the module docstring)."""
+
+    path: Path
+    logs: dict
+    channels: dict
+    layout: dict
+    metrics: dict
+    summary: dict | None
+    run: dict
+    scenario_yaml: str
+    _scenario: object = field(default=None, repr=False)
+
+    @property
+    def scenario(self):
+        """The scenario as run (app.scenario.Scenario)."""
+        if self._scenario is None:
+            from pydrake.common.yaml import yaml_load_typed
+
+            from dualarm_drake.app.scenario import Scenario
+
+            self._scenario = yaml_load_typed(schema=Scenario, data=self.scenario_yaml)
+        return self._scenario
+
+    def column(self, name: str) -> np.ndarray:
+        """One column by its manifest name, e.g. ``q[iiwa_1:iiwa_joint_3]`` or ``f_int_x``."""
+        for channel, spec in self.channels.items():
+            if name in spec["columns"]:
+                array = self.logs[channel]
+                return array if array.ndim == 1 else array[:, spec["columns"].index(name)]
+        raise KeyError(f"no column named '{name}' in {self.path / MANIFEST}")
+
+    def unit(self, channel: str) -> str:
+        return self.channels[channel]["unit"]
+
+
+def load_results(path) -> Results:
+    """Reads a results folder written by `save_results` (`dualarm simulate`)."""
+    path = Path(path)
+    manifest_path = path / MANIFEST
+    if not manifest_path.is_file():
+        what = "is not a folder" if not path.is_dir() else f"has no {MANIFEST}"
+        raise FileNotFoundError(f"'{path}' {what}: not a dualarm results folder (written by `dualarm simulate`)")
+    manifest = json.loads(manifest_path.read_text())
+    if manifest.get("format") != FORMAT:
+        raise ValueError(f"{manifest_path}: format {manifest.get('format')!r}, expected {FORMAT!r}")
+    with np.load(path / manifest["logs"]) as data:
+        logs = {k: data[k] for k in data.files}
+    missing = sorted(set(manifest["channels"]) - set(logs))
+    if missing:
+        raise ValueError(f"{path / manifest['logs']}: channels {missing} of the manifest are missing")
+
+    def read_json(name):
+        p = path / name
+        return json.loads(p.read_text()) if p.is_file() else None
+
+    return Results(path, logs, manifest["channels"], manifest["layout"], read_json("metrics.json") or {},
+                   read_json("summary.json"), read_json("run.json") or {}, (path / "scenario.yaml").read_text())
+
+
+def write_run(out_dir, loop, result, command=None, fmt: str = "png") -> tuple[dict, list[Path]]:
+    """Everything a run leaves in `out_dir` but its diagram and replay: the
+    energy channels (app.summary.energy_channels) added to the logs, the
+    summary, `save_results`, and the plots of the saved run (app.plotting);
+    returns (summary, files)."""
+    from dualarm_drake.app.plotting import plot_run
+    from dualarm_drake.app.summary import energy_channels, summarize
+
+    logs = dict(result.logs)
+    if not result.metrics.get("failure"):
+        logs.update(energy_channels(loop, logs))
+    summary = summarize(loop, logs, result.metrics)
+    files = save_results(out_dir, logs, result.metrics, loop.scenario, loop.station, summary, command)
+    files += plot_run(load_results(out_dir), out_dir, fmt)
+    return summary, files
