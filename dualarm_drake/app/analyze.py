@@ -14,6 +14,7 @@ applied to a scenario's run (docs/method.md sections 5, 6).
 import copy
 import dataclasses
 import json
+import sys
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -178,7 +179,7 @@ def _plot_analysis(analysis: ScenarioAnalysis, path) -> Path:
                       fontsize=9)
     fig.suptitle(f"{analysis.name}", fontsize=10)
     fig.tight_layout()
-    fig.savefig(path, dpi=80)
+    fig.savefig(path, dpi=170)
     plt.close(fig)
     return Path(path)
 
@@ -192,7 +193,7 @@ def analyze_main(scenario_path_or_name, out_dir=None) -> int:
     try:
         analysis = analyze_scenario(scenario, out_dir=out_dir, progress=True)
     except RuntimeError as e:
-        print(f"dualarm: error: {e}")
+        print(f"dualarm: error: {e}", file=sys.stderr)
         return 1
     print(analysis.table())
     if analysis.files:

@@ -46,6 +46,49 @@ def cmd_hold(args):
     print(f"wrote {out / 'hold.npz'}, {out / 'hold_summary.json'}, {out / 'hold.png'}")
 
 
+def _announce_compilation(stream=None) -> None:
+    """Says so when the control laws have no compiled machine code cached yet
+    (the first run after an install or a source change compiles them)."""
+    from dualarm_drake.math.compiled import _PACKAGE as package  # importing drops stale machine code
+
+    if not any(package.rglob("__pycache__/*.nbi")):
+        print("compiling the control laws (first run, ~35 s)...", file=stream or sys.stderr, flush=True)
+
+
+def _print_summary(out: Path) -> None:
+    from dualarm_drake.app.results import load_results
+    from dualarm_drake.app.summary import format_summary
+
+    summary = load_results(out).summary
+    if summary is not None:
+        print(format_summary(summary))
+
+
+def _simulate_live(scenario, out: Path, rate: float) -> int:
+    from pydrake.geometry import Meshcat
+
+    from dualarm_drake.app.export import write_block_diagram
+    from dualarm_drake.app.results import write_run
+    from dualarm_drake.app.show import run_live, wait_for_ctrl_c
+    from dualarm_drake.app.simulation import build_closed_loop
+
+    meshcat = Meshcat()
+    print(f"Meshcat: open {meshcat.web_url()} in a browser; running at {rate:g}x real time (Ctrl-C ends)",
+          flush=True)
+    loop = build_closed_loop(scenario, meshcat=meshcat)
+    try:
+        result = run_live(loop, rate)
+    except KeyboardInterrupt:
+        print("\ninterrupted: nothing written", file=sys.stderr)
+        return 130
+    _, files = write_run(out, loop, result)
+    files += write_block_diagram(loop.diagram, out / "diagram")
+    _print_summary(out)
+    print("wrote " + ", ".join(str(f) for f in files))
+    wait_for_ctrl_c(meshcat)
+    return 1 if result.metrics.get("failure") else 0
+
+
 def cmd_simulate(args):
     from dualarm_drake.app.run import run_scenario_to_dir
     from dualarm_drake.app.scenario import load_scenario
@@ -53,20 +96,32 @@ def cmd_simulate(args):
     scenario = load_scenario(args.scenario)
     if args.duration is not None:
         scenario.duration = args.duration
-    if args.no_replay:
+    if args.no_replay or args.meshcat:
         scenario.replay = False
     out = Path(args.out or f"results/{scenario.name}")
     print(f"scenario '{scenario.name}': {scenario.description}".rstrip(": "), flush=True)
+    _announce_compilation()
+    if args.meshcat:
+        return _simulate_live(scenario, out, args.rate)
     metrics, files = run_scenario_to_dir(scenario, out, progress=True)
-    for key in ("absolute_position_error_max_m", "absolute_orientation_error_max_rad", "relative_position_error_max_m",
-                "closed_chain_gap_max_m", "internal_force_max_N", "internal_moment_max_Nm", "saturated_samples",
-                "real_time_factor"):
-        print(f"  {key:40s} {metrics[key]:.4g}")
+    _print_summary(out)
     print("wrote " + ", ".join(str(f) for f in files))
     if metrics.get("failure"):
         print(f"dualarm: error: {metrics['failure']}", file=sys.stderr)
         return 1
     return 0
+
+
+def cmd_show(args):
+    from dualarm_drake.app.show import show_main
+
+    return show_main(args.dir, args.out, args.format)
+
+
+def cmd_list(args):
+    from dualarm_drake.app.show import list_main
+
+    return list_main()
 
 
 def cmd_diagram(args):
@@ -94,33 +149,58 @@ def cmd_bench(args):
     return bench_main(args.out, quick=args.quick)
 
 
+class _DefaultsFormatter(argparse.ArgumentDefaultsHelpFormatter):
+    """Shows an option's default, except when there is none (None) or it is a flag's False."""
+
+    def _get_help_string(self, action):
+        if action.default in (None, False) or action.default is argparse.SUPPRESS:
+            return action.help
+        return super()._get_help_string(action)
+
+
 def main(argv=None):
-    parser = argparse.ArgumentParser(prog="dualarm", description=__doc__)
+    formatter = _DefaultsFormatter
+    parser = argparse.ArgumentParser(prog="dualarm", description=__doc__, formatter_class=formatter)
     sub = parser.add_subparsers(dest="command", required=True)
-    p = sub.add_parser("hold", help="hold the object still and report the measured grasp wrenches")
-    p.add_argument("--config", help="station config YAML (StationConfig fields); default scene if omitted")
-    p.add_argument("--duration", type=float, default=2.0)
-    p.add_argument("--out", default="results/hold")
+
+    def add(name, text):
+        return sub.add_parser(name, help=text, description=text, formatter_class=formatter)
+
+    p = add("hold", "hold the object still and report the measured grasp wrenches")
+    p.add_argument("--config", help="station config YAML (StationConfig fields); the default scene if omitted")
+    p.add_argument("--duration", type=float, default=2.0, help="simulated time (s)")
+    p.add_argument("--out", default="results/hold", help="output directory")
     p.set_defaults(func=cmd_hold)
-    p = sub.add_parser("simulate", help="simulate a scenario (a YAML file, or a shipped one by name)")
+    p = add("simulate", "simulate a scenario (a YAML file, or a shipped one by name: see `dualarm list`)")
     p.add_argument("scenario", help="scenario file, or one of the shipped names (e.g. transport)")
     p.add_argument("--out", help="output directory (default results/<scenario name>)")
     p.add_argument("--duration", type=float, help="override the scenario's duration (s)")
     p.add_argument("--no-replay", action="store_true", help="skip the Meshcat HTML replay")
+    p.add_argument("--meshcat", action="store_true",
+                   help="watch live in Meshcat (a browser tab) at --rate times real time; stays open until Ctrl-C")
+    p.add_argument("--rate", type=float, default=1.0, help="real-time rate of --meshcat (1 = real time)")
     p.set_defaults(func=cmd_simulate)
-    p = sub.add_parser("diagram", help="export the block diagrams (full system and each LeafSystem)")
-    p.add_argument("--out", default="diagrams")
-    p.add_argument("--scenario", default="transport")
+    p = add("show", "replot a saved run (a folder written by `simulate`) and print its summary")
+    p.add_argument("dir", help="results folder of a run")
+    p.add_argument("--out", help="where to write the plots (default: the results folder)")
+    p.add_argument("--format", choices=("png", "svg", "pdf"), default="png", help="image format of the plots")
+    p.set_defaults(func=cmd_show)
+    p = add("list", "list the shipped scenarios with their descriptions")
+    p.set_defaults(func=cmd_list)
+    p = add("diagram", "export the block diagrams (full system and each LeafSystem)")
+    p.add_argument("--out", default="diagrams", help="output directory")
+    p.add_argument("--scenario", default="transport", help="scenario whose closed loop is drawn")
     p.set_defaults(func=cmd_diagram)
-    p = sub.add_parser("reproduce", help="measure every claim of the chapter and write REPRODUCTION.md")
-    p.add_argument("--out", default="results/reproduction")
+    p = add("reproduce", "measure every claim of the chapter and write REPRODUCTION.md")
+    p.add_argument("--out", default="results/reproduction", help="output directory")
     p.set_defaults(func=cmd_reproduce)
-    p = sub.add_parser("analyze", help="Lyapunov analysis of a scenario: V, V_o, rest-state conditions, certificate")
+    p = add("analyze", "Lyapunov analysis of a scenario: V, V_o, rest-state conditions, certificate")
     p.add_argument("scenario", help="scenario file, or one of the shipped names")
     p.add_argument("--out", help="write analysis.json and analysis.png here")
     p.set_defaults(func=cmd_analyze)
-    p = sub.add_parser("bench", help="measure the closed loop and CLIK against peers; write BENCHMARKS.md")
-    p.add_argument("--out", default="BENCHMARKS.md")
+    p = add("bench", "measure the closed loop and CLIK against peers; write BENCHMARKS.md")
+    p.add_argument("--out", default=None,
+                   help="markdown report (default BENCHMARKS.md; a quick run never overwrites a full run's report)")
     p.add_argument("--quick", action="store_true", help="tiny horizons and few repetitions (a smoke run)")
     p.set_defaults(func=cmd_bench)
     args = parser.parse_args(argv)

@@ -201,7 +201,7 @@ def plot_wrenches(r, path, fmt="png"):
     m = t >= logs["measured_from"][0]
     tm = t[m]
     fig, axes = plt.subplots(2, 2, figsize=(12, 7.5), sharex=True)
-    for k, hand in enumerate(r.layout["grasp_frames"]):
+    for k in range(len(r.layout["grasp_frames"])):
         dark, light = HAND_COLOURS[k % 2]
         for i, c in enumerate(XYZ):
             axes[0, 0].plot(tm, logs["h"][m, 6 * k + i], color=dark, ls=STYLES[i], label=f"$f_{{{k + 1}}}$ {c}")

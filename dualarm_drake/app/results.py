@@ -121,7 +121,6 @@ def channel_manifest(logs: dict, layout: dict) -> dict:
     from dualarm_drake.systems.reference_ports import REFERENCE_PORT_SPECS
 
     qd = layout["q_d_columns"]
-    dot = [c.replace("q[", "qdot[", 1) for c in qd]
     specs = {
         "t": ("s", "-", "sample times", ["t"]),
         "x": ("rad, rad/s", "joint", "station plant state [q; v]", layout["x_columns"]),

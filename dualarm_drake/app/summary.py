@@ -33,7 +33,7 @@ def _norms(a):
     return np.linalg.norm(a, axis=1)
 
 
-def summary_rows(logs: dict, metrics: dict, effort_limits) -> list[dict]:
+def summary_rows(logs: dict, metrics: dict, effort_limits, joint_names=None) -> list[dict]:
     """Final and peak values of a run's logs (units in each row)."""
     measured = logs["t"] >= logs["measured_from"][0]
     f_int, mu_int = _norms(logs["h_int"][measured, :3]), _norms(logs["h_int"][measured, 3:])
@@ -55,11 +55,15 @@ def summary_rows(logs: dict, metrics: dict, effort_limits) -> list[dict]:
              mu_int.max() if len(mu_int) else None),
         _row("closed-chain gap", "mm", None, metrics["closed_chain_gap_max_m"], 1e3),
         _row("joint torque, largest share of its effort limit", "%", percent[-1].max(), percent.max(),
-             note=f"joint {int(np.argmax(percent.max(axis=0)))} at the peak"),
+             note=f"{_joint(joint_names, int(np.argmax(percent.max(axis=0))))} at the peak"),
         _row("saturated samples", f"of {len(sat)}", float(sat[-1]), float(sat.sum())),
         _row("Lyapunov function V (3.44)", "J", V[-1], V.max()),
     ]
     return rows
+
+
+def _joint(names, j):
+    return names[j] if names is not None and j < len(names) else f"joint {j}"
 
 
 def steady_state_prediction(loop, logs: dict) -> dict | None:
@@ -136,7 +140,10 @@ def energy_channels(loop, logs: dict) -> dict:
 def summarize(loop, logs: dict, metrics: dict) -> dict:
     """The summary of a run of `loop` (app.simulation.ClosedLoop): rows, prediction, verdict."""
     prediction = None if metrics.get("failure") else steady_state_prediction(loop, logs)
-    rows = summary_rows(logs, metrics, loop.station.control_model.effort_limits) if len(logs["t"]) else []
+    from dualarm_drake.app.results import describe_station
+
+    names = describe_station(loop.station)["tau_columns"]
+    rows = summary_rows(logs, metrics, loop.station.control_model.effort_limits, names) if len(logs["t"]) else []
     return {
         "scenario": loop.scenario.name,
         "description": loop.scenario.description,

@@ -1,4 +1,4 @@
-"""The reproduction's figures (PNG, dpi 80), from the rows' data and the
+"""The reproduction's figures (PNG, dpi 170), from the rows' data and the
 cached runs of `Measurements`."""
 
 from pathlib import Path
@@ -9,7 +9,7 @@ from dualarm_drake.analysis.reproduce.harness import NULL_TORQUE, SHORTEN, Measu
 
 
 def make_plots(m: Measurements, rows, out_dir) -> list:
-    """The report's figures (PNG, dpi 80); returns (title, path) pairs."""
+    """The report's figures (PNG, dpi 170); returns (title, path) pairs."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -22,7 +22,7 @@ def make_plots(m: Measurements, rows, out_dir) -> list:
     def save(fig, name, title):
         fig.tight_layout()
         path = out_dir / name
-        fig.savefig(path, dpi=80)
+        fig.savefig(path, dpi=170)
         plt.close(fig)
         plots.append((title, path))
 
