@@ -8,7 +8,7 @@ so that an export is reproducible and can be compared with the committed one.
 `write_replay` adds to the recorded animation of the arms and the object:
 arrows of the hand forces f_i and moments mu_i on the object (at the grasp
 points), the internal force f_int of h_int = V# h (3.60) (+f_int at hand 1,
--f_int at hand 2, as h = V h_int distributes it), triads of the grasp frames
+-f_int at hand 2, as h = V h_int distributes it; drawn ending at the grasp point), triads of the grasp frames
 G1, G2 and the object frame O, a translucent ghost of the object at its
 reference pose, the object's path and the waypoints, and a camera framed on
 the workcell.
@@ -105,20 +105,29 @@ class _Arrow:
         self._flip = RollPitchYaw(np.pi, 0.0, 0.0).ToRotationMatrix()
         self._RigidTransform = RigidTransform
 
-    def key(self, animation, frame, base, vector):
+    def key(self, animation, frame, base, vector, meshcat=None):
+        """Keys the arrow at `frame`; with `meshcat`, also sets it in the scene (the first frame)."""
         from pydrake.math import RotationMatrix
 
         RT = self._RigidTransform
         length = float(np.linalg.norm(vector))
         visible = length > 1e-4
-        animation.SetProperty(frame, self.path, "visible", visible)
-        if not visible:
-            return
-        animation.SetTransform(frame, self.path, RT(RotationMatrix(_rotation_z_to(vector)), base))
-        animation.SetTransform(frame, f"{self.path}/shaft", RT([0.0, 0.0, length / 2]))
-        animation.SetProperty(frame, f"{self.path}/shaft", "scale", [1.0, 1.0, length])
-        # The cone's apex is at its origin and it opens along +z: flipped, its apex is the arrow's tip.
-        animation.SetTransform(frame, f"{self.path}/head", RT(self._flip, [0.0, 0.0, length + self.HEAD]))
+        keys = [("p", self.path, "visible", visible)]
+        if visible:
+            # The cone's apex is at its origin and it opens along +z: flipped, its apex is the arrow's tip.
+            keys += [("X", self.path, RT(RotationMatrix(_rotation_z_to(vector)), base)),
+                     ("X", f"{self.path}/shaft", RT([0.0, 0.0, length / 2])),
+                     ("p", f"{self.path}/shaft", "scale", [1.0, 1.0, length]),
+                     ("X", f"{self.path}/head", RT(self._flip, [0.0, 0.0, length + self.HEAD]))]
+        for kind, path, *args in keys:
+            if kind == "X":
+                animation.SetTransform(frame, path, *args)
+                if meshcat is not None:
+                    meshcat.SetTransform(path, *args)
+            else:
+                animation.SetProperty(frame, path, *args)
+                if meshcat is not None:
+                    meshcat.SetProperty(path, *args)
 
 
 def _triad(meshcat, path, length=0.1, radius=0.004, opacity=1.0):
@@ -163,7 +172,8 @@ def annotate_replay(meshcat, loop, logs: dict, fps: float = 30.0) -> list[str]:
         _triad(meshcat, f"{A}/{name}", 0.08, 0.003)
     _triad(meshcat, f"{A}/O", 0.15, 0.005)
     size = np.asarray(station.config.object.size, dtype=float)
-    meshcat.SetObject(f"{A}/reference_ghost", Box(*size), Rgba(0.2, 0.8, 0.3, 0.25))
+    # A little larger than the object, so that it shows around it when the tracking is exact.
+    meshcat.SetObject(f"{A}/reference_ghost", Box(*(1.15 * size)), Rgba(0.1, 0.9, 0.3, 0.3))
 
     def poses(k):
         plant.SetPositions(context, x[k, :nq])
@@ -180,22 +190,24 @@ def annotate_replay(meshcat, loop, logs: dict, fps: float = 30.0) -> list[str]:
     path = []
     for k in list(range(0, len(t), step)) + ([len(t) - 1] if (len(t) - 1) % step else []):
         frame = animation.frame(t[k])
+        scene = meshcat if k == 0 else None  # the first frame also in the scene, before the animation plays
         X1, X2, X_WO = poses(k)
         path.append(X_WO.translation())
         p1, p2 = X1.translation(), X2.translation()
         hk = h[k] if measured[k] else np.zeros_like(h[k])
         fk = h_int[k, :3] if measured[k] else np.zeros(3)
-        arrows["f1"].key(animation, frame, p1, FORCE_SCALE_M_PER_N * hk[0:3])
-        arrows["mu1"].key(animation, frame, p1, MOMENT_SCALE_M_PER_NM * hk[3:6])
-        arrows["f2"].key(animation, frame, p2, FORCE_SCALE_M_PER_N * hk[6:9])
-        arrows["mu2"].key(animation, frame, p2, MOMENT_SCALE_M_PER_NM * hk[9:12])
-        arrows["f_int1"].key(animation, frame, p1, FORCE_SCALE_M_PER_N * fk)
-        arrows["f_int2"].key(animation, frame, p2, -FORCE_SCALE_M_PER_N * fk)
-        animation.SetTransform(frame, f"{A}/G1", X1)
-        animation.SetTransform(frame, f"{A}/G2", X2)
-        animation.SetTransform(frame, f"{A}/O", X_WO)
+        arrows["f1"].key(animation, frame, p1, FORCE_SCALE_M_PER_N * hk[0:3], scene)
+        arrows["mu1"].key(animation, frame, p1, MOMENT_SCALE_M_PER_NM * hk[3:6], scene)
+        arrows["f2"].key(animation, frame, p2, FORCE_SCALE_M_PER_N * hk[6:9], scene)
+        arrows["mu2"].key(animation, frame, p2, MOMENT_SCALE_M_PER_NM * hk[9:12], scene)
+        # The internal force arrows end at the grasp points (a squeeze points into the object).
+        arrows["f_int1"].key(animation, frame, p1 - FORCE_SCALE_M_PER_N * fk, FORCE_SCALE_M_PER_N * fk, scene)
+        arrows["f_int2"].key(animation, frame, p2 + FORCE_SCALE_M_PER_N * fk, -FORCE_SCALE_M_PER_N * fk, scene)
         X_Wad = RigidTransform(RotationMatrix(logs["R_ad"][k].reshape(3, 3)), logs["p_ad"][k])
-        animation.SetTransform(frame, f"{A}/reference_ghost", X_Wad @ X_aO)
+        for name, X in (("G1", X1), ("G2", X2), ("O", X_WO), ("reference_ghost", X_Wad @ X_aO)):
+            animation.SetTransform(frame, f"{A}/{name}", X)
+            if scene is not None:
+                meshcat.SetTransform(f"{A}/{name}", X)
     path = np.array(path)
     meshcat.SetLine(f"{A}/object_path", np.asfortranarray(path.T), 2.0, Rgba(0.1, 0.6, 0.2, 1.0))
     # Waypoints: the reference object position when each waypoint is reached.
@@ -207,8 +219,8 @@ def annotate_replay(meshcat, loop, logs: dict, fps: float = 30.0) -> list[str]:
         meshcat.SetObject(f"{A}/waypoints/{i}", Sphere(0.012), Rgba(0.85, 0.1, 0.1, 0.9))
         meshcat.SetTransform(f"{A}/waypoints/{i}", RigidTransform(p))
     # The camera: on the workcell (the arms' bases and the object), from the front, above.
-    target = X_WO0.translation() - [0.0, 0.0, 0.2]
-    meshcat.SetCameraPose(target + np.array([1.9, -1.3, 0.9]), target)
+    target = X_WO0.translation() - [0.0, 0.0, 0.15]
+    meshcat.SetCameraPose(target + np.array([1.2, -0.85, 0.5]), target)
     meshcat.PublishRecording()
     return sorted(f"{A}/{name}" for name in list(arrows) + ["G1", "G2", "O", "reference_ghost", "object_path"])
 

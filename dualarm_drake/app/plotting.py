@@ -109,7 +109,7 @@ def plot_tracking(r, path, fmt="png"):
     for (x, y, _), name in zip(wp, names):
         ax.annotate(name, (x, y), textcoords="offset points", xytext=(6, 6), fontsize=7)
     span = np.ptp(np.r_[logs["p_ad"][:, :2], logs["p_a"][:, :2]], axis=0).max()
-    ax.set_aspect("equal", adjustable="datalim")
+    ax.set_aspect("equal", adjustable="datalim" if span >= 1e-3 else "box")
     if span < 1e-3:  # a hold: a path of noise
         cx, cy = logs["p_ad"][0, :2]
         ax.set_xlim(cx - 0.05, cx + 0.05)
