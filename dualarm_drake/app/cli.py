@@ -158,7 +158,8 @@ class _DefaultsFormatter(argparse.ArgumentDefaultsHelpFormatter):
         return super()._get_help_string(action)
 
 
-def main(argv=None):
+def build_parser() -> argparse.ArgumentParser:
+    """The `dualarm` argument parser (every subcommand and option, with help)."""
     formatter = _DefaultsFormatter
     parser = argparse.ArgumentParser(prog="dualarm", description=__doc__, formatter_class=formatter)
     sub = parser.add_subparsers(dest="command", required=True)
@@ -203,7 +204,14 @@ def main(argv=None):
                    help="markdown report (default BENCHMARKS.md; a quick run never overwrites a full run's report)")
     p.add_argument("--quick", action="store_true", help="tiny horizons and few repetitions (a smoke run)")
     p.set_defaults(func=cmd_bench)
-    args = parser.parse_args(argv)
+    return parser
+
+
+def main(argv=None):
+    from dualarm_drake.app.results import set_command
+
+    args = build_parser().parse_args(argv)
+    set_command(["dualarm", *argv] if argv is not None else ["dualarm", *sys.argv[1:]])
     try:
         return args.func(args) or 0
     except (ValueError, FileNotFoundError) as e:

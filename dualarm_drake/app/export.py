@@ -28,7 +28,10 @@ MOMENT_SCALE_M_PER_NM = 0.2
 ANNOTATIONS = "/annotations"
 
 
-def normalized_dot(system, max_depth: int = 1) -> str:
+def normalized_dot(system, max_depth: int = 1, hide=(), port_sizes: bool = True) -> str:
+    """Drake's Graphviz text of `system`, renumbered (module docstring); the
+    subsystems named in `hide` (and their edges) left out, with a note saying
+    so; each vector port labelled with its size."""
     text = system.GetGraphvizString(max_depth=max_depth)
     ids = {}
 
@@ -48,18 +51,94 @@ def normalized_dot(system, max_depth: int = 1) -> str:
         out.extend(sorted(run))
         run = []
         out.append(line)
-    return "\n".join(out[:-1]) + "\n"
+    text = "\n".join(out[:-1]) + "\n"
+    if port_sizes:
+        text = _with_port_sizes(text, system)
+    if hide:
+        text = _without(text, tuple(hide))
+    return text
+
+
+_NODE = re.compile(r"^(s\d+) \[shape=none, border=0, label=<\n.*?\n>\];\n", re.S | re.M)
+_NAME = re.compile(r"^name=(\S+)$", re.M)
+_CELL = re.compile(r'(<TD PORT="([uy])(\d+)"[^>]*>)([^<]*)(</TD>)')
+
+
+def _subsystem(system, name):
+    if system.get_name() == name:
+        return system
+    try:
+        return system.GetSubsystemByName(name)
+    except (AttributeError, RuntimeError):
+        return None
+
+
+def _with_port_sizes(text, system):
+    """'name [size]' in every vector port cell of every block that names a (sub)system of `system`."""
+    from pydrake.systems.framework import PortDataType
+
+    def block(match):
+        node = match.group(0)
+        found = _NAME.search(node)
+        sub = _subsystem(system, found.group(1)) if found else None
+        if sub is None:
+            return node
+
+        def cell(m):
+            kind, index, label = m.group(2), int(m.group(3)), m.group(4)
+            count = sub.num_input_ports() if kind == "u" else sub.num_output_ports()
+            if not label or index >= count:
+                return m.group(0)
+            port = sub.get_input_port(index) if kind == "u" else sub.get_output_port(index)
+            if port.get_data_type() != PortDataType.kVectorValued:
+                return m.group(0)
+            return f"{m.group(1)}{label} [{port.size()}]{m.group(5)}"
+
+        return _CELL.sub(cell, node)
+
+    return _NODE.sub(block, text)
+
+
+def _without(text, names):
+    """Leaves out the blocks named in `names` and their edges; adds a note."""
+    hidden = []
+
+    def block(match):
+        found = _NAME.search(match.group(0))
+        if found and found.group(1) in names:
+            hidden.append(match.group(1))
+            return ""
+        return match.group(0)
+
+    text = _NODE.sub(block, text)
+    if not hidden:
+        return text
+    edge = re.compile(r"^\s*(" + "|".join(hidden) + r")[:\s].*->.*$|^.*-> (" + "|".join(hidden) + r")[:\s].*$")
+    lines = [line for line in text.splitlines() if not edge.match(line)]
+    note = (f'logging [shape=note, fontsize=10, label="left out of the figure: the logging '
+            f'({" -> ".join(names)}) of every output"];')
+    # The note sits inside the diagram's subsystems cluster, before its closing braces.
+    for i in range(len(lines) - 1, -1, -1):
+        if lines[i].strip() == "}":
+            close = i
+    lines.insert(close, note)
+    return "\n".join(lines) + "\n"
 
 
 _ID = re.compile(r"(\b_|\bclusters|\bcluster|\bs)(\d+)")
 
 
-def write_block_diagram(system, path_stem: Path, max_depth: int = 1) -> list[Path]:
-    """Writes `{stem}.dot` and, if `dot` is on the PATH, `{stem}.svg`; returns the files."""
+#: The logging systems of app.simulation.build_closed_loop, left out of the figures.
+LOGGING = ("log_signals", "log")
+
+
+def write_block_diagram(system, path_stem: Path, max_depth: int = 1, hide=LOGGING) -> list[Path]:
+    """Writes `{stem}.dot` and, if `dot` is on the PATH, `{stem}.svg`; returns
+    the files.  A failing `dot` costs the SVG only (a warning says why)."""
     path_stem = Path(path_stem)
     path_stem.parent.mkdir(parents=True, exist_ok=True)
     dot_path = path_stem.with_suffix(".dot")
-    dot_path.write_text(normalized_dot(system, max_depth))
+    dot_path.write_text(normalized_dot(system, max_depth, hide=hide))
     written = [dot_path]
     exe = shutil.which("dot")
     if exe:

@@ -173,6 +173,16 @@ def channel_manifest(logs: dict, layout: dict) -> dict:
     return out
 
 
+_COMMAND = None
+
+
+def set_command(argv) -> None:
+    """The command line that run.json records (the `dualarm` entry point sets it;
+    by default sys.argv)."""
+    global _COMMAND
+    _COMMAND = None if argv is None else [str(a) for a in argv]
+
+
 def provenance(command=None) -> dict:
     """Package version, git commit (if the package sits in a git checkout), Drake
     and Python versions, the command line and the date."""
@@ -202,7 +212,7 @@ def provenance(command=None) -> dict:
         "git_dirty": dirty,
         "drake_version": version("drake"),
         "python_version": platform.python_version(),
-        "command": list(sys.argv if command is None else command),
+        "command": list(command if command is not None else _COMMAND if _COMMAND is not None else sys.argv),
         "date_utc": datetime.now(timezone.utc).isoformat(timespec="seconds"),
     }
 
