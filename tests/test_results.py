@@ -214,7 +214,7 @@ def test_load_results_names_a_folder_that_is_not_one(tmp_path):
 
 
 def test_plots_at_print_resolution_and_svg_on_request(squeeze_dir, tmp_path):
-    for name in ("tracking", "joint_torques", "joints", "wrenches", "lyapunov"):
+    for name in ("task_errors", "joint_torques", "joints", "wrenches", "lyapunov"):
         data = (squeeze_dir / f"{name}.png").read_bytes()
         width = int.from_bytes(data[16:20], "big")
         assert width >= 1500, (name, width)  # >= 150 dpi at the figures' 10-12 in width
@@ -288,15 +288,12 @@ def test_analyze_prints_its_errors_to_stderr(monkeypatch, capsys):
     assert "simulation failed" in captured.err and "simulation failed" not in captured.out
 
 
-def test_first_run_compilation_is_announced(tmp_path, monkeypatch, capsys):
-    import dualarm_drake.math.compiled as compiled
-
-    monkeypatch.setattr(compiled, "_PACKAGE", tmp_path)
-    cli._announce_compilation()
+def test_first_run_compilation_is_announced(tmp_path, capsys):
+    cli._announce_compilation(package=tmp_path)
     assert "compiling the control laws (first run" in capsys.readouterr().err
     (tmp_path / "__pycache__").mkdir()
     (tmp_path / "__pycache__" / "law.f-1.py311.nbi").write_bytes(b"")
-    cli._announce_compilation()
+    cli._announce_compilation(package=tmp_path)
     assert capsys.readouterr().err == ""
 
 

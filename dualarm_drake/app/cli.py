@@ -46,11 +46,13 @@ def cmd_hold(args):
     print(f"wrote {out / 'hold.npz'}, {out / 'hold_summary.json'}, {out / 'hold.png'}")
 
 
-def _announce_compilation(stream=None) -> None:
+def _announce_compilation(stream=None, package=None) -> None:
     """Says so when the control laws have no compiled machine code cached yet
     (the first run after an install or a source change compiles them)."""
-    from dualarm_drake.math.compiled import _PACKAGE as package  # importing drops stale machine code
+    import dualarm_drake
+    import dualarm_drake.math.compiled  # noqa: F401  (importing it drops stale machine code)
 
+    package = Path(package or Path(dualarm_drake.__file__).resolve().parent)
     if not any(package.rglob("__pycache__/*.nbi")):
         print("compiling the control laws (first run, ~35 s)...", file=stream or sys.stderr, flush=True)
 

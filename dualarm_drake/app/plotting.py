@@ -3,7 +3,7 @@
 `plot_run(results, out_dir)` draws a saved run (app.results.Results), so
 `dualarm show DIR` replots exactly what `simulate` drew:
 
-  tracking.png     desired against actual absolute and relative position, the
+  task_errors      desired against actual absolute and relative position, the
                    object's path seen from above with the waypoints, the
                    position and orientation errors and the CLIK error
   joint_torques    each joint's applied torque as a share of its effort limit
@@ -258,6 +258,10 @@ def plot_lyapunov(r, path, fmt="png"):
         bo = power_balance(t, V_o, D)
         series.append((r"$V_o$: the same", bo.residual - s_mid, {"color": "C1", "ls": "--"}))
     _log_floor(axes[2], tm, series, 1e-9, "W")
+    if r.scenario.controller.inertia_feedforward:
+        axes[2].text(0.99, 0.97, "inertia_feedforward: the power of its torque is not in the supply term\n"
+                     "(the residual while the reference moves)", transform=axes[2].transAxes, ha="right",
+                     va="top", fontsize=7, color="0.35")
     axes[2].set_ylabel("balance residual [W]")
     axes[2].set_xlabel("t [s]")
     axes[2].legend(fontsize=7, loc="upper left")
@@ -276,7 +280,7 @@ def plot_run(results, out_dir, fmt: str = "png") -> list:
     if len(results.logs["t"]) < 2:
         return []
     return [
-        plot_tracking(results, out_dir / "tracking", fmt),
+        plot_tracking(results, out_dir / "task_errors", fmt),
         plot_torques(results, out_dir / "joint_torques", fmt),
         plot_joints(results, out_dir / "joints", fmt),
         plot_wrenches(results, out_dir / "wrenches", fmt),
