@@ -217,8 +217,13 @@ def plot_wrenches(r, path, fmt="png"):
         for i, c in enumerate(XYZ):
             ax.plot(tm, logs["h_int"][m, rows][:, i], color=f"C{i}", label=f"${sym}$ {c}")
             if p is not None:
-                ax.hlines(p["predicted"][rows][i], hold_from, t[-1], colors=f"C{i}", linestyles=(0, (1, 2)),
-                          lw=2.2, label=f"predicted {p['equation']}" if i == 0 else None)
+                ax.hlines(p["predicted"][rows][i], hold_from, t[-1], colors="k", linestyles=(0, (1, 2)),
+                          lw=1.6, zorder=5, label=f"predicted {p['equation']}" if i == 0 else None)
+        if p is not None:
+            pred, final = np.linalg.norm(p["predicted"][rows]), np.linalg.norm(p["final"][rows])
+            ax.text(0.01, 0.97, f"$|{sym}|$: predicted {pred:.4g} {unit} by {p['equation']}, final {final:.4g} {unit}",
+                    transform=ax.transAxes, va="top", fontsize=8,
+                    bbox=dict(facecolor="white", edgecolor="0.7", alpha=0.9, pad=2))
         ax.set_ylabel(f"internal {'force' if col == 0 else 'moment'} ${sym}$ [{unit}]")
         ax.set_xlabel("t [s]")
         _linear_floor(ax, logs["h_int"][m, rows], floor, unit)
@@ -226,7 +231,7 @@ def plot_wrenches(r, path, fmt="png"):
         ax.legend(fontsize=7, ncol=3)
     title = f"{r.scenario.name}: measured hand wrenches $h$ and internal wrench $h_{{int}} = V^\\# h$ (3.60)"
     if p is not None:
-        title += f"\n(dotted: the steady state predicted by {p['equation']}, from the last waypoint on)"
+        title += f"\n(black dotted: the steady state predicted by {p['equation']}, from the last waypoint on)"
     return _save(fig, title, path, fmt)
 
 
@@ -248,6 +253,8 @@ def plot_lyapunov(r, path, fmt="png"):
     s_mid = 0.5 * (supply[1:] + supply[:-1])
     b = power_balance(t, V, D)
     axes[1].plot(tm, b.dVdt, color="C0", label=r"$dV/dt$ (finite difference)")
+    if has_o:
+        axes[1].plot(tm, np.diff(V_o) / np.diff(t), color="C1", ls="--", lw=1.2, label=r"$dV_o/dt$")
     axes[1].plot(tm, -b.dissipation_mid, color="C2", ls="--", label=r"$-\dot q^T K_d \dot q$")
     axes[1].plot(tm, s_mid, color="C4", ls=":", label=r"supply $\dot q^T K_d \dot q_d + \tilde q^T K_p \dot q_d$")
     axes[1].plot(tm, s_mid - b.dissipation_mid, color="k", lw=0.8, ls="-.", label="dissipation + supply")
