@@ -338,3 +338,22 @@ def test_live_run_keeps_the_real_time_rate_and_ends_on_ctrl_c(monkeypatch, capsy
 def test_saved_metrics_json_is_what_the_run_returned(squeeze_dir):
     metrics = json.loads((squeeze_dir / "metrics.json").read_text())
     assert metrics["saturated_samples"] == 0 and metrics["internal_force_final"][0] == pytest.approx(20.0, rel=1e-6)
+
+
+def test_noise_gets_a_floor_not_a_magnified_axis():
+    import matplotlib.pyplot as plt
+
+    from dualarm_drake.app.plotting import _linear_floor, _log_floor
+
+    fig, (a, b, c) = plt.subplots(3)
+    noise = 3e-6 * np.sin(np.arange(50.0))
+    a.plot(noise)
+    _linear_floor(a, noise, 1e-3, "N")
+    assert a.get_ylim() == (-1e-3, 1e-3) and "below 1e-03 N" in a.texts[0].get_text()
+    signal = 2.0 * np.sin(np.arange(50.0))
+    b.plot(signal)
+    _linear_floor(b, signal, 1e-3, "N")
+    assert b.get_ylim()[1] > 1.9 and not b.texts
+    _log_floor(c, np.arange(50.0), [("e", np.r_[1e-15, np.full(49, 1e-3)], {})], 1e-9, "m")
+    assert c.get_ylim()[0] == pytest.approx(0.5e-9) and "below 1e-09 m" in c.texts[0].get_text()
+    plt.close(fig)

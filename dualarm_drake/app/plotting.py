@@ -69,7 +69,7 @@ def _linear_floor(ax, values, floor, unit):
     peak = float(np.max(np.abs(values))) if values.size else 0.0
     if peak < floor:
         ax.set_ylim(-floor, floor)
-        _note(ax, f"all values below {floor:.0e} {unit} (numerical noise)")
+        _note(ax, f"every |value| below {floor:.0e} {unit}: noise, drawn on a +-{floor:.0e} {unit} scale")
 
 
 def _hand_colours(k, n):
@@ -211,8 +211,8 @@ def plot_wrenches(r, path, fmt="png"):
     axes[0, 1].set_ylabel("hand moment on the object [N m]")
     p = (r.summary or {}).get("prediction")
     hold_from = waypoint_times(r.scenario)[-1]
-    for col, (rows, sym, unit, floor) in enumerate(((slice(0, 3), r"f_{\mathrm{int}}", "N", 1e-6),
-                                                   (slice(3, 6), r"\mu_{\mathrm{int}}", "N m", 1e-6))):
+    for col, (rows, sym, unit, floor) in enumerate(((slice(0, 3), r"f_{\mathrm{int}}", "N", 1e-3),
+                                                   (slice(3, 6), r"\mu_{\mathrm{int}}", "N m", 1e-4))):
         ax = axes[1, col]
         for i, c in enumerate(XYZ):
             ax.plot(tm, logs["h_int"][m, rows][:, i], color=f"C{i}", label=f"${sym}$ {c}")
@@ -309,10 +309,10 @@ def plot_hold(result, path):
         axes[1].plot(t, result.h_int[:, i], color=f"C{i}", label=rf"$f_{{\mathrm{{int}}}}$ {name}")
         axes[1].plot(t, result.h_int[:, 3 + i], color=f"C{i}", ls="--", label=rf"$\mu_{{\mathrm{{int}}}}$ {name}")
     axes[1].set_ylabel(r"$h_{\mathrm{int}}$ [N, N m]")
-    _linear_floor(axes[1], result.h_int, 1e-9, "N, N m")
+    _linear_floor(axes[1], result.h_int, 1e-3, "N, N m")
     axes[1].legend(ncol=3, fontsize=7)
     axes[2].plot(t, result.x[:, :len(result.q0)] - result.q0)
     axes[2].set_ylabel(r"$q - q_0$ [rad]")
-    _linear_floor(axes[2], result.x[:, :len(result.q0)] - result.q0, 1e-9, "rad")
+    _linear_floor(axes[2], result.x[:, :len(result.q0)] - result.q0, 1e-6, "rad")
     axes[2].set_xlabel("t [s]")
     _save(fig, "static hold: measured grasp wrenches", Path(path).with_suffix(""), "png")
