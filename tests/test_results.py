@@ -311,19 +311,20 @@ def test_a_broken_graphviz_costs_the_svg_only(tmp_path, monkeypatch):
     assert files == [tmp_path / "diagram.dot"] and (tmp_path / "diagram.dot").read_text().startswith("digraph")
 
 
-def test_live_run_keeps_the_real_time_rate_and_ends_on_ctrl_c(monkeypatch, capsys):
+def test_live_run_keeps_the_given_rate_and_ends_on_ctrl_c(monkeypatch, capsys):
     from pydrake.geometry import Meshcat
 
     from dualarm_drake.app import show
 
     scenario = load_scenario("squeeze")
     scenario.replay = False
-    scenario.duration = 0.3
+    scenario.duration = 0.1
     meshcat = Meshcat()
     loop = build_closed_loop(scenario, meshcat=meshcat)
-    result = show.run_live(loop, rate=1.0)
-    assert result.failure is None and result.wall_time >= 0.3 * 0.97
-    assert result.metrics["real_time_factor"] <= 1.03
+    # At a tenth of real time 0.1 s take 1 s of wall time (unpaced: about 0.1-0.4 s on 2 busy cores).
+    result = show.run_live(loop, rate=0.1)
+    assert result.failure is None and result.wall_time >= 0.95
+    assert result.metrics["real_time_factor"] <= 0.1 * 1.1
     with pytest.raises(ValueError, match="--rate"):
         show.run_live(loop, rate=0.0)
 

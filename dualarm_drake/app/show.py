@@ -72,6 +72,7 @@ def run_live(loop, rate: float, progress=None):
     context = simulator.get_mutable_context()
     plant_context = loop.station.plant.GetMyContextFromRoot(context)
     simulator.Initialize()
+    simulator.ResetStatistics()  # the pacing's wall clock starts now, not before the initialization
     gap, failure, start = 0.0, None, time.perf_counter()
     chunks = max(1, int(np.ceil(scenario.duration / 0.05)))
     for k in range(1, chunks + 1):
