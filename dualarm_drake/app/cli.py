@@ -91,6 +91,53 @@ def cmd_hold(args):
     print(f"wrote {out / 'hold.npz'}, {out / 'hold_summary.json'}, {out / 'hold.png'}")
 
 
+def _announce_compilation(stream=None, package=None) -> None:
+    """Says so when the control laws have no compiled machine code cached yet
+    (the first run after an install or a source change compiles them)."""
+    import dualarm_drake
+    import dualarm_drake.math.compiled  # noqa: F401  (importing it drops stale machine code)
+
+    package = Path(package or Path(dualarm_drake.__file__).resolve().parent)
+    if not any(package.rglob("__pycache__/*.nbi")):
+        print("compiling the control laws (first run, ~35 s)...", file=stream or sys.stderr, flush=True)
+
+
+def _print_summary(out: Path) -> None:
+    from dualarm_drake.app.results import load_results
+    from dualarm_drake.app.summary import format_summary
+
+    summary = load_results(out).summary
+    if summary is not None:
+        print(format_summary(summary))
+
+
+def _simulate_live(scenario, out: Path, rate: float) -> int:
+    from pydrake.geometry import Meshcat
+
+    from dualarm_drake.app.export import write_block_diagram
+    from dualarm_drake.app.results import write_run
+    from dualarm_drake.app.run import prepare_out_dir
+    from dualarm_drake.app.show import run_live, wait_for_ctrl_c
+    from dualarm_drake.app.simulation import build_closed_loop
+
+    meshcat = Meshcat()
+    print(f"Meshcat: open {meshcat.web_url()} in a browser; running at {rate:g}x real time (Ctrl-C ends)",
+          flush=True)
+    loop = build_closed_loop(scenario, meshcat=meshcat)
+    try:
+        result = run_live(loop, rate)
+    except KeyboardInterrupt:
+        print("\ninterrupted: nothing written", file=sys.stderr)
+        return 130
+    out = prepare_out_dir(out, overwrite=True)  # check_out_dir has already refused a run without --overwrite
+    _, files = write_run(out, loop, result)
+    files += write_block_diagram(loop.diagram, out / "diagram")
+    _print_summary(out)
+    print("wrote " + ", ".join(str(f) for f in files))
+    wait_for_ctrl_c(meshcat)
+    return 1 if result.metrics.get("failure") else 0
+
+
 def _load_for_simulate(args):
     """The scenario with the command line's overrides applied and validated, and its warnings."""
     from dualarm_drake.app.scenario import load_scenario, validate_scenario
@@ -100,7 +147,7 @@ def _load_for_simulate(args):
         scenario.checks = args.checks
     if args.duration is not None:
         scenario.duration = args.duration
-    if args.no_replay:
+    if args.no_replay or args.meshcat:
         scenario.replay = False
     _apply_limits(scenario.limits, args)
     return scenario, validate_scenario(scenario, where=str(args.scenario))
@@ -121,21 +168,33 @@ def cmd_simulate(args):
         print(f"scenario '{scenario.name}' is valid ({scenario.duration:g} s); nothing was written")
         return 0
     print(f"scenario '{scenario.name}': {scenario.description}".rstrip(": "), flush=True)
+    _announce_compilation()
+    if args.meshcat:
+        return _simulate_live(scenario, out, args.rate)
     try:
         metrics, files = run_scenario_to_dir(scenario, out, progress=True, overwrite=args.overwrite)
     except SimulationInterrupted as e:
         print("wrote " + ", ".join(str(f) for f in e.files))
         print(f"dualarm: {e}", file=sys.stderr)
         return 128 + e.signal  # 130 for SIGINT (Ctrl-C), 143 for SIGTERM
-    for key in ("absolute_position_error_max_m", "absolute_orientation_error_max_rad", "relative_position_error_max_m",
-                "closed_chain_gap_max_m", "internal_force_max_N", "internal_moment_max_Nm", "saturated_samples",
-                "real_time_factor"):
-        print(f"  {key:40s} {metrics[key]:.4g}")
+    _print_summary(out)
     print("wrote " + ", ".join(str(f) for f in files))
     if metrics.get("failure"):
         print(f"dualarm: error: {metrics['failure']}", file=sys.stderr)
         return 1
     return 0
+
+
+def cmd_show(args):
+    from dualarm_drake.app.show import show_main
+
+    return show_main(args.dir, args.out, args.format)
+
+
+def cmd_list(args):
+    from dualarm_drake.app.show import list_main
+
+    return list_main()
 
 
 def cmd_diagram(args):
@@ -163,21 +222,39 @@ def cmd_bench(args):
     return bench_main(args.out, quick=args.quick)
 
 
-def main(argv=None):
-    parser = _Parser(prog="dualarm", description=__doc__)
+class _DefaultsFormatter(argparse.ArgumentDefaultsHelpFormatter):
+    """Shows an option's default, except when there is none (None) or it is a flag's False."""
+
+    def _get_help_string(self, action):
+        if action.default in (None, False) or action.default is argparse.SUPPRESS:
+            return action.help
+        return super()._get_help_string(action)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The `dualarm` argument parser (every subcommand and option, with help)."""
+    formatter = _DefaultsFormatter
+    parser = _Parser(prog="dualarm", description=__doc__, formatter_class=formatter)
     sub = parser.add_subparsers(dest="command", required=True)
-    p = sub.add_parser("hold", help="hold the object still and report the measured grasp wrenches")
-    p.add_argument("--config", help="station config YAML (StationConfig fields); default scene if omitted")
-    p.add_argument("--duration", type=_seconds, default=2.0)
-    p.add_argument("--out", default="results/hold")
+
+    def add(name, text):
+        return sub.add_parser(name, help=text, description=text, formatter_class=formatter)
+
+    p = add("hold", "hold the object still and report the measured grasp wrenches")
+    p.add_argument("--config", help="station config YAML (StationConfig fields); the default scene if omitted")
+    p.add_argument("--duration", type=_seconds, default=2.0, help="simulated time (s)")
+    p.add_argument("--out", default="results/hold", help="output directory")
     p.add_argument("--check", action="store_true", help="validate --config, --duration and --out, and stop")
     _add_limit_flags(p)
     p.set_defaults(func=cmd_hold)
-    p = sub.add_parser("simulate", help="simulate a scenario (a YAML file, or a shipped one by name)")
+    p = add("simulate", "simulate a scenario (a YAML file, or a shipped one by name: see `dualarm list`)")
     p.add_argument("scenario", help="scenario file, or one of the shipped names (e.g. transport)")
     p.add_argument("--out", help="output directory (default results/<scenario name>)")
     p.add_argument("--duration", type=_seconds, help="override the scenario's duration (s)")
     p.add_argument("--no-replay", action="store_true", help="skip the Meshcat HTML replay")
+    p.add_argument("--meshcat", action="store_true",
+                   help="watch live in Meshcat (a browser tab) at --rate times real time; stays open until Ctrl-C")
+    p.add_argument("--rate", type=_seconds, default=1.0, help="real-time rate of --meshcat (1 = real time)")
     p.add_argument("--check", action="store_true",
                    help="validate the scenario, its waypoints and --out, and stop: run nothing, write nothing")
     p.add_argument("--checks", choices=("error", "warn"),
@@ -185,21 +262,37 @@ def main(argv=None):
     _add_limit_flags(p)
     p.add_argument("--max-log-samples", type=_count, help="raise the guard on logged samples (default 250000)")
     p.set_defaults(func=cmd_simulate)
-    p = sub.add_parser("diagram", help="export the block diagrams (full system and each LeafSystem)")
-    p.add_argument("--out", default="diagrams")
-    p.add_argument("--scenario", default="transport")
+    p = add("show", "replot a saved run (a folder written by `simulate`) and print its summary")
+    p.add_argument("dir", help="results folder of a run")
+    p.add_argument("--out", help="where to write the plots (default: the results folder)")
+    p.add_argument("--format", choices=("png", "svg", "pdf"), default="png", help="image format of the plots")
+    p.set_defaults(func=cmd_show)
+    p = add("list", "list the shipped scenarios with their descriptions")
+    p.set_defaults(func=cmd_list)
+    p = add("diagram", "export the block diagrams (full system and each LeafSystem)")
+    p.add_argument("--out", default="diagrams", help="output directory")
+    p.add_argument("--scenario", default="transport", help="scenario whose closed loop is drawn")
     p.set_defaults(func=cmd_diagram)
-    p = sub.add_parser("reproduce", help="measure every claim of the chapter and write REPRODUCTION.md")
-    p.add_argument("--out", default="results/reproduction")
+    p = add("reproduce", "measure every claim of the chapter and write REPRODUCTION.md")
+    p.add_argument("--out", default="results/reproduction", help="output directory")
     p.set_defaults(func=cmd_reproduce)
-    p = sub.add_parser("analyze", help="Lyapunov analysis of a scenario: V, V_o, rest-state conditions, certificate")
+    p = add("analyze", "Lyapunov analysis of a scenario: V, V_o, rest-state conditions, certificate")
     p.add_argument("scenario", help="scenario file, or one of the shipped names")
     p.add_argument("--out", help="write analysis.json and analysis.png here")
     p.set_defaults(func=cmd_analyze)
-    p = sub.add_parser("bench", help="measure the closed loop and CLIK against peers; write BENCHMARKS.md")
-    p.add_argument("--out", default="BENCHMARKS.md")
+    p = add("bench", "measure the closed loop and CLIK against peers; write BENCHMARKS.md")
+    p.add_argument("--out", default=None,
+                   help="markdown report (default BENCHMARKS.md; a quick run never overwrites a full run's report)")
     p.add_argument("--quick", action="store_true", help="tiny horizons and few repetitions (a smoke run)")
     p.set_defaults(func=cmd_bench)
+    return parser
+
+
+def main(argv=None):
+    from dualarm_drake.app.results import set_command
+
+    parser = build_parser()
+    set_command(["dualarm", *argv] if argv is not None else ["dualarm", *sys.argv[1:]])
     # Exit codes: 0 done; 1 the run failed (diverged, or the simulator raised); 2 bad input
     # (a one-line message naming the field or argument; nothing written); 128 + signal for a
     # run stopped by a signal (130 Ctrl-C, 143 SIGTERM), its logs and metrics kept.

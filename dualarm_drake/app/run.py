@@ -20,8 +20,8 @@ from pathlib import Path
 
 import numpy as np
 
-from dualarm_drake.app.export import write_block_diagram
-from dualarm_drake.app.plotting import plot_run
+from dualarm_drake.app.export import write_block_diagram, write_replay
+from dualarm_drake.app.results import write_run
 from dualarm_drake.app.scenario import ScenarioError, validate_scenario
 from dualarm_drake.app.simulation import SimulationFailed, SimulationInterrupted, build_closed_loop, run_closed_loop
 from dualarm_drake.station.closed_chain_ik import UnreachableError
@@ -173,7 +173,7 @@ def run_scenario_to_dir(scenario, out_dir, progress: bool = False, overwrite: bo
     loop = build_checked_loop(scenario, meshcat=meshcat)
     out_dir = prepare_out_dir(out_dir, overwrite)
     writer = RunWriter(out_dir, scenario)
-    files = write_block_diagram(loop.diagram, out_dir / "diagram")
+    files = []
     interrupted = None
     try:
         result = run_closed_loop(loop, progress=progress, target_realtime_rate=target_realtime_rate,
@@ -191,11 +191,14 @@ def run_scenario_to_dir(scenario, out_dir, progress: bool = False, overwrite: bo
     if interrupted is not None:  # what was simulated is on disk; the plots and replay are skipped
         interrupted.files = files
         raise interrupted
-    if len(result.logs["t"]) > 1:
-        files += plot_run(result.logs, out_dir, title=scenario.name)
+    # Results (logs with their manifest, metrics, summary, scenario, provenance) and plots,
+    # rewritten whole over what the writer kept; the diagram after the run, so that a
+    # broken Graphviz costs the SVG, not the run.
+    _, saved = write_run(out_dir, loop, result)
+    files = list(dict.fromkeys([*files, *saved]))
+    files += write_block_diagram(loop.diagram, out_dir / "diagram")
     if meshcat is not None:
-        (out_dir / "replay.html").write_text(meshcat.StaticHtml())
-        files.append(out_dir / "replay.html")
+        files.append(write_replay(meshcat, loop, result.logs, out_dir / "replay.html"))
     return result.metrics, files
 
 
