@@ -66,7 +66,26 @@ def cmd_simulate(args):
     if metrics.get("failure"):
         print(f"dualarm: error: {metrics['failure']}", file=sys.stderr)
         return 1
-    return 0
+    return _report_violations(metrics)
+
+
+#: Exit code of a run that finished but violated its monitors' limits.
+EXIT_VIOLATION = 3
+
+
+def _report_violations(metrics) -> int:
+    from dualarm_drake.analysis.monitors import format_violation
+
+    violations = metrics.get("violations") or []
+    if metrics.get("stopped_on_violation"):
+        print(f"  stopped on violation: {metrics['stopped_on_violation']}")
+    if not violations:
+        print("  monitors: no violation")
+        return 0
+    print(f"  monitors: {len(violations)} violation(s)")
+    for v in violations:
+        print(f"    {format_violation(v)}")
+    return EXIT_VIOLATION
 
 
 def cmd_diagram(args):
@@ -86,6 +105,12 @@ def cmd_analyze(args):
     from dualarm_drake.app.analyze import analyze_main
 
     return analyze_main(args.scenario, args.out)
+
+
+def cmd_stress(args):
+    from dualarm_drake.app.stress import stress_main
+
+    return stress_main(args.out, quick=args.quick)
 
 
 def cmd_bench(args):
@@ -123,6 +148,10 @@ def main(argv=None):
     p.add_argument("--out", default="BENCHMARKS.md")
     p.add_argument("--quick", action="store_true", help="tiny horizons and few repetitions (a smoke run)")
     p.set_defaults(func=cmd_bench)
+    p = sub.add_parser("stress", help="run every fault at two or three strengths; write ROBUSTNESS.md")
+    p.add_argument("--out", default="results/stress", help="directory for ROBUSTNESS.md and its plots")
+    p.add_argument("--quick", action="store_true", help="one strength per fault, short runs (a smoke run)")
+    p.set_defaults(func=cmd_stress)
     args = parser.parse_args(argv)
     try:
         return args.func(args) or 0

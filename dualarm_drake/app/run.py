@@ -6,6 +6,7 @@ from pathlib import Path
 
 import numpy as np
 
+from dualarm_drake.analysis.monitors import plot_monitors
 from dualarm_drake.app.export import write_block_diagram
 from dualarm_drake.app.plotting import plot_run
 from dualarm_drake.app.simulation import SimulationFailed, build_closed_loop, run_closed_loop
@@ -33,6 +34,10 @@ def run_scenario_to_dir(scenario, out_dir, progress: bool = False):
     files.append(out_dir / "metrics.json")
     if len(result.logs["t"]) > 1:
         files += plot_run(result.logs, out_dir, title=scenario.name)
+        if "monitor_signals" in result.logs:  # the safety monitors, violations marked
+            violations = result.metrics.get("violations", [])
+            plot_monitors(result.logs, violations, scenario.monitors, out_dir / "monitors.png")
+            files.append(out_dir / "monitors.png")
     if meshcat is not None:
         (out_dir / "replay.html").write_text(meshcat.StaticHtml())
         files.append(out_dir / "replay.html")

@@ -18,9 +18,11 @@ import numpy as np
 import yaml
 from pydrake.common.yaml import yaml_load_typed
 
+from dualarm_drake.diagram.faults import FaultConfig
 from dualarm_drake.station.station import StationConfig
 from dualarm_drake.systems.clik import ClikConfig
 from dualarm_drake.systems.controller import ControllerConfig
+from dualarm_drake.systems.safety_monitor import MonitorConfig
 from dualarm_drake.systems.waypoints import Waypoint, check_schema_yaml, validate_waypoints
 
 SCENARIO_DIR = Path(__file__).resolve().parents[1] / "scenarios"
@@ -44,6 +46,10 @@ class Scenario:
     waypoints: list[Waypoint] = field(default_factory=list)
     # Record a Meshcat replay (HTML) of the run.
     replay: bool = True
+    # Safety monitors: the run's limits (systems/safety_monitor.py, analysis/monitors.py).
+    monitors: MonitorConfig = field(default_factory=MonitorConfig)
+    # Faults injected into the loop, reproducible from faults.seed (diagram/faults.py).
+    faults: FaultConfig = field(default_factory=FaultConfig)
 
 
 # Fields that a scenario file must give (a dataclass default cannot say it).

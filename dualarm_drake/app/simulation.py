@@ -16,17 +16,20 @@ import time
 from dataclasses import dataclass
 
 import numpy as np
-from pydrake.systems.analysis import Simulator
+from pydrake.systems.analysis import Simulator, SimulatorStatus
 from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import Multiplexer, VectorLogSink
 
+from dualarm_drake.analysis.monitors import evaluate_monitors
 from dualarm_drake.app.scenario import Scenario, ScenarioError, validate_scenario
-from dualarm_drake.diagram.loop import AddDualArmLoop, DualArmLoop, initial_task_state
+from dualarm_drake.diagram.faults import AddDualArmLoopWithFaults, Faults
+from dualarm_drake.diagram.loop import DualArmLoop, initial_task_state
 from dualarm_drake.math.cooperative import CooperativeState, grasp_poses_from_task
 from dualarm_drake.station.closed_chain_ik import UnreachableError, solve_grasp_configuration
 from dualarm_drake.station.station import MakeDualArmStation, closed_chain_gap
 from dualarm_drake.systems.reference import TaskSpaceReference
 from dualarm_drake.systems.reference_ports import REFERENCE_SLICES
+from dualarm_drake.systems.safety_monitor import SafetyMonitor
 
 
 def logged_ports(loop: DualArmLoop) -> list:
@@ -63,6 +66,8 @@ class ClosedLoop:
     visualizer: object = None
     log_slices: dict = None  # log name -> rows of loggers["all"]'s samples
     loop: DualArmLoop = None  # the systems of the loop (diagram.loop.AddDualArmLoop)
+    faults: Faults = None  # the fault systems (diagram.faults), none for a fault-free scenario
+    safety_monitor: SafetyMonitor = None  # None when scenario.monitors.enabled is false
 
 
 def check_waypoints_reachable(reference: TaskSpaceReference, scenario: Scenario, station) -> None:
@@ -91,15 +96,18 @@ def build_closed_loop(scenario: Scenario, meshcat=None) -> ClosedLoop:
     station = MakeDualArmStation(scenario.station)
     builder = DiagramBuilder()
     x0 = initial_task_state(station)
-    loop = AddDualArmLoop(builder, station, scenario.controller, clik_config=scenario.clik,
-                          waypoints=scenario.waypoints, initial_state=x0)
+    loop, faults = AddDualArmLoopWithFaults(builder, station, scenario.controller, scenario.faults,
+                                            clik_config=scenario.clik, waypoints=scenario.waypoints, initial_state=x0)
     check_waypoints_reachable(loop.reference, scenario, station)
-    systems = loop.systems()
+    systems = {**loop.systems(), **faults.systems()}
+    monitor = add_safety_monitor(builder, scenario, loop)
+    if monitor is not None:
+        systems["safety_monitor"] = monitor
 
     # One logger for all the logged signals, through a Multiplexer: one publish
     # event per log sample instead of one per signal (the signals evaluated are
     # the same); `log_slices` says where each signal sits in the stacked sample.
-    logged = logged_ports(loop)
+    logged = logged_ports(loop) + fault_and_monitor_ports(faults, monitor)
     mux = builder.AddSystem(Multiplexer([port.size() for _, port in logged]))
     mux.set_name("log_signals")
     log_slices, start = {}, 0
@@ -124,7 +132,45 @@ def build_closed_loop(scenario: Scenario, meshcat=None) -> ClosedLoop:
         )
     diagram = builder.Build()
     diagram.set_name(f"dualarm_{scenario.name}")
-    return ClosedLoop(scenario, diagram, station, systems, loggers, x0, meshcat, visualizer, log_slices, loop)
+    return ClosedLoop(scenario, diagram, station, systems, loggers, x0, meshcat, visualizer, log_slices, loop, faults,
+                      monitor)
+
+
+def add_safety_monitor(builder, scenario: Scenario, loop: DualArmLoop):
+    """The run-time SafetyMonitor on the station's state and wrist reading and the
+    reference (None when scenario.monitors.enabled is false)."""
+    if not scenario.monitors.enabled:
+        return None
+    parts = loop.parts
+    monitor = builder.AddSystem(SafetyMonitor(parts.control_model, parts.X_OG1.inverse() @ parts.X_OG2,
+                                              scenario.monitors, parts.config.time_step))
+    monitor.set_name("safety_monitor")
+    builder.Connect(parts.get_state_output_port(), monitor.get_state_input_port())
+    builder.Connect(parts.get_h_output_port(), monitor.get_h_input_port())
+    builder.Connect(loop.reference.get_reference_output_port(), monitor.get_reference_input_port())
+    return monitor
+
+
+def fault_and_monitor_ports(faults: Faults, monitor) -> list:
+    """(log name, port) of the faulted readings the controller sees and of the monitor's signals."""
+    ports = []
+    if faults.wrist is not None:
+        ports.append(("h_reading", faults.wrist.get_y_output_port()))
+    if monitor is not None:
+        ports.append(("monitor_signals", monitor.get_signals_output_port()))
+    return ports
+
+
+def monitor_metrics(loop: ClosedLoop, context, logs: dict, stopped: str | None = None) -> dict:
+    """metrics.json's `violations` (analysis.monitors.evaluate_monitors with the run-time
+    record), and `stopped_on_violation` (the monitor's message) when the run was ended by one."""
+    record = loop.safety_monitor.record(context) if loop.safety_monitor is not None else None
+    if record is None and "monitor_signals" not in logs:
+        return {"violations": []}
+    out = {"violations": evaluate_monitors(loop.scenario.monitors, logs, record)}
+    if stopped:
+        out["stopped_on_violation"] = stopped
+    return out
 
 
 @dataclass
@@ -164,14 +210,17 @@ def run_closed_loop(loop: ClosedLoop, progress: bool = False, stream=None) -> Ru
     simulator.Initialize()
     chunks = max(1, int(np.ceil(scenario.duration / 0.05)))
     gap = 0.0
-    failure = None
+    failure = stopped = None
     start = time.perf_counter()
     for k in range(1, chunks + 1):
         t = min(scenario.duration, k * scenario.duration / chunks)
         try:
-            simulator.AdvanceTo(t)
+            status = simulator.AdvanceTo(t)
         except Exception as e:  # the cause is reported, with the logs so far
             failure = f"simulation failed at t = {context.get_time():.4f} s: {type(e).__name__}: {e}"
+            break
+        if status.reason() == SimulatorStatus.ReturnReason.kReachedTerminationCondition:
+            stopped = status.message()  # monitors.stop_on_violation
             break
         gap = max(gap, closed_chain_gap(loop.station, plant_context))
         if not np.all(np.isfinite(plant.GetPositionsAndVelocities(plant_context))):
@@ -188,6 +237,7 @@ def run_closed_loop(loop: ClosedLoop, progress: bool = False, stream=None) -> Ru
     logs = collect_logs(loop, context)
     metrics, traces = compute_metrics(loop, logs, gap)
     logs.update(traces)
+    metrics.update(monitor_metrics(loop, context, logs, stopped))
     result = RunResult(logs, metrics, failure, wall)
     metrics["wall_time_s"] = wall
     metrics["real_time_factor"] = float(context.get_time() / wall) if wall > 0 else float("nan")

@@ -127,6 +127,9 @@ def AddDualArmLoop(
     monitor: bool = True,
     monitor_V_o: bool = False,
     measurement_offset: bool = False,
+    state_source: OutputPort | None = None,
+    h_source: OutputPort | None = None,
+    actuation_sink=None,
 ) -> DualArmLoop:
     """Adds the station and its closed loop to `builder` (module docstring).
 
@@ -148,6 +151,11 @@ def AddDualArmLoop(
       object estimate, for its output "V_o" (3.56).
     measurement_offset: the controller reads station "h" + a constant offset
       (DualArmLoop.h_offset, zero; the estimator still reads the station's).
+    state_source / h_source / actuation_sink: what the controller reads its
+      "state" and "h" from and where its "actuation" goes, instead of the
+      station's ports (diagram.faults puts its fault systems there; the
+      caller connects the station to them; the estimator and the monitor
+      still read the station's).
 
     Raises ValueError when clik_config.period or controller_config.period is
     not the station's time_step, or when the set-point arguments conflict."""
@@ -206,8 +214,9 @@ def AddDualArmLoop(
     controller.set_name("controller")
     builder.Connect(q_d_port, controller.get_q_d_input_port())
     builder.Connect(qdot_d_port, controller.get_qdot_d_input_port())
-    builder.Connect(station.get_state_output_port(), controller.get_state_input_port())
-    h_port = station.get_h_output_port()
+    state_port = station.get_state_output_port() if state_source is None else state_source
+    builder.Connect(state_port, controller.get_state_input_port())
+    h_port = station.get_h_output_port() if h_source is None else h_source
     if measurement_offset:
         offset = builder.AddSystem(ConstantVectorSource(np.zeros(12)))
         offset.set_name("h_offset")
@@ -218,7 +227,8 @@ def AddDualArmLoop(
         record.update(h_offset=offset, h_reading=adder)
         h_port = adder.get_output_port()
     builder.Connect(h_port, controller.get_h_input_port())
-    builder.Connect(controller.get_actuation_output_port(), station.get_actuation_input_port())
+    builder.Connect(controller.get_actuation_output_port(),
+                    station.get_actuation_input_port() if actuation_sink is None else actuation_sink)
 
     if est is not None:
         record["estimator"] = builder.AddSystem(est)

@@ -15,6 +15,7 @@ MultibodyPlant and SceneGraph in which
 Exported ports of the station diagram:
 
   input  "actuation"     joint torques tau (14) = [tau_1; tau_2]
+  input  "applied_spatial_force"   the plant's (optional; diagram.faults' external wrench)
   output "state"         [q1; q2; v1; v2] (28)
   output "h"             measured hand wrenches [f1; mu1; f2; mu2] (12), world
   output "reaction_forces", "body_poses", "query_object"   (plant / scene graph)
@@ -118,6 +119,9 @@ class StationParts:
     def get_actuation_input_port(self):
         return self.diagram.GetInputPort("actuation")
 
+    def get_applied_spatial_force_input_port(self):
+        return self.diagram.GetInputPort("applied_spatial_force")
+
     def get_state_output_port(self):
         return self.diagram.GetOutputPort("state")
 
@@ -191,6 +195,7 @@ def MakeDualArmStation(config: StationConfig | None = None, name: str = "station
     builder.Connect(plant.get_net_actuation_output_port(), sensor.get_net_actuation_input_port())
 
     builder.ExportInput(plant.get_actuation_input_port(), "actuation")
+    builder.ExportInput(plant.get_applied_spatial_force_input_port(), "applied_spatial_force")
     builder.ExportOutput(plant.get_state_output_port(), "state")
     builder.ExportOutput(sensor.get_h_output_port(), "h")
     builder.ExportOutput(plant.get_reaction_forces_output_port(), "reaction_forces")

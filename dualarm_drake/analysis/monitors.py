@@ -1,0 +1,175 @@
+"""The monitors' verdict on a run: the list of violations, from the run-time
+record of systems/safety_monitor.py (tick-exact) and from the logs (issue 11).
+
+  monitor                 limit (MonitorConfig)        from
+  internal_force          max_internal_force           run-time record (|f_int| of V# h, every tick)
+  internal_moment         max_internal_moment          run-time record
+  closed_chain_gap        max_closed_chain_gap         run-time record
+  task_position_error     max_task_position_error      run-time record (|p_a - p_ad|)
+  relative_position_error max_task_position_error      run-time record (|p_r^a - p_rd^a|)
+  joint_limit_margin      min_joint_limit_margin       run-time record
+  task_orientation_error  max_task_orientation_error   logs: absolute and relative orientation errors
+  saturated_fraction      max_saturated_fraction       logs: samples with tau_commanded != actuation
+  force_loop_instability  instability_*                logs: envelope growth of the change of |f_int|
+
+Without a record (a monitor-less diagram, or logs alone) the run-time signals
+come from the logged "monitor_signals" (at the log period, so a short peak can
+be missed).  Each violation is a dict: monitor, time_s (first violation),
+value (then), limit, worst, worst_time_s, unit, source ("tick" or "log").
+"""
+
+import math
+
+import numpy as np
+
+from dualarm_drake.systems.safety_monitor import RUNTIME_SIGNALS, MonitorConfig, runtime_limits, violated
+
+SATURATION_TOLERANCE = 1e-9  # N m: |tau_commanded - actuation| above this is a limited joint
+
+
+def _violation(monitor, t, value, limit, worst, worst_t, unit, source):
+    return dict(monitor=monitor, time_s=float(t), value=float(value), limit=float(limit), worst=float(worst),
+                worst_time_s=float(worst_t), unit=unit, source=source)
+
+
+def _runtime_from_record(config, record):
+    out = []
+    for name, field, unit, _ in RUNTIME_SIGNALS:
+        r = record[name]
+        if not math.isnan(r["first_time"]):
+            out.append(_violation(name, r["first_time"], r["first_value"], getattr(config, field), r["worst"],
+                                  r["worst_time"], unit, "tick"))
+    return out
+
+
+def _runtime_from_logs(config, t, signals):
+    out = []
+    limits = runtime_limits(config)
+    bad = np.array([violated(row, limits) for row in signals]) if len(signals) else np.zeros((0, len(limits)), bool)
+    for i, (name, field, unit, sense) in enumerate(RUNTIME_SIGNALS):
+        hits = np.flatnonzero(bad[:, i])
+        if len(hits):
+            k = hits[0]
+            w = int(np.argmin(signals[:, i]) if sense == "min" else np.argmax(signals[:, i]))
+            out.append(_violation(name, t[k], signals[k, i], getattr(config, field), signals[w, i], t[w], unit, "log"))
+    return out
+
+
+def saturated_samples(logs) -> np.ndarray:
+    """Which logged samples have at least one joint limited (actuation != tau_commanded)."""
+    return np.any(np.abs(logs["tau_commanded"] - logs["tau"]) > SATURATION_TOLERANCE, axis=1)
+
+
+def instability_envelope(t, h_int, window: float):
+    """(window end times, envelope): the max over each window of |f_int[k] - f_int[k-1]|,
+    the sample-to-sample change of the internal force, which a growing force-loop
+    oscillation (eigenvalue near -1, docs/method.md section 5) makes grow window after window."""
+    if len(t) < 3:
+        return np.zeros(0), np.zeros(0)
+    d = np.linalg.norm(np.diff(h_int[:, :3], axis=0), axis=1)
+    period = float(np.median(np.diff(t)))
+    n = max(1, int(round(window / period)))
+    m = len(d) // n
+    env = d[:m * n].reshape(m, n).max(axis=1)
+    ends = t[1:][n - 1:m * n:n]
+    return ends, env
+
+
+def detect_instability(config: MonitorConfig, t, h_int):
+    """(time, envelope, growth) of the first window where the envelope grew by more than
+    instability_growth over instability_windows consecutive windows and exceeds
+    instability_floor; None when it never does."""
+    ends, env = instability_envelope(t, h_int, config.instability_window)
+    m = config.instability_windows
+    for w in range(m, len(env)):
+        prev = env[w - m:w]
+        cur = env[w - m + 1:w + 1]
+        if env[w] > config.instability_floor and np.all(cur > config.instability_growth * np.maximum(prev, 1e-12)):
+            return float(ends[w]), float(env[w]), float(env[w] / max(env[w - 1], 1e-12))
+    return None
+
+
+def evaluate_monitors(config: MonitorConfig, logs: dict, record: dict | None = None) -> list:
+    """The violations of a run (module docstring), ordered by time."""
+    if not config.enabled:
+        return []
+    t = logs["t"]
+    measured = t >= logs["measured_from"][0] if "measured_from" in logs else np.ones(len(t), bool)
+    if record is not None:
+        out = _runtime_from_record(config, record)
+    elif "monitor_signals" in logs:
+        out = _runtime_from_logs(config, t[measured], logs["monitor_signals"][measured])
+    else:
+        raise ValueError("evaluate_monitors: give the safety monitor's record or logs with 'monitor_signals'")
+    # Orientation errors (compute_metrics' traces).
+    traces = [logs[k] for k in ("absolute_orientation_error", "relative_orientation_error") if k in logs]
+    if traces:
+        err = np.max(np.vstack(traces), axis=0)
+        hits = np.flatnonzero(err > config.max_task_orientation_error)
+        if len(hits):
+            w = int(np.argmax(err))
+            out.append(_violation("task_orientation_error", t[hits[0]], err[hits[0]], config.max_task_orientation_error,
+                                  err[w], t[w], "rad", "log"))
+    # Saturated fraction over the whole run.
+    if "tau" in logs and len(t):
+        sat = saturated_samples(logs)
+        fraction = float(np.count_nonzero(sat)) / len(t)
+        if fraction > config.max_saturated_fraction:
+            running = np.cumsum(sat) / len(t)
+            k = int(np.argmax(running > config.max_saturated_fraction))
+            out.append(_violation("saturated_fraction", t[k], running[k], config.max_saturated_fraction, fraction,
+                                  t[-1], "1", "log"))
+    # Force-loop instability.
+    if "h_int" in logs:
+        hit = detect_instability(config, t[measured], logs["h_int"][measured])
+        if hit is not None:
+            time, env, _ = hit
+            out.append(_violation("force_loop_instability", time, env, config.instability_floor, env, time, "N",
+                                  "log"))
+    return sorted(out, key=lambda v: v["time_s"])
+
+
+def format_violation(v: dict) -> str:
+    sense = "<" if v["monitor"] == "joint_limit_margin" else ">"
+    return (f"{v['monitor']}: {v['value']:.4g} {v['unit']} at t = {v['time_s']:.3f} s ({sense} limit {v['limit']:.4g}; "
+            f"worst {v['worst']:.4g} at t = {v['worst_time_s']:.3f} s)")
+
+
+def draw_violation_markers(axes, violations, color="red") -> None:
+    """Marks each violation on every matplotlib axes in `axes`: a dashed vertical
+    line at its first time, labelled with the monitor's name on the first axes."""
+    axes = list(np.atleast_1d(axes).ravel())
+    for v in violations:
+        for i, ax in enumerate(axes):
+            ax.axvline(v["time_s"], color=color, linestyle="--", linewidth=0.8, alpha=0.8)
+            if i == 0:
+                ax.annotate(v["monitor"], xy=(v["time_s"], 1.0), xycoords=("data", "axes fraction"), rotation=90,
+                            va="top", ha="right", fontsize=7, color=color)
+
+
+def plot_monitors(logs: dict, violations: list, config: MonitorConfig, path) -> None:
+    """monitors.png: each run-time signal over its limit (1 = at the limit; the joint
+    margin as limit / margin), the violations marked."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    t = logs["t"]
+    fig, ax = plt.subplots(figsize=(9, 4.5))
+    if "monitor_signals" in logs and len(t):
+        s = logs["monitor_signals"]
+        limits = runtime_limits(config)
+        for i, (name, _, _, sense) in enumerate(RUNTIME_SIGNALS):
+            with np.errstate(divide="ignore", invalid="ignore"):
+                ratio = limits[i] / np.maximum(s[:, i], 1e-12) if sense == "min" else s[:, i] / max(limits[i], 1e-300)
+            ax.semilogy(t, np.maximum(ratio, 1e-12), label=name, linewidth=1)
+    ax.axhline(1.0, color="k", linewidth=0.8)
+    ax.set_xlabel("t (s)")
+    ax.set_ylabel("signal / limit")
+    ax.set_title("safety monitors" + (f": {len(violations)} violation(s)" if violations else ": no violation"))
+    ax.legend(fontsize=7, loc="lower right")
+    draw_violation_markers(ax, violations)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)

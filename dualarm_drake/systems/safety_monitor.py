@@ -1,0 +1,235 @@
+"""Run-time safety monitor: the cheap limit checks of a run, evaluated every
+control tick (issue 11; the scenario's `monitors:` section, `MonitorConfig`).
+
+Every tick the monitor computes, from the station's state and wrist reading and
+the reference,
+
+  f_int, mu_int     |f_int|, |mu_int| of h_int = V# h (3.60) (N, N m)
+  gap               closed-chain gap |p_WG1 + R_WG1 p_G1G2 - p_WG2| (m): hand 2's
+                    grasp point against where the rigid object puts it (hand 1
+                    holds the object by a weld joint, so its grasp-2 point is
+                    X_WG1 X_G1G2 exactly)
+  task_position     |p_a - p_ad| (3.1), the absolute position error (m)
+  relative_position |p_r^a - p_rd^a| (3.3), the relative position error (m)
+  joint_margin      min over joints of the distance to the position limits (rad)
+
+and keeps, per signal, the time and value of the first violation and the worst
+value with its time (discrete state, so a run's record is in its context).  With
+`stop_on_violation` the first violation returns EventStatus.ReachedTermination:
+the Simulator stops at that tick with everything logged so far.
+
+The checks that need a history (saturated fraction, force-loop instability) and
+the orientation errors are evaluated from the logs after the run
+(analysis/monitors.py), which also merges this record into the verdict list.
+
+The wrist reading is the station's (the true one, also with a sensor fault in
+the controller's path): the monitor watches the physics, not the sensor.
+"""
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from pydrake.common.value import AbstractValue
+from pydrake.systems.framework import BasicVector, EventStatus, LeafSystem, ValueProducer
+
+from dualarm_drake.math.cooperative import task_pose
+from dualarm_drake.math.grasp import V_dual_times
+from dualarm_drake.systems.reference_ports import REFERENCE_SIZE, REFERENCE_SLICES
+
+
+@dataclass
+class MonitorConfig:
+    """Limits of a run (the scenario's `monitors:` section).  A violation is a
+    value above its maximum (below, for the joint-limit margin)."""
+
+    enabled: bool = True
+    # End the run at the first violation of a run-time check (everything up to it is kept).
+    stop_on_violation: bool = False
+    # Grasp limits on the internal wrench h_int = V# h (3.60).
+    max_internal_force: float = 150.0  # N
+    max_internal_moment: float = 15.0  # N m
+    max_closed_chain_gap: float = 0.002  # m
+    # Tracking of the actual arms against the reference (3.1)-(3.5).
+    max_task_position_error: float = 0.03  # m, absolute and relative position
+    max_task_orientation_error: float = 0.1  # rad, absolute and relative orientation (from the logs)
+    # Fraction of logged samples with at least one joint at its effort limit.
+    max_saturated_fraction: float = 0.02
+    min_joint_limit_margin: float = 0.01  # rad
+    # Force-loop instability: the envelope (max over a window) of the sample-to-sample change of
+    # |f_int| grows by more than `instability_growth` over `instability_windows` consecutive windows
+    # of `instability_window` s and ends above `instability_floor` N.
+    instability_window: float = 0.05
+    instability_growth: float = 1.5
+    instability_windows: int = 3
+    instability_floor: float = 1.0
+
+    def validate(self):
+        for name in ("max_internal_force", "max_internal_moment", "max_closed_chain_gap", "max_task_position_error",
+                     "max_task_orientation_error", "max_saturated_fraction", "min_joint_limit_margin",
+                     "instability_window", "instability_floor"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v >= 0.0):
+                raise ValueError(f"monitors.{name} must be a non-negative number, got {v}")
+        if not self.instability_window > 0.0:
+            raise ValueError(f"monitors.instability_window must be positive, got {self.instability_window}")
+        if not (math.isfinite(self.instability_growth) and self.instability_growth > 1.0):
+            raise ValueError(f"monitors.instability_growth must be a number above 1, got {self.instability_growth}")
+        if self.instability_windows < 1:
+            raise ValueError(f"monitors.instability_windows must be at least 1, got {self.instability_windows}")
+        return self
+
+
+#: The run-time signals, in the order of the "signals" port: (name, MonitorConfig limit field, unit, sense).
+RUNTIME_SIGNALS = (
+    ("internal_force", "max_internal_force", "N", "max"),
+    ("internal_moment", "max_internal_moment", "N m", "max"),
+    ("closed_chain_gap", "max_closed_chain_gap", "m", "max"),
+    ("task_position_error", "max_task_position_error", "m", "max"),
+    ("relative_position_error", "max_task_position_error", "m", "max"),
+    ("joint_limit_margin", "min_joint_limit_margin", "rad", "min"),
+)
+N_SIGNALS = len(RUNTIME_SIGNALS)
+# Record layout per signal: [first violation time (NaN: none), value then, worst value, its time].
+RECORD_FIELDS = ("first_time", "first_value", "worst", "worst_time")
+
+
+def runtime_limits(config: MonitorConfig) -> np.ndarray:
+    return np.array([getattr(config, field) for _, field, _, _ in RUNTIME_SIGNALS])
+
+
+def violated(values, limits) -> np.ndarray:
+    """Which run-time signals violate their limits (the joint margin from below)."""
+    values = np.asarray(values, dtype=float)
+    out = values > limits
+    out[-1] = values[-1] < limits[-1]
+    return out
+
+
+class SafetyMonitor(LeafSystem):
+    """The run-time checks of the module docstring, every `period` (the plant's step).
+
+    .. pydrake_system::
+
+        name: SafetyMonitor
+        input_ports:
+        - state
+        - h
+        - reference
+        output_ports:
+        - signals
+
+    ========== ==== ======================================================= ===== ==========
+    name       size meaning                                                 frame units
+    ========== ==== ======================================================= ===== ==========
+    state (in) 28   plant state [q; v]                                      --    rad, rad/s
+    h (in)     12   the station's hand wrenches [f1; mu1; f2; mu2]          W     N, N m
+    reference  36   the stacked reference (REFERENCE_SLICES)                W     (reference)
+    (in)
+    signals    6    RUNTIME_SIGNALS: |f_int|, |mu_int|, gap, |p_a - p_ad|,  --    N, N m, m,
+    (out)           |p_r^a - p_rd^a|, joint-limit margin                          m, m, rad
+    ========== ==== ======================================================= ===== ==========
+
+    control_model: the arms' plant (grasp frames, position limits); X_G1G2: the
+    rigid object's grasp-2 frame in grasp frame 1 (X_OG1^-1 X_OG2)."""
+
+    def __init__(self, control_model, X_G1G2, config: MonitorConfig, period: float):
+        super().__init__()
+        config.validate()
+        self._config = config
+        self._limits = runtime_limits(config)
+        self._plant = control_model.plant
+        self._G1, self._G2 = control_model.G1, control_model.G2
+        self._q_lower = np.asarray(control_model.q_lower, dtype=float)
+        self._q_upper = np.asarray(control_model.q_upper, dtype=float)
+        self._p_G1G2 = np.asarray(X_G1G2.translation(), dtype=float)
+        nq = self._plant.num_positions()
+        self._nq = nq
+        self._state = self.DeclareVectorInputPort("state", 2 * nq)
+        self._h = self.DeclareVectorInputPort("h", 12)
+        self._reference = self.DeclareVectorInputPort("reference", REFERENCE_SIZE)
+        x0 = np.full(len(RECORD_FIELDS) * N_SIGNALS, np.nan)
+        self._record = self.DeclareDiscreteState(BasicVector(x0))
+        self._signals = self.DeclareCacheEntry(
+            description="monitor signals",
+            value_producer=ValueProducer(
+                allocate=lambda: AbstractValue.Make(_Scratch(control_model.CreateDefaultContext())),
+                calc=self._calc_signals,
+            ),
+            prerequisites_of_calc={self.all_input_ports_ticket()},
+        )
+        self.DeclareVectorOutputPort("signals", N_SIGNALS,
+                                     lambda c, out: out.SetFromVector(self._signals.Eval(c).values))
+        self.DeclarePeriodicDiscreteUpdateEvent(period, 0.0, self._update)
+
+    def get_state_input_port(self):
+        return self.GetInputPort("state")
+
+    def get_h_input_port(self):
+        return self.GetInputPort("h")
+
+    def get_reference_input_port(self):
+        return self.GetInputPort("reference")
+
+    def get_signals_output_port(self):
+        return self.GetOutputPort("signals")
+
+    @property
+    def config(self) -> MonitorConfig:
+        return self._config
+
+    def record(self, root_context) -> dict:
+        """signal name -> {first_time, first_value, worst, worst_time} (NaN: never
+        violated / never evaluated) of the run in `root_context` (the diagram's)."""
+        context = self.GetMyContextFromRoot(root_context)
+        x = context.get_discrete_state(self._record).get_value().reshape(N_SIGNALS, len(RECORD_FIELDS))
+        return {name: dict(zip(RECORD_FIELDS, map(float, row))) for (name, *_), row in zip(RUNTIME_SIGNALS, x)}
+
+    def _calc_signals(self, context, value):
+        s = value.get_mutable_value()
+        x = self._state.Eval(context)
+        q = x[:self._nq]
+        plant, pc = self._plant, s.plant_context
+        plant.SetPositions(pc, q)
+        X1 = self._G1.CalcPoseInWorld(pc)
+        X2 = self._G2.CalcPoseInWorld(pc)
+        p1, R1, p2, R2 = X1.translation(), X1.rotation().matrix(), X2.translation(), X2.rotation().matrix()
+        h_int = V_dual_times(p1, p2, self._h.Eval(context))  # (3.60)
+        ref = self._reference.Eval(context)
+        p_a, _, _, p_r_a, _, _ = task_pose(p1, R1, p2, R2)
+        v = s.values
+        v[0] = math.sqrt(h_int[0] ** 2 + h_int[1] ** 2 + h_int[2] ** 2)
+        v[1] = math.sqrt(h_int[3] ** 2 + h_int[4] ** 2 + h_int[5] ** 2)
+        v[2] = float(np.linalg.norm(p1 + R1 @ self._p_G1G2 - p2))
+        v[3] = float(np.linalg.norm(p_a - ref[REFERENCE_SLICES["p_ad"]]))
+        v[4] = float(np.linalg.norm(p_r_a - ref[REFERENCE_SLICES["p_rd_a"]]))
+        v[5] = float(min(np.min(q - self._q_lower), np.min(self._q_upper - q)))
+
+    def _update(self, context, discrete_state):
+        t = context.get_time()
+        values = self._signals.Eval(context).values
+        rec = context.get_discrete_state(self._record).get_value().reshape(N_SIGNALS, 4).copy()
+        bad = violated(values, self._limits)
+        new = bad & np.isnan(rec[:, 0])
+        rec[new, 0] = t
+        rec[new, 1] = values[new]
+        for i in range(N_SIGNALS):
+            worse = values[i] < rec[i, 2] if RUNTIME_SIGNALS[i][3] == "min" else values[i] > rec[i, 2]
+            if worse or np.isnan(rec[i, 2]):
+                rec[i, 2], rec[i, 3] = values[i], t
+        discrete_state.get_mutable_vector(self._record).SetFromVector(rec.reshape(-1))
+        if self._config.stop_on_violation and np.any(new):
+            i = int(np.flatnonzero(new)[0])
+            name, field, unit, _ = RUNTIME_SIGNALS[i]
+            return EventStatus.ReachedTermination(
+                self, f"{name} = {values[i]:.6g} {unit} at t = {t:.4f} s violates monitors.{field} = "
+                      f"{self._limits[i]:.6g}")
+        return EventStatus.Succeeded()
+
+
+class _Scratch:
+    __slots__ = ("plant_context", "values")
+
+    def __init__(self, plant_context):
+        self.plant_context = plant_context
+        self.values = np.zeros(N_SIGNALS)
