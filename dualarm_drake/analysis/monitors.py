@@ -56,8 +56,13 @@ def _runtime_from_logs(config, t, signals):
 
 
 def saturated_samples(logs) -> np.ndarray:
-    """Which logged samples have at least one joint limited (actuation != tau_commanded)."""
-    return np.any(np.abs(logs["tau_commanded"] - logs["tau"]) > SATURATION_TOLERANCE, axis=1)
+    """Which logged samples have at least one joint limited: the controller's actuation
+    != its tau_commanded, or (with a torque-limit fault, logged "tau_sent" and
+    "tau_applied") the delivered torque != the one sent."""
+    sat = np.any(np.abs(logs["tau_commanded"] - logs["tau"]) > SATURATION_TOLERANCE, axis=1)
+    if "tau_applied" in logs:
+        sat |= np.any(np.abs(logs["tau_applied"] - logs["tau_sent"]) > SATURATION_TOLERANCE, axis=1)
+    return sat
 
 
 def instability_envelope(t, h_int, window: float):

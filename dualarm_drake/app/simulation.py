@@ -107,7 +107,7 @@ def build_closed_loop(scenario: Scenario, meshcat=None) -> ClosedLoop:
     # One logger for all the logged signals, through a Multiplexer: one publish
     # event per log sample instead of one per signal (the signals evaluated are
     # the same); `log_slices` says where each signal sits in the stacked sample.
-    logged = logged_ports(loop) + fault_and_monitor_ports(faults, monitor)
+    logged = logged_ports(loop) + fault_and_monitor_ports(loop, faults, monitor)
     mux = builder.AddSystem(Multiplexer([port.size() for _, port in logged]))
     mux.set_name("log_signals")
     log_slices, start = {}, 0
@@ -151,11 +151,16 @@ def add_safety_monitor(builder, scenario: Scenario, loop: DualArmLoop):
     return monitor
 
 
-def fault_and_monitor_ports(faults: Faults, monitor) -> list:
+def fault_and_monitor_ports(loop: DualArmLoop, faults: Faults, monitor) -> list:
     """(log name, port) of the faulted readings the controller sees and of the monitor's signals."""
     ports = []
     if faults.wrist is not None:
         ports.append(("h_reading", faults.wrist.get_y_output_port()))
+    if faults.torque_limit is not None:  # what the actuators are sent and what they deliver
+        delayed = faults.actuation_delay
+        ports.append(("tau_sent", delayed.get_y_output_port() if delayed is not None
+                      else loop.controller.get_actuation_output_port()))
+        ports.append(("tau_applied", faults.torque_limit.get_output_port()))
     if monitor is not None:
         ports.append(("monitor_signals", monitor.get_signals_output_port()))
     return ports
@@ -168,6 +173,8 @@ def monitor_metrics(loop: ClosedLoop, context, logs: dict, stopped: str | None =
     if record is None and "monitor_signals" not in logs:
         return {"violations": []}
     out = {"violations": evaluate_monitors(loop.scenario.monitors, logs, record)}
+    if record is not None:  # the worst value of each run-time signal, tick-exact
+        out["monitor_worst"] = {name: r["worst"] for name, r in record.items()}
     if stopped:
         out["stopped_on_violation"] = stopped
     return out

@@ -10,11 +10,18 @@ the reference,
                     holds the object by a weld joint, so its grasp-2 point is
                     X_WG1 X_G1G2 exactly)
   task_position     |p_a - p_ad| (3.1), the absolute position error (m)
-  relative_position |p_r^a - p_rd^a| (3.3), the relative position error (m)
+  relative_position |p_r - R_ad p_rd^a| (3.3), (3.5), the relative position
+                    error in world (m; |R_a^T p_r - p_rd^a| up to the absolute
+                    orientation error times |p_r|, without the half-angle
+                    rotation R_a per tick)
   joint_margin      min over joints of the distance to the position limits (rad)
 
 and keeps, per signal, the time and value of the first violation and the worst
-value with its time (discrete state, so a run's record is in its context).  With
+value with its time (discrete state, so a run's record is in its context).  The
+check is a periodic unrestricted update at the plant's step: it reads the same
+context as the plant's step and the controller's force loop at that tick (the
+state and wrist reading of tick k, before the step), so it shares their cached
+evaluations.  With
 `stop_on_violation` the first violation returns EventStatus.ReachedTermination:
 the Simulator stops at that tick with everything logged so far.
 
@@ -33,7 +40,6 @@ import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import BasicVector, EventStatus, LeafSystem, ValueProducer
 
-from dualarm_drake.math.cooperative import task_pose
 from dualarm_drake.math.grasp import V_dual_times
 from dualarm_drake.systems.reference_ports import REFERENCE_SIZE, REFERENCE_SLICES
 
@@ -92,6 +98,7 @@ RUNTIME_SIGNALS = (
 N_SIGNALS = len(RUNTIME_SIGNALS)
 # Record layout per signal: [first violation time (NaN: none), value then, worst value, its time].
 RECORD_FIELDS = ("first_time", "first_value", "worst", "worst_time")
+_SENSE = np.array([-1.0 if sense == "min" else 1.0 for *_, sense in RUNTIME_SIGNALS])
 
 
 def runtime_limits(config: MonitorConfig) -> np.ndarray:
@@ -160,7 +167,9 @@ class SafetyMonitor(LeafSystem):
         )
         self.DeclareVectorOutputPort("signals", N_SIGNALS,
                                      lambda c, out: out.SetFromVector(self._signals.Eval(c).values))
-        self.DeclarePeriodicDiscreteUpdateEvent(period, 0.0, self._update)
+        # Unrestricted, like the plant's step and the controller's force loop: the check reads the
+        # context the controller reads at the same tick, so the wrist reading is the controller's cached one.
+        self.DeclarePeriodicUnrestrictedUpdateEvent(period, 0.0, self._update)
 
     def get_state_input_port(self):
         return self.GetInputPort("state")
@@ -193,19 +202,18 @@ class SafetyMonitor(LeafSystem):
         plant.SetPositions(pc, q)
         X1 = self._G1.CalcPoseInWorld(pc)
         X2 = self._G2.CalcPoseInWorld(pc)
-        p1, R1, p2, R2 = X1.translation(), X1.rotation().matrix(), X2.translation(), X2.rotation().matrix()
+        p1, R1, p2 = X1.translation(), X1.rotation().matrix(), X2.translation()
         h_int = V_dual_times(p1, p2, self._h.Eval(context))  # (3.60)
         ref = self._reference.Eval(context)
-        p_a, _, _, p_r_a, _, _ = task_pose(p1, R1, p2, R2)
         v = s.values
         v[0] = math.sqrt(h_int[0] ** 2 + h_int[1] ** 2 + h_int[2] ** 2)
         v[1] = math.sqrt(h_int[3] ** 2 + h_int[4] ** 2 + h_int[5] ** 2)
-        v[2] = float(np.linalg.norm(p1 + R1 @ self._p_G1G2 - p2))
-        v[3] = float(np.linalg.norm(p_a - ref[REFERENCE_SLICES["p_ad"]]))
-        v[4] = float(np.linalg.norm(p_r_a - ref[REFERENCE_SLICES["p_rd_a"]]))
-        v[5] = float(min(np.min(q - self._q_lower), np.min(self._q_upper - q)))
+        v[2] = _norm3(p1 + R1 @ self._p_G1G2 - p2)
+        v[3] = _norm3(0.5 * (p1 + p2) - ref[_P_AD])  # p_a (3.1)
+        v[4] = _norm3((p2 - p1) - ref[_R_AD].reshape(3, 3) @ ref[_P_RD_A])  # p_r (3.3) against R_ad p_rd^a (3.5)
+        v[5] = min((q - self._q_lower).min(), (self._q_upper - q).min())
 
-    def _update(self, context, discrete_state):
+    def _update(self, context, state):
         t = context.get_time()
         values = self._signals.Eval(context).values
         rec = context.get_discrete_state(self._record).get_value().reshape(N_SIGNALS, 4).copy()
@@ -217,7 +225,7 @@ class SafetyMonitor(LeafSystem):
             worse = values[i] < rec[i, 2] if RUNTIME_SIGNALS[i][3] == "min" else values[i] > rec[i, 2]
             if worse or np.isnan(rec[i, 2]):
                 rec[i, 2], rec[i, 3] = values[i], t
-        discrete_state.get_mutable_vector(self._record).SetFromVector(rec.reshape(-1))
+        state.get_mutable_discrete_state(self._record).SetFromVector(rec.reshape(-1))
         if self._config.stop_on_violation and np.any(new):
             i = int(np.flatnonzero(new)[0])
             name, field, unit, _ = RUNTIME_SIGNALS[i]
@@ -225,6 +233,13 @@ class SafetyMonitor(LeafSystem):
                 self, f"{name} = {values[i]:.6g} {unit} at t = {t:.4f} s violates monitors.{field} = "
                       f"{self._limits[i]:.6g}")
         return EventStatus.Succeeded()
+
+
+_P_AD, _R_AD, _P_RD_A = REFERENCE_SLICES["p_ad"], REFERENCE_SLICES["R_ad"], REFERENCE_SLICES["p_rd_a"]
+
+
+def _norm3(v) -> float:
+    return math.sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2])
 
 
 class _Scratch:
