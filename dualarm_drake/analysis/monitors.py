@@ -10,7 +10,7 @@ record of systems/safety_monitor.py (tick-exact) and from the logs (issue 11).
   joint_limit_margin      min_joint_limit_margin       run-time record
   task_orientation_error  max_task_orientation_error   logs: absolute and relative orientation errors
   saturated_fraction      max_saturated_fraction       logs: samples with tau_commanded != actuation
-  force_loop_instability  instability_*                logs: envelope growth of the change of |f_int|
+  force_loop_instability  instability_*                logs: persistent envelope of the change of f_int
 
 Without a record (a monitor-less diagram, or logs alone) the run-time signals
 come from the logged "monitor_signals" (at the log period, so a short peak can
@@ -67,8 +67,9 @@ def saturated_samples(logs) -> np.ndarray:
 
 def instability_envelope(t, h_int, window: float):
     """(window end times, envelope): the max over each window of |f_int[k] - f_int[k-1]|,
-    the sample-to-sample change of the internal force, which a growing force-loop
-    oscillation (eigenvalue near -1, docs/method.md section 5) makes grow window after window."""
+    the sample-to-sample change of the internal force.  A force-loop oscillation
+    (eigenvalues of modulus near or above 1, docs/method.md section 5) keeps it large;
+    a settled or a merely pushed loop lets it decay."""
     if len(t) < 3:
         return np.zeros(0), np.zeros(0)
     d = np.linalg.norm(np.diff(h_int[:, :3], axis=0), axis=1)
@@ -81,16 +82,15 @@ def instability_envelope(t, h_int, window: float):
 
 
 def detect_instability(config: MonitorConfig, t, h_int):
-    """(time, envelope, growth) of the first window where the envelope grew by more than
-    instability_growth over instability_windows consecutive windows and exceeds
-    instability_floor; None when it never does."""
+    """(time, envelope) at the end of the first run of instability_windows consecutive
+    windows whose envelope exceeds instability_floor and does not decay (the last at least
+    instability_ratio times the first); None when there is none."""
     ends, env = instability_envelope(t, h_int, config.instability_window)
-    m = config.instability_windows
-    for w in range(m, len(env)):
-        prev = env[w - m:w]
-        cur = env[w - m + 1:w + 1]
-        if env[w] > config.instability_floor and np.all(cur > config.instability_growth * np.maximum(prev, 1e-12)):
-            return float(ends[w]), float(env[w]), float(env[w] / max(env[w - 1], 1e-12))
+    m, run = config.instability_windows, 0
+    for w in range(len(env)):
+        run = run + 1 if env[w] > config.instability_floor else 0
+        if run >= m and env[w] >= config.instability_ratio * env[w - m + 1]:
+            return float(ends[w]), float(env[w])
     return None
 
 
@@ -128,7 +128,7 @@ def evaluate_monitors(config: MonitorConfig, logs: dict, record: dict | None = N
     if "h_int" in logs:
         hit = detect_instability(config, t[measured], logs["h_int"][measured])
         if hit is not None:
-            time, env, _ = hit
+            time, env = hit
             out.append(_violation("force_loop_instability", time, env, config.instability_floor, env, time, "N",
                                   "log"))
     return sorted(out, key=lambda v: v["time_s"])

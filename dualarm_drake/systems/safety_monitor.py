@@ -62,25 +62,25 @@ class MonitorConfig:
     # Fraction of logged samples with at least one joint at its effort limit.
     max_saturated_fraction: float = 0.02
     min_joint_limit_margin: float = 0.01  # rad
-    # Force-loop instability: the envelope (max over a window) of the sample-to-sample change of
-    # |f_int| grows by more than `instability_growth` over `instability_windows` consecutive windows
-    # of `instability_window` s and ends above `instability_floor` N.
-    instability_window: float = 0.05
-    instability_growth: float = 1.5
+    # Force-loop instability: a growing oscillation of the force loop ends in divergence or in a
+    # saturated limit cycle; either keeps the envelope (max over a window of `instability_window` s)
+    # of the sample-to-sample change of f_int above `instability_floor` N for `instability_windows`
+    # consecutive windows without decaying (last window >= `instability_ratio` x first), which a
+    # step disturbance, a decaying transient or sensor noise does not.
+    instability_window: float = 0.02
     instability_windows: int = 3
-    instability_floor: float = 1.0
+    instability_floor: float = 20.0
+    instability_ratio: float = 0.8
 
     def validate(self):
         for name in ("max_internal_force", "max_internal_moment", "max_closed_chain_gap", "max_task_position_error",
                      "max_task_orientation_error", "max_saturated_fraction", "min_joint_limit_margin",
-                     "instability_window", "instability_floor"):
+                     "instability_window", "instability_floor", "instability_ratio"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v >= 0.0):
                 raise ValueError(f"monitors.{name} must be a non-negative number, got {v}")
         if not self.instability_window > 0.0:
             raise ValueError(f"monitors.instability_window must be positive, got {self.instability_window}")
-        if not (math.isfinite(self.instability_growth) and self.instability_growth > 1.0):
-            raise ValueError(f"monitors.instability_growth must be a number above 1, got {self.instability_growth}")
         if self.instability_windows < 1:
             raise ValueError(f"monitors.instability_windows must be at least 1, got {self.instability_windows}")
         return self
