@@ -1,5 +1,5 @@
 """Fault injection (issue 11): each fault measured against its prediction
-(docs/method.md, "Faults: what the force loop predicts"), computed here from
+(docs/method.md, what the force loop predicts), computed here from
 the closed forms and the hand-written V# of tests/independent_algebra; the
 seed makes a run reproducible."""
 

@@ -1,5 +1,5 @@
-"""What theory predicts for the injected faults (docs/method.md, "Faults: what the
-force loop predicts"); `dualarm stress` and the fault tests compare runs with these.
+"""What theory predicts for the injected faults (docs/method.md, what the force loop
+predicts); `dualarm stress` and the fault tests compare runs with these.
 
 The force channel on a rigid grasp (docs/method.md section 5): the torque
 J^T V x of tick k produces the internal force V x within the plant step, and the
@@ -32,7 +32,7 @@ def force_loop_spectral_radius(k_f: float, a: float, delay_steps: int) -> float:
 
 def force_loop_bound(a: float, delay_steps: int, k_max: float = 1e3, tol: float = 1e-10) -> float:
     """The largest K_F >= 0 with every root of the polynomial inside the unit circle
-    (bisection on the spectral radius, which grows with K_F from a^... at K_F = 0)."""
+    (bisection on the spectral radius, which grows with K_F from a at K_F = 0)."""
     lo, hi = 0.0, k_max
     if force_loop_spectral_radius(hi, a, delay_steps) < 1.0:
         return float("inf")

@@ -1,6 +1,6 @@
 """`dualarm stress`: every fault of diagram/faults.py at two or three strengths,
-measured against what theory predicts (analysis/fault_response.py,
-docs/method.md "Faults: what the force loop predicts"), written to ROBUSTNESS.md.
+measured against what theory predicts (analysis/fault_response.py;
+docs/method.md, what the force loop predicts), written to ROBUSTNESS.md.
 
 Two base runs, both a hold of the default box (no motion), so that what a
 fault does is not mixed with tracking:
