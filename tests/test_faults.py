@@ -277,3 +277,20 @@ def test_faults_and_monitors_load_from_yaml(tmp_path):
     sc = load_scenario(path)
     assert sc.faults.seed == 3 and sc.faults.wrist_delay_steps == 2 and sc.faults.wrist_bias[0] == 1.0
     assert sc.monitors.max_internal_force == 50.0
+
+
+def test_stress_rows_carry_measurement_prediction_and_verdict(tmp_path):
+    from dualarm_drake.app.stress import Case, run_case, write_report
+
+    b = [0.0] * 12
+    b[0] = 5.0
+    rows = [run_case(Case("wrist bias", "f1_x + 5 N", "squeeze", {"wrist_bias": b}, compared="offset"), 0.5),
+            run_case(Case("wrist delay", "2 steps", "squeeze", {"wrist_delay_steps": 2},
+                          {"force_filter_a": 0.8, "k_f": 4.0}, compared="stable"), 0.5)]
+    assert rows[0]["verdict"] == ["ok"] and rows[0]["predicted"] == "-0.8333 N"
+    assert rows[0]["measured"].endswith("-0.8333 N")
+    assert rows[1]["measured"].startswith("unstable") and rows[1]["predicted"].startswith("unstable (K_F < 3.385")
+    assert "internal_force" in rows[1]["verdict"]
+    md, png = write_report(rows, tmp_path, 1.0)
+    text = md.read_text()
+    assert "| wrist bias | f1_x + 5 N | squeeze |" in text and png.is_file()

@@ -32,7 +32,8 @@ def force_loop_spectral_radius(k_f: float, a: float, delay_steps: int) -> float:
 
 def force_loop_bound(a: float, delay_steps: int, k_max: float = 1e3, tol: float = 1e-10) -> float:
     """The largest K_F >= 0 with every root of the polynomial inside the unit circle
-    (bisection on the spectral radius, which grows with K_F from a at K_F = 0)."""
+    (bisection on the spectral radius: the stable gains form one interval from K_F = 0,
+    where the roots are a and 0)."""
     lo, hi = 0.0, k_max
     if force_loop_spectral_radius(hi, a, delay_steps) < 1.0:
         return float("inf")

@@ -149,7 +149,7 @@ def main(argv=None):
     p.add_argument("--quick", action="store_true", help="tiny horizons and few repetitions (a smoke run)")
     p.set_defaults(func=cmd_bench)
     p = sub.add_parser("stress", help="run every fault at two or three strengths; write ROBUSTNESS.md")
-    p.add_argument("--out", default="results/stress", help="directory for ROBUSTNESS.md and its plots")
+    p.add_argument("--out", default=".", help="directory for ROBUSTNESS.md and its plots (robustness/)")
     p.add_argument("--quick", action="store_true", help="one strength per fault, short runs (a smoke run)")
     p.set_defaults(func=cmd_stress)
     args = parser.parse_args(argv)

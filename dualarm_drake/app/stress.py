@@ -131,11 +131,7 @@ def _prediction(case, sc, loop, logs):
     if case.compared == "offset":
         bias = np.asarray(sc.faults.wrist_bias) + np.asarray(sc.faults.wrist_drift) * t[-1]
         pred = bias_offset(V_dual, bias, ctrl.k_f, ctrl.force_loop, ctrl.integral_gain > 0)
-        if ctrl.integral_gain > 0:
-            label = "f_int,x - f_d,x (integral: settles as exp(-K_I t) on top)"
-        else:
-            label = "f_int,x - f_d,x at the end"
-        return f"{label}: {h[-1, 0] - h_d[0]:.4g} N", f"{pred[0]:.4g} N"
+        return f"f_int,x - f_d,x at the end: {h[-1, 0] - h_d[0]:.4g} N", f"{pred[0]:.4g} N"
     if case.compared == "stable":
         d = sc.faults.wrist_delay_steps or sc.faults.actuation_delay_steps
         bound = force_loop_bound(ctrl.force_filter_a, d)
@@ -172,7 +168,7 @@ def run_case(case: Case, duration: float = DURATION) -> dict:
     )
 
 
-def write_report(rows, out_dir: Path, wall: float) -> list:
+def write_report(rows, out_dir: Path, wall: float, cpu: float = float("nan")) -> list:
     out_dir.mkdir(parents=True, exist_ok=True)
     plot = out_dir / "robustness" / "internal_force.png"
     plot.parent.mkdir(exist_ok=True)
@@ -214,7 +210,7 @@ def write_report(rows, out_dir: Path, wall: float) -> list:
         "  inertia factor changes nothing: that row equals the fault-free hold.",
         "- Dropout, joint noise and torque limits have no closed-form prediction here; the monitors judge them.",
         "",
-        f"Wall time of the {len(rows)} runs: {wall:.0f} s.",
+        f"Wall time of the {len(rows)} runs: {wall:.0f} s ({cpu:.0f} s of CPU).",
         "",
         "![internal force](robustness/internal_force.png)",
         "",
@@ -254,7 +250,7 @@ def _plot(rows, path):
 
 def stress_main(out=".", quick: bool = False, stream=None) -> int:
     stream = stream or sys.stdout
-    start = time.perf_counter()
+    start, cpu = time.perf_counter(), time.process_time()
     rows = []
     duration = 0.4 if quick else DURATION
     for case in cases(quick):
@@ -263,6 +259,6 @@ def stress_main(out=".", quick: bool = False, stream=None) -> int:
         stream.write(f"  {case.fault:24s} {case.strength:40s} peak {row['peak_f']:8.3g} N  "
                      f"{', '.join(row['verdict']):30s} {row['measured']} | predicted {row['predicted']}\n")
         stream.flush()
-    files = write_report(rows, Path(out), time.perf_counter() - start)
+    files = write_report(rows, Path(out), time.perf_counter() - start, time.process_time() - cpu)
     stream.write("wrote " + ", ".join(str(f) for f in files) + "\n")
     return 0
