@@ -142,8 +142,9 @@ def add_safety_monitor(builder, scenario: Scenario, loop: DualArmLoop):
     if not scenario.monitors.enabled:
         return None
     parts = loop.parts
+    period = scenario.monitors.check_period or parts.config.time_step
     monitor = builder.AddSystem(SafetyMonitor(parts.control_model, parts.X_OG1.inverse() @ parts.X_OG2,
-                                              scenario.monitors, parts.config.time_step))
+                                              scenario.monitors, period))
     monitor.set_name("safety_monitor")
     builder.Connect(parts.get_state_output_port(), monitor.get_state_input_port())
     builder.Connect(parts.get_h_output_port(), monitor.get_h_input_port())

@@ -40,6 +40,7 @@ import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import BasicVector, EventStatus, LeafSystem, ValueProducer
 
+from dualarm_drake.math.compiled import compiled
 from dualarm_drake.math.grasp import V_dual_times
 from dualarm_drake.systems.reference_ports import REFERENCE_SIZE, REFERENCE_SLICES
 
@@ -52,6 +53,9 @@ class MonitorConfig:
     enabled: bool = True
     # End the run at the first violation of a run-time check (everything up to it is kept).
     stop_on_violation: bool = False
+    # Period (s) of the run-time checks; 0: every plant step.  Each check costs about 60 us of a
+    # ~450 us tick, plus the wrist sensor (~70 us) when the controller does not read it already.
+    check_period: float = 0.0
     # Grasp limits on the internal wrench h_int = V# h (3.60).
     max_internal_force: float = 150.0  # N
     max_internal_moment: float = 15.0  # N m
@@ -75,7 +79,7 @@ class MonitorConfig:
     def validate(self):
         for name in ("max_internal_force", "max_internal_moment", "max_closed_chain_gap", "max_task_position_error",
                      "max_task_orientation_error", "max_saturated_fraction", "min_joint_limit_margin",
-                     "instability_window", "instability_floor", "instability_ratio"):
+                     "instability_window", "instability_floor", "instability_ratio", "check_period"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v >= 0.0):
                 raise ValueError(f"monitors.{name} must be a non-negative number, got {v}")
@@ -197,49 +201,64 @@ class SafetyMonitor(LeafSystem):
     def _calc_signals(self, context, value):
         s = value.get_mutable_value()
         x = self._state.Eval(context)
-        q = x[:self._nq]
-        plant, pc = self._plant, s.plant_context
-        plant.SetPositions(pc, q)
+        pc = s.plant_context
+        self._plant.SetPositions(pc, x[:self._nq])
         X1 = self._G1.CalcPoseInWorld(pc)
         X2 = self._G2.CalcPoseInWorld(pc)
-        p1, R1, p2 = X1.translation(), X1.rotation().matrix(), X2.translation()
-        h_int = V_dual_times(p1, p2, self._h.Eval(context))  # (3.60)
-        ref = self._reference.Eval(context)
-        v = s.values
-        v[0] = math.sqrt(h_int[0] ** 2 + h_int[1] ** 2 + h_int[2] ** 2)
-        v[1] = math.sqrt(h_int[3] ** 2 + h_int[4] ** 2 + h_int[5] ** 2)
-        v[2] = _norm3(p1 + R1 @ self._p_G1G2 - p2)
-        v[3] = _norm3(0.5 * (p1 + p2) - ref[_P_AD])  # p_a (3.1)
-        v[4] = _norm3((p2 - p1) - ref[_R_AD].reshape(3, 3) @ ref[_P_RD_A])  # p_r (3.3) against R_ad p_rd^a (3.5)
-        v[5] = min((q - self._q_lower).min(), (self._q_upper - q).min())
+        runtime_signals(x[:self._nq], self._q_lower, self._q_upper, X1.translation(), X1.rotation().matrix(),
+                        X2.translation(), self._h.Eval(context), self._reference.Eval(context), _P_AD, _R_AD,
+                        _P_RD_A, self._p_G1G2, s.values)
 
     def _update(self, context, state):
         t = context.get_time()
         values = self._signals.Eval(context).values
-        rec = context.get_discrete_state(self._record).get_value().reshape(N_SIGNALS, 4).copy()
-        bad = violated(values, self._limits)
-        new = bad & np.isnan(rec[:, 0])
-        rec[new, 0] = t
-        rec[new, 1] = values[new]
-        for i in range(N_SIGNALS):
-            worse = values[i] < rec[i, 2] if RUNTIME_SIGNALS[i][3] == "min" else values[i] > rec[i, 2]
-            if worse or np.isnan(rec[i, 2]):
-                rec[i, 2], rec[i, 3] = values[i], t
-        state.get_mutable_discrete_state(self._record).SetFromVector(rec.reshape(-1))
-        if self._config.stop_on_violation and np.any(new):
-            i = int(np.flatnonzero(new)[0])
-            name, field, unit, _ = RUNTIME_SIGNALS[i]
+        rec = context.get_discrete_state(self._record).get_value().copy()
+        first = update_record(rec, values, self._limits, _SENSE, t)
+        state.get_mutable_discrete_state(self._record).SetFromVector(rec)
+        if first >= 0 and self._config.stop_on_violation:
+            name, field, unit, _ = RUNTIME_SIGNALS[first]
             return EventStatus.ReachedTermination(
-                self, f"{name} = {values[i]:.6g} {unit} at t = {t:.4f} s violates monitors.{field} = "
-                      f"{self._limits[i]:.6g}")
-        return EventStatus.Succeeded()
+                self, f"{name} = {values[first]:.6g} {unit} at t = {t:.4f} s violates monitors.{field} = "
+                      f"{self._limits[first]:.6g}")
+        return None
 
 
-_P_AD, _R_AD, _P_RD_A = REFERENCE_SLICES["p_ad"], REFERENCE_SLICES["R_ad"], REFERENCE_SLICES["p_rd_a"]
+@compiled
+def runtime_signals(q, q_lower, q_upper, p1, R1, p2, h, ref, i_p_ad, i_R_ad, i_p_rd_a, p_G1G2, out):
+    """The RUNTIME_SIGNALS into out (6), from the grasp poses (p1, R1), p2, the wrist
+    reading h (12) and the stacked reference, where p_ad, R_ad and p_rd_a start at
+    the indices i_* (REFERENCE_SLICES)."""
+    h_int = V_dual_times(p1, p2, h)  # (3.60)
+    out[0] = math.sqrt(h_int[0] ** 2 + h_int[1] ** 2 + h_int[2] ** 2)
+    out[1] = math.sqrt(h_int[3] ** 2 + h_int[4] ** 2 + h_int[5] ** 2)
+    gap = p1 + R1 @ p_G1G2 - p2  # hand 2 against the rigid object's grasp-2 point
+    out[2] = math.sqrt(gap[0] ** 2 + gap[1] ** 2 + gap[2] ** 2)
+    e_a = 0.5 * (p1 + p2) - ref[i_p_ad:i_p_ad + 3]  # p_a (3.1) - p_ad
+    out[3] = math.sqrt(e_a[0] ** 2 + e_a[1] ** 2 + e_a[2] ** 2)
+    R_ad = np.ascontiguousarray(ref[i_R_ad:i_R_ad + 9]).reshape(3, 3)
+    e_r = (p2 - p1) - R_ad @ ref[i_p_rd_a:i_p_rd_a + 3]  # p_r (3.3) - R_ad p_rd^a (3.5)
+    out[4] = math.sqrt(e_r[0] ** 2 + e_r[1] ** 2 + e_r[2] ** 2)
+    out[5] = min(np.min(q - q_lower), np.min(q_upper - q))
 
 
-def _norm3(v) -> float:
-    return math.sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2])
+@compiled
+def update_record(rec, values, limits, sense, t):
+    """Updates the record (N_SIGNALS x RECORD_FIELDS, flat) with the values of time t;
+    returns the index of the first signal violated for the first time now, or -1."""
+    first = -1
+    for i in range(values.shape[0]):
+        j = 4 * i
+        signed = sense[i] * values[i]
+        if signed > sense[i] * limits[i] and np.isnan(rec[j]):
+            rec[j], rec[j + 1] = t, values[i]
+            if first < 0:
+                first = i
+        if np.isnan(rec[j + 2]) or signed > sense[i] * rec[j + 2]:
+            rec[j + 2], rec[j + 3] = values[i], t
+    return first
+
+
+_P_AD, _R_AD, _P_RD_A = (REFERENCE_SLICES[n].start for n in ("p_ad", "R_ad", "p_rd_a"))
 
 
 class _Scratch:
