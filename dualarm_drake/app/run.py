@@ -52,7 +52,7 @@ def export_diagrams(out_dir, scenario="transport"):
     out_dir = Path(out_dir)
     files = write_block_diagram(loop.diagram, out_dir / "closed_loop")
     files += write_block_diagram(loop.systems["station"], out_dir / "station")
-    for name in ("reference", "clik", "controller", "estimator", "lyapunov"):
+    for name in ("reference", "clik", "controller", "estimator", "lyapunov", "safety_monitor"):
         files += write_block_diagram(loop.systems[name], out_dir / name)
     sensor = loop.systems["station"].GetSubsystemByName("grasp_wrench_sensor")
     files += write_block_diagram(sensor, out_dir / "grasp_wrench_sensor")
