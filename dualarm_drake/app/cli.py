@@ -182,7 +182,26 @@ def cmd_simulate(args):
     if metrics.get("failure"):
         print(f"dualarm: error: {metrics['failure']}", file=sys.stderr)
         return 1
-    return 0
+    return _report_violations(metrics)
+
+
+#: Exit code of a run that finished but violated its monitors' limits.
+EXIT_VIOLATION = 3
+
+
+def _report_violations(metrics) -> int:
+    from dualarm_drake.analysis.monitors import format_violation
+
+    violations = metrics.get("violations") or []
+    if metrics.get("stopped_on_violation"):
+        print(f"  stopped on violation: {metrics['stopped_on_violation']}")
+    if not violations:
+        print("  monitors: no violation")
+        return 0
+    print(f"  monitors: {len(violations)} violation(s)")
+    for v in violations:
+        print(f"    {format_violation(v)}")
+    return EXIT_VIOLATION
 
 
 def cmd_show(args):
@@ -214,6 +233,12 @@ def cmd_analyze(args):
     from dualarm_drake.app.analyze import analyze_main
 
     return analyze_main(args.scenario, args.out)
+
+
+def cmd_stress(args):
+    from dualarm_drake.app.stress import stress_main
+
+    return stress_main(args.out, quick=args.quick)
 
 
 def cmd_bench(args):
@@ -285,6 +310,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="markdown report (default BENCHMARKS.md; a quick run never overwrites a full run's report)")
     p.add_argument("--quick", action="store_true", help="tiny horizons and few repetitions (a smoke run)")
     p.set_defaults(func=cmd_bench)
+    p = add("stress", "run every fault at two or three strengths; write ROBUSTNESS.md")
+    p.add_argument("--out", default=".", help="directory for ROBUSTNESS.md and its plots (robustness/)")
+    p.add_argument("--quick", action="store_true", help="one strength per fault, short runs (a smoke run)")
+    p.set_defaults(func=cmd_stress)
     return parser
 
 

@@ -20,6 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
+from dualarm_drake.analysis.monitors import plot_monitors
 from dualarm_drake.app.export import write_block_diagram, write_replay
 from dualarm_drake.app.results import write_run
 from dualarm_drake.app.scenario import ScenarioError, validate_scenario
@@ -197,6 +198,10 @@ def run_scenario_to_dir(scenario, out_dir, progress: bool = False, overwrite: bo
     _, saved = write_run(out_dir, loop, result)
     files = list(dict.fromkeys([*files, *saved]))
     files += write_block_diagram(loop.diagram, out_dir / "diagram")
+    if len(result.logs["t"]) > 1 and "monitor_signals" in result.logs:  # the safety monitors, violations marked
+        violations = result.metrics.get("violations", [])
+        plot_monitors(result.logs, violations, scenario.monitors, out_dir / "monitors.png")
+        files.append(out_dir / "monitors.png")
     if meshcat is not None:
         files.append(write_replay(meshcat, loop, result.logs, out_dir / "replay.html"))
     return result.metrics, files
@@ -210,7 +215,7 @@ def export_diagrams(out_dir, scenario="transport"):
     out_dir = Path(out_dir)
     files = write_block_diagram(loop.diagram, out_dir / "closed_loop")
     files += write_block_diagram(loop.systems["station"], out_dir / "station")
-    for name in ("reference", "clik", "controller", "estimator", "lyapunov"):
+    for name in ("reference", "clik", "controller", "estimator", "lyapunov", "safety_monitor"):
         files += write_block_diagram(loop.systems[name], out_dir / name)
     sensor = loop.systems["station"].GetSubsystemByName("grasp_wrench_sensor")
     files += write_block_diagram(sensor, out_dir / "grasp_wrench_sensor")

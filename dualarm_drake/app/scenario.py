@@ -22,11 +22,13 @@ from pathlib import Path
 
 import numpy as np
 
+from dualarm_drake.diagram.faults import FaultConfig
 # ScenarioError and MAX_NESTING live with the raw-YAML layer and are part of this module's API.
 from dualarm_drake.app.scenario_yaml import MAX_NESTING, ScenarioError, at_path, load_typed, read_yaml  # noqa: F401
 from dualarm_drake.station.station import StationConfig
 from dualarm_drake.systems.clik import ClikConfig
 from dualarm_drake.systems.controller import ControllerConfig
+from dualarm_drake.systems.safety_monitor import MonitorConfig
 from dualarm_drake.systems.waypoints import Waypoint, schema_transform_pose, validate_waypoints
 
 SCENARIO_DIR = Path(__file__).resolve().parents[1] / "scenarios"
@@ -71,6 +73,10 @@ class Scenario:
     limits: RunLimits = field(default_factory=RunLimits)
     # Simulated time (s) between two flushes of the logs and metrics to the output folder.
     flush_period: float = 1.0
+    # Safety monitors: the run's limits (systems/safety_monitor.py, analysis/monitors.py).
+    monitors: MonitorConfig = field(default_factory=MonitorConfig)
+    # Faults injected into the loop, reproducible from faults.seed (diagram/faults.py).
+    faults: FaultConfig = field(default_factory=FaultConfig)
 
 
 # Fields that a scenario file must give (a dataclass default cannot say it).
@@ -272,6 +278,8 @@ def validate_scenario(scenario: Scenario, where: str = "scenario") -> list[str]:
         validate_waypoints(scenario.waypoints)
         scenario.clik.validate()
         scenario.controller.validate()
+        scenario.monitors.validate()
+        scenario.faults.validate()
     except ValueError as e:
         raise ScenarioError(f"{where}: {e}") from None
     check_run_limits(scenario, where)

@@ -1,0 +1,269 @@
+"""Run-time safety monitor: the cheap limit checks of a run, evaluated every
+control tick (issue 11; the scenario's `monitors:` section, `MonitorConfig`).
+
+Every tick the monitor computes, from the station's state and wrist reading and
+the reference,
+
+  f_int, mu_int     |f_int|, |mu_int| of h_int = V# h (3.60) (N, N m)
+  gap               closed-chain gap |p_WG1 + R_WG1 p_G1G2 - p_WG2| (m): hand 2's
+                    grasp point against where the rigid object puts it (hand 1
+                    holds the object by a weld joint, so its grasp-2 point is
+                    X_WG1 X_G1G2 exactly)
+  task_position     |p_a - p_ad| (3.1), the absolute position error (m)
+  relative_position |p_r - R_ad p_rd^a| (3.3), (3.5), the relative position
+                    error in world (m; |R_a^T p_r - p_rd^a| up to the absolute
+                    orientation error times |p_r|, without the half-angle
+                    rotation R_a per tick)
+  joint_margin      min over joints of the distance to the position limits (rad)
+
+and keeps, per signal, the time and value of the first violation and the worst
+value with its time (discrete state, so a run's record is in its context).  The
+check is a periodic unrestricted update at the plant's step: it reads the same
+context as the plant's step and the controller's force loop at that tick (the
+state and wrist reading of tick k, before the step), so it shares their cached
+evaluations.  With
+`stop_on_violation` the first violation returns EventStatus.ReachedTermination:
+the Simulator stops at that tick with everything logged so far.
+
+The checks that need a history (saturated fraction, force-loop instability) and
+the orientation errors are evaluated from the logs after the run
+(analysis/monitors.py), which also merges this record into the verdict list.
+
+The wrist reading is the station's (the true one, also with a sensor fault in
+the controller's path): the monitor watches the physics, not the sensor.
+"""
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from pydrake.common.value import AbstractValue
+from pydrake.systems.framework import BasicVector, EventStatus, LeafSystem, ValueProducer
+
+from dualarm_drake.math.compiled import compiled
+from dualarm_drake.math.grasp import V_dual_times
+from dualarm_drake.systems.reference_ports import REFERENCE_SIZE, REFERENCE_SLICES
+
+
+@dataclass
+class MonitorConfig:
+    """Limits of a run (the scenario's `monitors:` section).  A violation is a
+    value above its maximum (below, for the joint-limit margin)."""
+
+    enabled: bool = True
+    # End the run at the first violation of a run-time check (everything up to it is kept).
+    stop_on_violation: bool = False
+    # Period (s) of the run-time checks; 0: every plant step.  Each check costs about 60 us of a
+    # ~450 us tick, plus the wrist sensor (~70 us) when the controller does not read it already.
+    check_period: float = 0.0
+    # Grasp limits on the internal wrench h_int = V# h (3.60).
+    max_internal_force: float = 150.0  # N
+    max_internal_moment: float = 15.0  # N m
+    max_closed_chain_gap: float = 0.002  # m
+    # Tracking of the actual arms against the reference (3.1)-(3.5).
+    max_task_position_error: float = 0.03  # m, absolute and relative position
+    max_task_orientation_error: float = 0.1  # rad, absolute and relative orientation (from the logs)
+    # Fraction of logged samples with at least one joint at its effort limit.
+    max_saturated_fraction: float = 0.02
+    min_joint_limit_margin: float = 0.01  # rad
+    # Force-loop instability: a growing oscillation of the force loop ends in divergence or in a
+    # saturated limit cycle; either keeps the envelope (max over a window of `instability_window` s)
+    # of the sample-to-sample change of f_int above `instability_floor` N for `instability_windows`
+    # consecutive windows without decaying (last window >= `instability_ratio` x first), which a
+    # step disturbance, a decaying transient or sensor noise does not.
+    instability_window: float = 0.02
+    instability_windows: int = 3
+    instability_floor: float = 20.0
+    instability_ratio: float = 0.8
+
+    def validate(self):
+        for name in ("max_internal_force", "max_internal_moment", "max_closed_chain_gap", "max_task_position_error",
+                     "max_task_orientation_error", "max_saturated_fraction", "min_joint_limit_margin",
+                     "instability_window", "instability_floor", "instability_ratio", "check_period"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v >= 0.0):
+                raise ValueError(f"monitors.{name} must be a non-negative number, got {v}")
+        if not self.instability_window > 0.0:
+            raise ValueError(f"monitors.instability_window must be positive, got {self.instability_window}")
+        if self.instability_windows < 1:
+            raise ValueError(f"monitors.instability_windows must be at least 1, got {self.instability_windows}")
+        return self
+
+
+#: The run-time signals, in the order of the "signals" port: (name, MonitorConfig limit field, unit, sense).
+RUNTIME_SIGNALS = (
+    ("internal_force", "max_internal_force", "N", "max"),
+    ("internal_moment", "max_internal_moment", "N m", "max"),
+    ("closed_chain_gap", "max_closed_chain_gap", "m", "max"),
+    ("task_position_error", "max_task_position_error", "m", "max"),
+    ("relative_position_error", "max_task_position_error", "m", "max"),
+    ("joint_limit_margin", "min_joint_limit_margin", "rad", "min"),
+)
+N_SIGNALS = len(RUNTIME_SIGNALS)
+# Record layout per signal: [first violation time (NaN: none), value then, worst value, its time].
+RECORD_FIELDS = ("first_time", "first_value", "worst", "worst_time")
+_SENSE = np.array([-1.0 if sense == "min" else 1.0 for *_, sense in RUNTIME_SIGNALS])
+
+
+def runtime_limits(config: MonitorConfig) -> np.ndarray:
+    return np.array([getattr(config, field) for _, field, _, _ in RUNTIME_SIGNALS])
+
+
+def violated(values, limits) -> np.ndarray:
+    """Which run-time signals violate their limits (the joint margin from below)."""
+    values = np.asarray(values, dtype=float)
+    out = values > limits
+    out[-1] = values[-1] < limits[-1]
+    return out
+
+
+class SafetyMonitor(LeafSystem):
+    """The run-time checks of the module docstring, every `period` (the plant's step).
+
+    .. pydrake_system::
+
+        name: SafetyMonitor
+        input_ports:
+        - state
+        - h
+        - reference
+        output_ports:
+        - signals
+
+    ========== ==== ======================================================= ===== ==========
+    name       size meaning                                                 frame units
+    ========== ==== ======================================================= ===== ==========
+    state (in) 28   plant state [q; v]                                      --    rad, rad/s
+    h (in)     12   the station's hand wrenches [f1; mu1; f2; mu2]          W     N, N m
+    reference  36   the stacked reference (REFERENCE_SLICES)                W     (reference)
+    (in)
+    signals    6    RUNTIME_SIGNALS: |f_int|, |mu_int|, gap, |p_a - p_ad|,  --    N, N m, m,
+    (out)           |p_r^a - p_rd^a|, joint-limit margin                          m, m, rad
+    ========== ==== ======================================================= ===== ==========
+
+    control_model: the arms' plant (grasp frames, position limits); X_G1G2: the
+    rigid object's grasp-2 frame in grasp frame 1 (X_OG1^-1 X_OG2)."""
+
+    def __init__(self, control_model, X_G1G2, config: MonitorConfig, period: float):
+        super().__init__()
+        config.validate()
+        self._config = config
+        self._limits = runtime_limits(config)
+        self._plant = control_model.plant
+        self._G1, self._G2 = control_model.G1, control_model.G2
+        self._q_lower = np.asarray(control_model.q_lower, dtype=float)
+        self._q_upper = np.asarray(control_model.q_upper, dtype=float)
+        self._p_G1G2 = np.asarray(X_G1G2.translation(), dtype=float)
+        nq = self._plant.num_positions()
+        self._nq = nq
+        self._state = self.DeclareVectorInputPort("state", 2 * nq)
+        self._h = self.DeclareVectorInputPort("h", 12)
+        self._reference = self.DeclareVectorInputPort("reference", REFERENCE_SIZE)
+        x0 = np.full(len(RECORD_FIELDS) * N_SIGNALS, np.nan)
+        self._record = self.DeclareDiscreteState(BasicVector(x0))
+        self._signals = self.DeclareCacheEntry(
+            description="monitor signals",
+            value_producer=ValueProducer(
+                allocate=lambda: AbstractValue.Make(_Scratch(control_model.CreateDefaultContext())),
+                calc=self._calc_signals,
+            ),
+            prerequisites_of_calc={self.all_input_ports_ticket()},
+        )
+        self.DeclareVectorOutputPort("signals", N_SIGNALS,
+                                     lambda c, out: out.SetFromVector(self._signals.Eval(c).values))
+        # Unrestricted, like the plant's step and the controller's force loop: the check reads the
+        # context the controller reads at the same tick, so the wrist reading is the controller's cached one.
+        self.DeclarePeriodicUnrestrictedUpdateEvent(period, 0.0, self._update)
+
+    def get_state_input_port(self):
+        return self.GetInputPort("state")
+
+    def get_h_input_port(self):
+        return self.GetInputPort("h")
+
+    def get_reference_input_port(self):
+        return self.GetInputPort("reference")
+
+    def get_signals_output_port(self):
+        return self.GetOutputPort("signals")
+
+    @property
+    def config(self) -> MonitorConfig:
+        return self._config
+
+    def record(self, root_context) -> dict:
+        """signal name -> {first_time, first_value, worst, worst_time} (NaN: never
+        violated / never evaluated) of the run in `root_context` (the diagram's)."""
+        context = self.GetMyContextFromRoot(root_context)
+        x = context.get_discrete_state(self._record).get_value().reshape(N_SIGNALS, len(RECORD_FIELDS))
+        return {name: dict(zip(RECORD_FIELDS, map(float, row))) for (name, *_), row in zip(RUNTIME_SIGNALS, x)}
+
+    def _calc_signals(self, context, value):
+        s = value.get_mutable_value()
+        x = self._state.Eval(context)
+        pc = s.plant_context
+        self._plant.SetPositions(pc, x[:self._nq])
+        X1 = self._G1.CalcPoseInWorld(pc)
+        X2 = self._G2.CalcPoseInWorld(pc)
+        runtime_signals(x[:self._nq], self._q_lower, self._q_upper, X1.translation(), X1.rotation().matrix(),
+                        X2.translation(), self._h.Eval(context), self._reference.Eval(context), _P_AD, _R_AD,
+                        _P_RD_A, self._p_G1G2, s.values)
+
+    def _update(self, context, state):
+        t = context.get_time()
+        values = self._signals.Eval(context).values
+        rec = context.get_discrete_state(self._record).get_value().copy()
+        first = update_record(rec, values, self._limits, _SENSE, t)
+        state.get_mutable_discrete_state(self._record).SetFromVector(rec)
+        if first >= 0 and self._config.stop_on_violation:
+            name, field, unit, _ = RUNTIME_SIGNALS[first]
+            return EventStatus.ReachedTermination(
+                self, f"{name} = {values[first]:.6g} {unit} at t = {t:.4f} s violates monitors.{field} = "
+                      f"{self._limits[first]:.6g}")
+        return None
+
+
+@compiled
+def runtime_signals(q, q_lower, q_upper, p1, R1, p2, h, ref, i_p_ad, i_R_ad, i_p_rd_a, p_G1G2, out):
+    """The RUNTIME_SIGNALS into out (6), from the grasp poses (p1, R1), p2, the wrist
+    reading h (12) and the stacked reference, where p_ad, R_ad and p_rd_a start at
+    the indices i_* (REFERENCE_SLICES)."""
+    h_int = V_dual_times(p1, p2, h)  # (3.60)
+    out[0] = math.sqrt(h_int[0] ** 2 + h_int[1] ** 2 + h_int[2] ** 2)
+    out[1] = math.sqrt(h_int[3] ** 2 + h_int[4] ** 2 + h_int[5] ** 2)
+    gap = p1 + R1 @ p_G1G2 - p2  # hand 2 against the rigid object's grasp-2 point
+    out[2] = math.sqrt(gap[0] ** 2 + gap[1] ** 2 + gap[2] ** 2)
+    e_a = 0.5 * (p1 + p2) - ref[i_p_ad:i_p_ad + 3]  # p_a (3.1) - p_ad
+    out[3] = math.sqrt(e_a[0] ** 2 + e_a[1] ** 2 + e_a[2] ** 2)
+    R_ad = np.ascontiguousarray(ref[i_R_ad:i_R_ad + 9]).reshape(3, 3)
+    e_r = (p2 - p1) - R_ad @ ref[i_p_rd_a:i_p_rd_a + 3]  # p_r (3.3) - R_ad p_rd^a (3.5)
+    out[4] = math.sqrt(e_r[0] ** 2 + e_r[1] ** 2 + e_r[2] ** 2)
+    out[5] = min(np.min(q - q_lower), np.min(q_upper - q))
+
+
+@compiled
+def update_record(rec, values, limits, sense, t):
+    """Updates the record (N_SIGNALS x RECORD_FIELDS, flat) with the values of time t;
+    returns the index of the first signal violated for the first time now, or -1."""
+    first = -1
+    for i in range(values.shape[0]):
+        j = 4 * i
+        signed = sense[i] * values[i]
+        if signed > sense[i] * limits[i] and np.isnan(rec[j]):
+            rec[j], rec[j + 1] = t, values[i]
+            if first < 0:
+                first = i
+        if np.isnan(rec[j + 2]) or signed > sense[i] * rec[j + 2]:
+            rec[j + 2], rec[j + 3] = values[i], t
+    return first
+
+
+_P_AD, _R_AD, _P_RD_A = (REFERENCE_SLICES[n].start for n in ("p_ad", "R_ad", "p_rd_a"))
+
+
+class _Scratch:
+    __slots__ = ("plant_context", "values")
+
+    def __init__(self, plant_context):
+        self.plant_context = plant_context
+        self.values = np.zeros(N_SIGNALS)
