@@ -22,9 +22,9 @@ from pathlib import Path
 
 import numpy as np
 
-from dualarm_drake.diagram.faults import FaultConfig
 # ScenarioError and MAX_NESTING live with the raw-YAML layer and are part of this module's API.
 from dualarm_drake.app.scenario_yaml import MAX_NESTING, ScenarioError, at_path, load_typed, read_yaml  # noqa: F401
+from dualarm_drake.diagram.faults import FaultConfig
 from dualarm_drake.station.station import StationConfig
 from dualarm_drake.systems.clik import ClikConfig
 from dualarm_drake.systems.controller import ControllerConfig
