@@ -84,7 +84,7 @@ CASES = [
     ("huge-integer", {"s.yaml": "name: t\nduration: 1" + "0" * 400 + "\n"}, ["simulate", "s.yaml"],
      ["duration:", "out of range"]),
     ("kp-13-entries", {"s.yaml": SHORT + "controller: {kp: [1, 1, 1, 1, 1, 1, 1, 1, 1, 1, 1, 1, 1]}\n"},
-     ["simulate", "s.yaml"], ["controller.kp:", "14 numbers"]),
+     ["simulate", "s.yaml"], ["controller.kp", "14 entries"]),
     ("time-step-0", {"s.yaml": SHORT + "station: {time_step: 0.0}\n"}, ["simulate", "s.yaml"],
      ["station.time_step:", "positive"]),
     ("not-utf8", {"s.yaml": bytes(range(256))}, ["simulate", "s.yaml"], ["not UTF-8"]),

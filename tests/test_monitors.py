@@ -159,6 +159,7 @@ def unstable():
     sc = load_scenario("squeeze")
     sc.replay, sc.duration = False, 1.0
     sc.controller.k_f = 1.5
+    sc.checks = "warn"  # the pre-run check would refuse the broken bound
     loop = build_closed_loop(sc)
     return loop, run_closed_loop(loop)
 
@@ -205,7 +206,8 @@ def test_instability_detector_on_synthetic_signals():
 
 def test_stop_on_violation_ends_the_run_there_and_the_cli_exits_3(tmp_path):
     path = tmp_path / "s.yaml"
-    path.write_text("name: stopper\nduration: 1.0\ncontroller:\n  mode: filtered\n  force_loop: true\n  k_f: 1.5\n"
+    path.write_text("name: stopper\nduration: 1.0\nchecks: warn\ncontroller:\n"
+                    "  mode: filtered\n  force_loop: true\n  k_f: 1.5\n"
                     "  h_int_d: [20.0, 0.0, 0.0, 0.0, 0.0, 0.0]\n"
                     "monitors:\n  stop_on_violation: true\n  max_internal_force: 60.0\n")
     out = tmp_path / "out"

@@ -119,6 +119,7 @@ def channel_manifest(logs: dict, layout: dict) -> dict:
     """unit, frame, meaning and column names of every channel of `logs`."""
     grasp_names = layout["grasp_frames"]
     from dualarm_drake.systems.reference_ports import REFERENCE_PORT_SPECS
+    from dualarm_drake.systems.safety_monitor import RUNTIME_SIGNALS
 
     qd = layout["q_d_columns"]
     specs = {
@@ -154,6 +155,15 @@ def channel_manifest(logs: dict, layout: dict) -> dict:
         "relative_position_error": ("m", "absolute a", "|p_rd^a - p_r^a|", ["relative_position_error"]),
         "relative_orientation_error": ("rad", "-", "angle of R_rd^1T R_r^1", ["relative_orientation_error"]),
     }
+    # The faulted signals and the safety monitor's (present when a scenario has them).
+    specs["h_reading"] = ("N, N m", "world", "the wrist reading the controller sees (after the wrist faults)",
+                          _wrench_columns(grasp_names))
+    for name, meaning in (("tau_sent", "joint torque sent to the actuators (after the actuation delay)"),
+                          ("tau_applied", "joint torque the actuators deliver (after the torque-limit fault)")):
+        specs[name] = ("N m", "joint", meaning, [c.replace("tau[", f"{name}[", 1) for c in layout["tau_columns"]])
+    specs["monitor_signals"] = (", ".join(unit for _, _, unit, _ in RUNTIME_SIGNALS), "-",
+                                "the safety monitor's signals, in the order of its columns (systems.safety_monitor)",
+                                [name for name, *_ in RUNTIME_SIGNALS])
     for name, size, meaning, frame, unit in REFERENCE_PORT_SPECS:
         if size == 9:
             cols = [f"{name}[{i},{j}]" for i in range(3) for j in range(3)]

@@ -37,7 +37,7 @@ SCENARIO_DIR = Path(__file__).resolve().parents[1] / "scenarios"
 CHECKS = ("error", "warn")
 
 # A scenario's name names its results folder (results/<name>): one plain folder name.
-_NAME = re.compile(r"^[A-Za-z0-9_][A-Za-z0-9_.-]{0,99}$")
+_NAME = re.compile(r"^[A-Za-z0-9_][A-Za-z0-9_.+-]{0,99}$")
 
 
 @dataclass
@@ -270,7 +270,7 @@ def validate_scenario(scenario: Scenario, where: str = "scenario") -> list[str]:
         raise ScenarioError(f"{where}: log_period {scenario.log_period} exceeds duration {scenario.duration}")
     if not isinstance(scenario.name, str) or not _NAME.match(scenario.name) or scenario.name in (".", ".."):
         raise ScenarioError(f"{where}: name: {scenario.name!r} must be one plain folder name (letters, digits, "
-                            "'_', '.', '-'; it names the results folder results/<name>)")
+                            "'_', '.', '+', '-'; it names the results folder results/<name>)")
     if scenario.checks not in CHECKS:
         raise ScenarioError(f"{where}: checks must be one of {CHECKS}, got {scenario.checks!r}")
     try:

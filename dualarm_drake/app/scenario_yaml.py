@@ -19,8 +19,7 @@ import yaml
 from pydrake.common import schema
 from pydrake.common.yaml import yaml_load_typed
 
-from dualarm_drake.station.station import ObjectConfig, StationConfig
-from dualarm_drake.systems.clik import ClikConfig
+from dualarm_drake.station.station import ObjectConfig
 from dualarm_drake.systems.controller import ControllerConfig
 from dualarm_drake.systems.waypoints import Waypoint, check_schema_yaml
 
@@ -40,13 +39,12 @@ _REQUIRED = {Waypoint: ("duration",)}
 _LENGTHS = {
     (ObjectConfig, "size"): 3,
     (ObjectConfig, "p_OoOcm_O"): 3,
-    (StationConfig, "q_seed"): 7,
-    (ControllerConfig, "kp"): 14,
-    (ControllerConfig, "kd"): 14,
     (ControllerConfig, "h_int_d"): 6,
     (ControllerConfig, "initial_h_int"): 6,
-    (ClikConfig, "q_posture"): 14,
 }
+# The per-joint lists (station.q_seed(s), controller.kp/kd, clik.q_posture, ...) have as
+# many entries as the scene's arms have joints: they are checked against the scene when
+# the loop is built (before anything is written), with the field and the expected size.
 
 _INT64 = 2**63
 

@@ -237,13 +237,37 @@ class _StopSignals:
         return False
 
 
-def _progress(fraction, t, total, start, stream):
-    width = 30
-    filled = int(width * fraction)
-    elapsed = time.perf_counter() - start
-    stream.write(f"\r  [{'#' * filled}{'.' * (width - filled)}] {100 * fraction:5.1f}%  t = {t:6.3f} / {total:.3f} s"
-                 f"  ({elapsed:5.1f} s wall)")
-    stream.flush()
+class RunProgress:
+    """The run's progress on `stream`: a bar redrawn in place (carriage returns)
+    on a terminal; elsewhere (a log file, a pipe, CI) one plain line per tenth of
+    the run, so that no carriage return ends up in a log."""
+
+    WIDTH = 30
+
+    def __init__(self, stream, total: float):
+        self.stream, self.total = stream, total
+        isatty = getattr(stream, "isatty", None)
+        self.tty = bool(isatty and isatty())
+        self.start = time.perf_counter()
+        self.next_tenth = 1
+
+    def update(self, fraction: float, t: float) -> None:
+        elapsed = time.perf_counter() - self.start
+        text = f"{100 * fraction:5.1f}%  t = {t:6.3f} / {self.total:.3f} s  ({elapsed:5.1f} s wall)"
+        if self.tty:
+            filled = int(self.WIDTH * fraction)
+            self.stream.write(f"\r  [{'#' * filled}{'.' * (self.WIDTH - filled)}] {text}")
+        elif fraction * 10 >= self.next_tenth - 1e-9:
+            self.stream.write(f"  {text}\n")
+            self.next_tenth = int(fraction * 10 + 1e-9) + 1
+        else:
+            return
+        self.stream.flush()
+
+    def close(self) -> None:
+        if self.tty:
+            self.stream.write("\n")
+            self.stream.flush()
 
 
 def new_log_samples(loop: ClosedLoop, context, start: int) -> dict:
@@ -298,6 +322,7 @@ def run_closed_loop(loop: ClosedLoop, progress: bool = False, stream=None, targe
     interrupted = None  # the signal's number
     flushed, next_flush = 0, flush_period
     start = time.perf_counter()
+    bar = RunProgress(stream, scenario.duration) if progress else None
 
     def do_flush():
         nonlocal flushed
@@ -322,7 +347,7 @@ def run_closed_loop(loop: ClosedLoop, progress: bool = False, stream=None, targe
                 failure = f"simulation diverged at t = {context.get_time():.4f} s: the plant state is not finite"
                 break
             if progress:
-                _progress(k / chunks, t, scenario.duration, start, stream)
+                bar.update(k / chunks, t)
             if signals.signum is not None:
                 interrupted = signals.signum
                 break
@@ -332,8 +357,8 @@ def run_closed_loop(loop: ClosedLoop, progress: bool = False, stream=None, targe
                     next_flush += flush_period
         if interrupted is None and signals.signum is not None:
             interrupted = signals.signum
-        if progress:
-            stream.write("\n")
+        if bar is not None:
+            bar.close()
         wall = time.perf_counter() - start
         if loop.visualizer is not None:
             loop.visualizer.StopRecording()
