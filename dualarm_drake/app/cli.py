@@ -94,6 +94,12 @@ def cmd_bench(args):
     return bench_main(args.out, quick=args.quick)
 
 
+def cmd_sweep(args):
+    from dualarm_drake.app.sweep.runner import sweep_main
+
+    return sweep_main(args.sweep, out=args.out, workers=args.workers, scheduler=args.scheduler)
+
+
 def main(argv=None):
     parser = argparse.ArgumentParser(prog="dualarm", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
@@ -123,6 +129,13 @@ def main(argv=None):
     p.add_argument("--out", default="BENCHMARKS.md")
     p.add_argument("--quick", action="store_true", help="tiny horizons and few repetitions (a smoke run)")
     p.set_defaults(func=cmd_bench)
+    p = sub.add_parser("sweep", help="run a parameter study (a sweep file, or a shipped one) on dask.distributed")
+    p.add_argument("sweep", help="sweep file, or one of the shipped names (e.g. force_loop_stability)")
+    p.add_argument("--out", help="output directory (default results/sweeps/<sweep name>); a rerun resumes it")
+    g = p.add_mutually_exclusive_group()
+    g.add_argument("--workers", type=int, help="local cluster: number of worker processes (default: one per core)")
+    g.add_argument("--scheduler", help="an existing dask scheduler, tcp://HOST:PORT")
+    p.set_defaults(func=cmd_sweep)
     args = parser.parse_args(argv)
     try:
         return args.func(args) or 0

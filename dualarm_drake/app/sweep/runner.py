@@ -1,0 +1,212 @@
+"""Running a sweep on dask.distributed: `dualarm sweep SWEEP.yaml`.
+
+One code path for both clusters: `open_client` gives a Client either of a
+LocalCluster (one single-threaded worker process per core, or --workers N)
+or of an existing scheduler (--scheduler tcp://HOST:PORT); `run_sweep` then
+
+1. skips the runs already in OUT/runs/ (store.py: a rerun resumes);
+2. asks one worker for the metric names a run computes (a run of a few
+   ticks, which also fills numba's disk cache for the workers on its machine)
+   and checks the sweep's `metrics` against them (an unknown name fails
+   before any run);
+3. registers the warm-up plugin (task.WarmUp: every worker, also one that
+   joins or restarts later, loads the compiled laws and Drake once);
+4. submits one task per missing run, each carrying the scenario as YAML
+   (task.run_task builds its own diagram), and records each row as its task
+   finishes.
+
+A worker that dies while running a task: the scheduler gives the task to
+another worker; after `distributed.scheduler.allowed-failures` deaths the
+task ends in KilledWorker and the run is recorded as failed with that cause.
+The LocalCluster sets allowed-failures = 1 (retried once); an existing
+scheduler keeps its own setting (start it with
+DASK_DISTRIBUTED__SCHEDULER__ALLOWED_FAILURES=1 for the same rule), and the
+header says which is in force.  Every run is recorded exactly once: as its
+row, or as its failure.
+"""
+
+import logging
+import os
+import sys
+import time
+import uuid
+from pathlib import Path
+
+from dualarm_drake.app.sweep.spec import ScenarioPayload, SweepError, load_sweep
+from dualarm_drake.app.sweep.store import ResultStore
+from dualarm_drake.app.sweep.task import EXTRA_METRICS, WarmUp, run_metrics, run_task
+
+
+def open_client(workers: int | None = None, scheduler: str | None = None):
+    """(client, cluster or None): a LocalCluster of `workers` single-threaded
+    worker processes (default: one per core), or the scheduler at `scheduler`."""
+    import dask
+    from distributed import Client, LocalCluster
+
+    if scheduler is not None:
+        if workers is not None:
+            raise SweepError("--workers and --scheduler exclude each other (the cluster has its workers)")
+        return Client(scheduler, timeout=30), None
+    n = (os.cpu_count() or 1) if workers is None else workers
+    if n < 1:
+        raise SweepError(f"--workers must be at least 1, got {n}")
+    with dask.config.set({"distributed.scheduler.allowed-failures": 1}):
+        cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None,
+                               silence_logs=logging.ERROR)
+    return Client(cluster), cluster
+
+
+def _metric_names(payload: ScenarioPayload) -> list:
+    """The metrics a run of the scenario computes (a run of a few ticks)."""
+    scenario = payload.scenario()
+    scenario.duration = 5 * scenario.station.time_step
+    scenario.log_period = scenario.station.time_step
+    metrics, _ = run_metrics(scenario)
+    return sorted(set(metrics) | set(EXTRA_METRICS))
+
+
+class Progress:
+    """done/total, failures, rate and ETA on stderr: one rewritten line on a
+    terminal, plain lines (about every 5 % or 10 s) otherwise."""
+
+    def __init__(self, total: int, skipped: int, stream=None):
+        self.stream = stream or sys.stderr
+        self.tty = hasattr(self.stream, "isatty") and self.stream.isatty()
+        self.total, self.skipped = total, skipped
+        self.done = self.failed = 0
+        self.start = time.perf_counter()
+        self._last_line = -1e9
+        self._step = max(1, (total - skipped) // 20)
+
+    def update(self, failed: bool) -> None:
+        self.done += 1
+        self.failed += int(failed)
+        now = time.perf_counter()
+        remaining = self.total - self.skipped - self.done
+        rate = self.done / max(now - self.start, 1e-9)
+        eta = remaining / rate if rate > 0 else float("inf")
+        line = (f"  {self.skipped + self.done}/{self.total} runs done, {self.failed} failed, "
+                f"{rate:.2f} runs/s, ETA {_clock(eta)}")
+        if self.tty:
+            self.stream.write("\r" + line.ljust(78))
+            if remaining == 0:
+                self.stream.write("\n")
+        elif remaining == 0 or self.done % self._step == 0 or now - self._last_line >= 10.0:
+            self.stream.write(line + "\n")
+            self._last_line = now
+        self.stream.flush()
+
+
+def _clock(seconds: float) -> str:
+    if seconds == float("inf"):
+        return "--:--"
+    s = int(round(seconds))
+    return f"{s // 3600}:{s // 60 % 60:02d}:{s % 60:02d}"
+
+
+def run_sweep(sweep, out_dir, client, stream=None, log=print) -> dict:
+    """Runs the sweep's missing runs on `client`; returns a summary dict (and
+    the results table as 'frame')."""
+    from distributed import as_completed
+
+    store = ResultStore(out_dir, sweep)
+    todo = [r for r in sweep.runs if r["key"] not in store.finished]
+    payload = ScenarioPayload(sweep.base)
+    metrics = list(sweep.spec.metrics)
+    summary = dict(total=len(sweep.runs), skipped=len(sweep.runs) - len(todo), ran=0, failed=0, keys_ran=[])
+    log(f"sweep '{sweep.spec.name}': {len(sweep.runs)} runs of '{sweep.base.name}' "
+        f"({sweep.base.duration:g} s each), {summary['skipped']} already done, {len(todo)} to run")
+    start = time.perf_counter()
+    if todo:
+        n_workers = len(client.scheduler_info(n_workers=-1)["workers"])
+        allowed = client.run_on_scheduler(_allowed_failures)
+        log(f"  cluster {client.scheduler.address}: {n_workers} worker(s); a run whose worker dies is retried "
+            f"{allowed} time(s) (distributed.scheduler.allowed-failures)")
+        # One worker first (it compiles what numba's disk cache lacks), then the rest load it.
+        known = client.submit(_metric_names, payload, pure=False).result()
+        client.register_plugin(WarmUp(payload))
+        for i, m in enumerate(metrics):
+            if m not in known:
+                raise SweepError(f"{sweep.source}: metrics[{i}]: unknown metric '{m}'; known: {known}")
+        token = uuid.uuid4().hex[:8]
+        futures = {client.submit(run_task, payload, run, metrics, sweep.spec.name, pure=False,
+                                 key=f"dualarm-run-{run['key']}-{token}"): run for run in todo}
+        progress = Progress(len(sweep.runs), summary["skipped"], stream)
+        try:
+            for future in as_completed(futures):
+                run = futures[future]
+                row = _row_of(future, run, sweep, allowed)
+                store.add(row)
+                summary["ran"] += 1
+                summary["failed"] += row["status"] != "ok"
+                summary["keys_ran"].append(run["key"])
+                progress.update(row["status"] != "ok")
+                future.release()
+        finally:
+            for future in futures:
+                future.cancel()
+            store.write_tables()
+    df = store.write_tables()
+    summary.update(wall_s=time.perf_counter() - start, frame=df, out=Path(out_dir))
+    return summary
+
+
+def _allowed_failures(dask_scheduler=None):
+    return dask_scheduler.allowed_failures
+
+
+def _row_of(future, run, sweep, allowed) -> dict:
+    """The task's row, or, if its worker died `allowed + 1` times (KilledWorker)
+    or the task could not run at all, a failed row saying so."""
+    from distributed import KilledWorker
+
+    from dualarm_drake.app.sweep.task import provenance
+
+    if future.status == "finished":
+        return future.result()
+    exc = future.exception()
+    if isinstance(exc, KilledWorker):
+        cause = f"its worker died {allowed + 1} time(s) while running it (KilledWorker: {exc})"
+    else:
+        cause = f"the task did not run: {type(exc).__name__}: {exc}"
+    return dict(run_key=run["key"], run_index=run["index"], sweep=sweep.spec.name, **run["params"],
+                status="failed", failure=cause, violations=None, wall_time_s=None, worker=None,
+                **provenance(), finished_at=time.time())
+
+
+def print_summary(summary, files, log=print) -> None:
+    df = summary["frame"]
+    failed = df[df["status"] != "ok"] if len(df) else df
+    rate = summary["ran"] / summary["wall_s"] if summary["wall_s"] > 0 and summary["ran"] else float("nan")
+    log(f"done: {len(df)}/{summary['total']} runs recorded ({summary['ran']} now, {summary['skipped']} before), "
+        f"{len(failed)} failed; {summary['wall_s']:.1f} s, {rate:.2f} runs/s")
+    if len(failed):
+        causes = failed["failure"].fillna("").str.slice(0, 100).value_counts()
+        for cause, n in causes.items():
+            log(f"  {n} x {cause}")
+    if len(df) and "wall_time_s" in df:
+        log(f"  wall time per run: median {df['wall_time_s'].median():.3f} s, max {df['wall_time_s'].max():.3f} s")
+    log("wrote " + ", ".join(str(f) for f in files))
+
+
+def sweep_main(path, out=None, workers=None, scheduler=None) -> int:
+    """`dualarm sweep`: load, run (resuming), write the tables and the plots."""
+    from dualarm_drake.app.sweep.plots import plot_sweep
+
+    sweep = load_sweep(path)
+    out = Path(out or f"results/sweeps/{sweep.spec.name}")
+    todo = [r for r in sweep.runs if not (out / "runs" / f"{r['key']}.parquet").is_file()]
+    client = cluster = None
+    try:
+        if todo:
+            client, cluster = open_client(workers, scheduler)
+        summary = run_sweep(sweep, out, client)
+    finally:
+        if client is not None:
+            client.close()
+        if cluster is not None:
+            cluster.close()
+    files = [out / "results.parquet", out / "results.csv"]
+    files += plot_sweep(summary["frame"], sweep, out)
+    print_summary(summary, files)
+    return 0
