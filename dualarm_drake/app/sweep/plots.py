@@ -152,7 +152,8 @@ def _map(df, x, y, color, spec, path):
         ax2.set_xlabel(f"predicted: {spec.plot.predicted}")
         ax2.set_ylabel(f"measured: {color}")
         ax2.legend(fontsize=8)
-        ax2.set_title("measured against predicted", fontsize=10)
+        worst = float(np.nanmax(np.abs(m - p))) if len(m) else float("nan")
+        ax2.set_title(f"measured against predicted: max |difference| = {worst:.2g}", fontsize=10)
     ax.set_xlabel(x)
     ax.set_ylabel(y)
     ax.set_title(spec.name + (" (dashed: predicted)" if spec.plot.predicted else ""), fontsize=10)
@@ -177,7 +178,8 @@ def _curve(df, x, color, spec, sweep, path):
             ax.axvline(float(force_loop_bound(a)), color="r", lw=2, label=f"predicted bound (1 + a)/(1 - a), a = {a:g}")
         elif x == A:
             k = d[K_F].iloc[0] if K_F in d.columns else ctrl.k_f
-            ax.axvline((k - 1) / (k + 1), color="r", lw=2, label=f"predicted bound a = (K_F - 1)/(K_F + 1), K_F = {k:g}")
+            ax.axvline((k - 1) / (k + 1), color="r", lw=2,
+                       label=f"predicted bound a = (K_F - 1)/(K_F + 1), K_F = {k:g}")
     if spec.plot.log_color:
         ax.set_yscale("log")
     ax.set_xlabel(x)

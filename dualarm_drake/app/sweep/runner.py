@@ -18,10 +18,12 @@ or of an existing scheduler (--scheduler tcp://HOST:PORT); `run_sweep` then
 A worker that dies while running a task: the scheduler gives the task to
 another worker; after `distributed.scheduler.allowed-failures` deaths the
 task ends in KilledWorker and the run is recorded as failed with that cause.
-The LocalCluster sets allowed-failures = 1 (retried once); an existing
-scheduler keeps its own setting (start it with
-DASK_DISTRIBUTED__SCHEDULER__ALLOWED_FAILURES=1 for the same rule), and the
-header says which is in force.  Every run is recorded exactly once: as its
+The LocalCluster sets allowed-failures = 1 (retried once) and
+worker-saturation = 1.0 (a worker holds only the task it runs, so a death is
+charged to that run alone); an existing scheduler keeps its own settings
+(start it with DASK_DISTRIBUTED__SCHEDULER__ALLOWED_FAILURES=1 and
+DASK_DISTRIBUTED__SCHEDULER__WORKER_SATURATION=1.0 for the same rule), and
+the header says which is in force.  Every run is recorded exactly once: as its
 row, or as its failure.
 """
 
@@ -35,6 +37,12 @@ from pathlib import Path
 from dualarm_drake.app.sweep.spec import ScenarioPayload, SweepError, load_sweep
 from dualarm_drake.app.sweep.store import ResultStore
 from dualarm_drake.app.sweep.task import EXTRA_METRICS, WarmUp, run_metrics, run_task
+
+# allowed-failures 1: a task whose worker dies is retried once, then KilledWorker.
+# worker-saturation 1.0: a worker holds only the task it runs (none queued
+# behind it), so a dying worker charges its death to that one run alone.
+LOCAL_CLUSTER_CONFIG = {"distributed.scheduler.allowed-failures": 1,
+                        "distributed.scheduler.worker-saturation": 1.0}
 
 
 def open_client(workers: int | None = None, scheduler: str | None = None):
@@ -50,7 +58,7 @@ def open_client(workers: int | None = None, scheduler: str | None = None):
     n = (os.cpu_count() or 1) if workers is None else workers
     if n < 1:
         raise SweepError(f"--workers must be at least 1, got {n}")
-    with dask.config.set({"distributed.scheduler.allowed-failures": 1}):
+    with dask.config.set(LOCAL_CLUSTER_CONFIG):
         cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None,
                                silence_logs=logging.ERROR)
     return Client(cluster), cluster
@@ -104,9 +112,10 @@ def _clock(seconds: float) -> str:
     return f"{s // 3600}:{s // 60 % 60:02d}:{s % 60:02d}"
 
 
-def run_sweep(sweep, out_dir, client, stream=None, log=print) -> dict:
+def run_sweep(sweep, out_dir, client, stream=None, log=print, task=run_task) -> dict:
     """Runs the sweep's missing runs on `client`; returns a summary dict (and
-    the results table as 'frame')."""
+    the results table as 'frame').  `task` (payload, run, metrics, sweep name)
+    -> row is task.run_task; tests pass a wrapper of it."""
     from distributed import as_completed
 
     store = ResultStore(out_dir, sweep)
@@ -119,9 +128,9 @@ def run_sweep(sweep, out_dir, client, stream=None, log=print) -> dict:
     start = time.perf_counter()
     if todo:
         n_workers = len(client.scheduler_info(n_workers=-1)["workers"])
-        allowed = client.run_on_scheduler(_allowed_failures)
+        allowed, saturation = client.run_on_scheduler(_scheduler_settings)
         log(f"  cluster {client.scheduler.address}: {n_workers} worker(s); a run whose worker dies is retried "
-            f"{allowed} time(s) (distributed.scheduler.allowed-failures)")
+            f"{allowed} time(s) (distributed.scheduler.allowed-failures; worker-saturation {saturation})")
         # One worker first (it compiles what numba's disk cache lacks), then the rest load it.
         known = client.submit(_metric_names, payload, pure=False).result()
         client.register_plugin(WarmUp(payload))
@@ -129,7 +138,7 @@ def run_sweep(sweep, out_dir, client, stream=None, log=print) -> dict:
             if m not in known:
                 raise SweepError(f"{sweep.source}: metrics[{i}]: unknown metric '{m}'; known: {known}")
         token = uuid.uuid4().hex[:8]
-        futures = {client.submit(run_task, payload, run, metrics, sweep.spec.name, pure=False,
+        futures = {client.submit(task, payload, run, metrics, sweep.spec.name, pure=False,
                                  key=f"dualarm-run-{run['key']}-{token}"): run for run in todo}
         progress = Progress(len(sweep.runs), summary["skipped"], stream)
         try:
@@ -151,8 +160,8 @@ def run_sweep(sweep, out_dir, client, stream=None, log=print) -> dict:
     return summary
 
 
-def _allowed_failures(dask_scheduler=None):
-    return dask_scheduler.allowed_failures
+def _scheduler_settings(dask_scheduler=None):
+    return dask_scheduler.allowed_failures, dask_scheduler.WORKER_SATURATION
 
 
 def _row_of(future, run, sweep, allowed) -> dict:
