@@ -36,7 +36,7 @@ from pathlib import Path
 
 from dualarm_drake.app.sweep.spec import ScenarioPayload, SweepError, load_sweep
 from dualarm_drake.app.sweep.store import ResultStore
-from dualarm_drake.app.sweep.task import EXTRA_METRICS, WarmUp, run_metrics, run_task
+from dualarm_drake.app.sweep.task import EXTRA_METRICS, WarmUp, has_plugin, run_metrics, run_task
 
 # allowed-failures 1: a task whose worker dies is retried once, then KilledWorker.
 # worker-saturation 1.0: a worker holds only the task it runs (none queued
@@ -133,7 +133,9 @@ def run_sweep(sweep, out_dir, client, stream=None, log=print, task=run_task) -> 
             f"{allowed} time(s) (distributed.scheduler.allowed-failures; worker-saturation {saturation})")
         # One worker first (it compiles what numba's disk cache lacks), then the rest load it.
         known = client.submit(_metric_names, payload, pure=False).result()
-        client.register_plugin(WarmUp(payload))
+        plugin = WarmUp(payload)
+        if not all(client.run(has_plugin, plugin.name).values()):
+            client.register_plugin(plugin)
         for i, m in enumerate(metrics):
             if m not in known:
                 raise SweepError(f"{sweep.source}: metrics[{i}]: unknown metric '{m}'; known: {known}")
@@ -202,6 +204,7 @@ def sweep_main(path, out=None, workers=None, scheduler=None) -> int:
     """`dualarm sweep`: load, run (resuming), write the tables and the plots."""
     from dualarm_drake.app.sweep.plots import plot_sweep
 
+    logging.getLogger("distributed").setLevel(logging.WARNING)  # its INFO lines would drown the progress
     sweep = load_sweep(path)
     out = Path(out or f"results/sweeps/{sweep.spec.name}")
     todo = [r for r in sweep.runs if not (out / "runs" / f"{r['key']}.parquet").is_file()]

@@ -27,6 +27,7 @@ wall_time_s, real_time_factor), plus EXTRA_METRICS, computed here from the logs:
 """
 
 import functools
+import hashlib
 import json
 import os
 import socket
@@ -170,11 +171,16 @@ class WarmUp(WorkerPlugin):
     """A dask worker plugin: `warm_up` when a worker starts (also a worker that
     joins or is restarted later)."""
 
-    name = "dualarm-sweep-warm-up"
-
     def __init__(self, payload: ScenarioPayload):
         self.payload = payload
+        # One plugin per base scenario: a later sweep of the same scenario finds it in place.
+        self.name = "dualarm-sweep-warm-up-" + hashlib.sha256(payload.yaml.encode()).hexdigest()[:12]
 
     def setup(self, worker):
         worker.log_event("dualarm-warm-up", {"seconds": warm_up(self.payload)})
+
+
+def has_plugin(name, dask_worker=None) -> bool:
+    """Whether a worker holds the plugin `name` (run through Client.run)."""
+    return name in dask_worker.plugins
 
