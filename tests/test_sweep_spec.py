@@ -1,12 +1,14 @@
 """The sweep file (app/sweep/spec.py): bad files name the field, the runs a
 grid / list / random sweep expands to, the run keys, the scenario paths."""
 
+import io
 import itertools
 
 import numpy as np
 import pytest
 
 from dualarm_drake.app.scenario import load_scenario
+from dualarm_drake.app.sweep.runner import Progress
 from dualarm_drake.app.sweep.spec import (
     ScenarioPayload,
     SweepError,
@@ -166,3 +168,26 @@ def test_the_payload_carries_the_scenario_exactly():
 def test_the_shipped_sweeps_load():
     for name, n in (("force_loop_stability", 24 * 7), ("model_errors", 12)):
         assert len(load_sweep(name).runs) == n
+
+
+class _Stream(io.StringIO):
+    def __init__(self, tty):
+        super().__init__()
+        self.tty = tty
+
+    def isatty(self):
+        return self.tty
+
+
+@pytest.mark.parametrize("tty", [False, True])
+def test_progress_rewrites_one_line_only_on_a_terminal(tty):
+    stream = _Stream(tty)
+    progress = Progress(total=10, skipped=2, stream=stream)
+    for i in range(8):
+        progress.update(failed=i == 3)
+    text = stream.getvalue()
+    assert ("\r" in text) is tty
+    last = text.replace("\r", "\n").strip().splitlines()[-1]
+    assert last.startswith("  10/10 runs done, 1 failed") and "ETA 0:00:00" in last
+    if not tty:
+        assert text.count("\n") == 8 and all(line.startswith("  ") for line in text.splitlines())

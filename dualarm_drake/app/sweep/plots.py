@@ -165,6 +165,9 @@ def _curve(df, x, color, spec, sweep, path):
     d = df.sort_values(x)
     ok = d["status"] == "ok"
     ax.plot(d.loc[ok, x], d.loc[ok, color].astype(float), "o-", label=f"measured: {color}")
+    if "force_loop_stable" in d.columns:
+        bad = ok & ~d["force_loop_stable"].fillna(False).astype(bool)
+        ax.plot(d.loc[bad, x], d.loc[bad, color].astype(float), "rx", ms=9, mew=2, label="unstable (measured)")
     if (~ok).any():
         for v in d.loc[~ok, x]:
             ax.axvline(v, color="0.7", lw=3, alpha=0.5)

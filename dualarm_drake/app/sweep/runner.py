@@ -142,6 +142,8 @@ def run_sweep(sweep, out_dir, client, stream=None, log=print, task=run_task) -> 
         token = uuid.uuid4().hex[:8]
         futures = {client.submit(task, payload, run, metrics, sweep.spec.name, pure=False,
                                  key=f"dualarm-run-{run['key']}-{token}"): run for run in todo}
+        summary["warm_up_s"] = time.perf_counter() - start
+        run_start = time.perf_counter()
         progress = Progress(len(sweep.runs), summary["skipped"], stream)
         try:
             for future in as_completed(futures):
@@ -157,6 +159,7 @@ def run_sweep(sweep, out_dir, client, stream=None, log=print, task=run_task) -> 
             for future in futures:
                 future.cancel()
             store.write_tables()
+        summary["runs_s"] = time.perf_counter() - run_start
     df = store.write_tables()
     summary.update(wall_s=time.perf_counter() - start, frame=df, out=Path(out_dir))
     return summary
@@ -175,6 +178,9 @@ def _row_of(future, run, sweep, allowed) -> dict:
 
     if future.status == "finished":
         return future.result()
+    if future.status == "cancelled":  # the cluster dropped it (a lost scheduler): not the run's fault
+        raise RuntimeError(f"the cluster cancelled run {run['params']} (scheduler lost?); the finished runs are "
+                           "recorded: rerun the sweep to resume")
     exc = future.exception()
     if isinstance(exc, KilledWorker):
         cause = f"its worker died {allowed + 1} time(s) while running it (KilledWorker: {exc})"
@@ -188,9 +194,11 @@ def _row_of(future, run, sweep, allowed) -> dict:
 def print_summary(summary, files, log=print) -> None:
     df = summary["frame"]
     failed = df[df["status"] != "ok"] if len(df) else df
-    rate = summary["ran"] / summary["wall_s"] if summary["wall_s"] > 0 and summary["ran"] else float("nan")
+    runs_s = summary.get("runs_s", 0.0)
+    rate = f", {summary['ran'] / runs_s:.2f} runs/s" if runs_s > 0 and summary["ran"] else ""
+    warm = f" (warm-up {summary['warm_up_s']:.1f} s)" if "warm_up_s" in summary else ""
     log(f"done: {len(df)}/{summary['total']} runs recorded ({summary['ran']} now, {summary['skipped']} before), "
-        f"{len(failed)} failed; {summary['wall_s']:.1f} s, {rate:.2f} runs/s")
+        f"{len(failed)} failed; {summary['wall_s']:.1f} s{warm}{rate}")
     if len(failed):
         causes = failed["failure"].fillna("").str.slice(0, 100).value_counts()
         for cause, n in causes.items():
@@ -213,6 +221,11 @@ def sweep_main(path, out=None, workers=None, scheduler=None) -> int:
         if todo:
             client, cluster = open_client(workers, scheduler)
         summary = run_sweep(sweep, out, client)
+    except KeyboardInterrupt:
+        done = len(list((out / "runs").glob("*.parquet")))
+        print(f"\ninterrupted: {done}/{len(sweep.runs)} runs recorded in {out}; rerun the same command to resume",
+              file=sys.stderr)
+        return 130
     finally:
         if client is not None:
             client.close()
