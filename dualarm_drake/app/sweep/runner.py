@@ -59,7 +59,7 @@ def open_client(workers: int | None = None, scheduler: str | None = None):
     if n < 1:
         raise SweepError(f"--workers must be at least 1, got {n}")
     with dask.config.set(LOCAL_CLUSTER_CONFIG):
-        cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None,
+        cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=":0",
                                silence_logs=logging.ERROR)
     return Client(cluster), cluster
 

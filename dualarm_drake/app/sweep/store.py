@@ -19,6 +19,7 @@ import os
 import time
 from pathlib import Path
 
+import numpy as np
 import pandas as pd
 
 from dualarm_drake.app.sweep.task import ROW_COLUMNS
@@ -40,7 +41,7 @@ def to_frame(rows: list, first: list | None = None) -> pd.DataFrame:
     for col in df.columns:
         if df[col].dtype == object:
             vals = df[col].dropna()
-            if len(vals) and all(isinstance(v, bool) for v in vals):
+            if len(vals) and all(isinstance(v, (bool, np.bool_)) for v in vals):
                 df[col] = df[col].astype("boolean")
     order = [c for c in (first or []) if c in df.columns]
     order += [c for c in df.columns if c not in order]

@@ -14,7 +14,8 @@ K_F stepped over [0.1, 0.9] (stable, so every run costs the same).
   transfer of every scenario and row, the results written per run and the
   tables; a fresh output folder each time, so nothing is skipped.
 
-overhead per run = (sweep wall with 1 worker) / N / (in-process wall / N) - 1;
+overhead per run = (sweep wall with 1 worker) / N / (in-process wall / N) - 1,
+and the same in CPU time (this process + the workers' process_time);
 speed-up = (runs/s with 2 workers) / (runs/s with 1 worker).  Repetitions
 interleave the three measurements; medians are reported with the load average
 before and after (the machine is shared: a loaded core shows as a lower
@@ -44,21 +45,30 @@ def bench_sweep_spec(runs: int, duration: float, tag: str) -> SweepSpec:
                      parameters=[Parameter(path="controller.k_f", values=k_f)], metrics=list(METRICS))
 
 
-def _in_process(sweep) -> float:
+def _in_process(sweep) -> tuple[float, float]:
+    """(wall, CPU time) of the sweep's runs one after another in this process."""
     scenarios = [apply_parameters(sweep.base, r["params"]) for r in sweep.runs]
-    start = time.perf_counter()
+    start, cpu = time.perf_counter(), time.process_time()
     for s in scenarios:
         run_metrics(s)
-    return time.perf_counter() - start
+    return time.perf_counter() - start, time.process_time() - cpu
 
 
-def _swept(sweep, client, root: Path) -> float:
+def _worker_cpu(client) -> float:
+    return sum(client.run(time.process_time).values())
+
+
+def _swept(sweep, client, root: Path) -> tuple[float, float]:
+    """(wall, CPU time) of the sweep: the CPU of this process (the client and
+    the LocalCluster's scheduler, which runs in it) plus that of the workers."""
     out = Path(tempfile.mkdtemp(dir=root))
-    start = time.perf_counter()
+    workers_cpu = _worker_cpu(client)
+    start, cpu = time.perf_counter(), time.process_time()
     summary = run_sweep(sweep, out, client, stream=io.StringIO(), log=lambda *_: None)
-    wall = time.perf_counter() - start
+    wall, cpu = time.perf_counter() - start, time.process_time() - cpu
+    cpu += _worker_cpu(client) - workers_cpu
     assert summary["ran"] == len(sweep.runs) and (summary["frame"]["status"] == "ok").all(), summary
-    return wall
+    return wall, cpu
 
 
 def bench_sweep(runs=16, duration=1.0, repeats=3, progress=print) -> dict:
@@ -67,23 +77,30 @@ def bench_sweep(runs=16, duration=1.0, repeats=3, progress=print) -> dict:
     root = Path(tempfile.mkdtemp(prefix="dualarm_bench_sweep_"))
     clients = {w: open_client(workers=w) for w in (1, 2)}
     try:
-        warm = make_sweep(bench_sweep_spec(2, 0.05, "warm"))
+        # The same base scenario as the measured sweeps, so their warm-up plugin is in place already.
+        warm = make_sweep(bench_sweep_spec(2, duration, "warm"))
         for client, _ in clients.values():
             _swept(warm, client, root)  # the workers' warm-up plugin and caches
         _in_process(warm)
         times = {"in_process": [], 1: [], 2: []}
+        cpu = {"in_process": [], 1: [], 2: []}
         for r in range(repeats):
             progress(f"  repetition {r + 1}/{repeats} ...")
             sweep = make_sweep(bench_sweep_spec(runs, duration, f"r{r}"))
-            times["in_process"].append(_in_process(sweep))
-            for w, (client, _) in clients.items():
-                times[w].append(_swept(make_sweep(bench_sweep_spec(runs, duration, f"r{r}w{w}")), client, root))
+            for key, (wall, used) in [("in_process", _in_process(sweep))] + [
+                    (w, _swept(make_sweep(bench_sweep_spec(runs, duration, f"r{r}w{w}")), client, root))
+                    for w, (client, _) in clients.items()]:
+                times[key].append(wall)
+                cpu[key].append(used)
     finally:
         for client, cluster in clients.values():
             client.close()
             cluster.close()
     med = {k: statistics.median(v) for k, v in times.items()}
-    return dict(runs=runs, duration=duration, repeats=repeats, times=times, median=med,
+    cpu_med = {k: statistics.median(v) for k, v in cpu.items()}
+    return dict(runs=runs, duration=duration, repeats=repeats, times=times, median=med, cpu=cpu,
+                cpu_overhead_1=cpu_med[1] / cpu_med["in_process"] - 1.0,
+                cpu_overhead_2=cpu_med[2] / cpu_med["in_process"] - 1.0,
                 per_run_in_process_s=med["in_process"] / runs, per_run_1_worker_s=med[1] / runs,
                 runs_per_s_1=runs / med[1], runs_per_s_2=runs / med[2], speedup=med[1] / med[2],
                 overhead=med[1] / med["in_process"] - 1.0, load_start=load_start, load_end=list(os.getloadavg()),
@@ -98,7 +115,10 @@ def render(r: dict) -> str:
         ("speed-up, 2 workers / 1", f"{r['speedup']:.2f}", ">= 1.7", ok(r["speedup"] >= 1.7)),
         ("wall per run in process (s)", f"{r['per_run_in_process_s']:.3f}", "", ""),
         ("wall per run, sweep with 1 worker (s)", f"{r['per_run_1_worker_s']:.3f}", "", ""),
-        ("sweep overhead per run", f"{100 * r['overhead']:.1f} %", "<= 10 %", ok(r["overhead"] <= 0.10)),
+        ("sweep overhead per run (wall)", f"{100 * r['overhead']:.1f} %", "<= 10 %", ok(r["overhead"] <= 0.10)),
+        ("sweep overhead per run (CPU time), 1 worker", f"{100 * r['cpu_overhead_1']:.1f} %", "<= 10 %",
+         ok(r["cpu_overhead_1"] <= 0.10)),
+        ("sweep overhead per run (CPU time), 2 workers", f"{100 * r['cpu_overhead_2']:.1f} %", "", ""),
     ]
     lines = [
         "## Sweeps on dask (`dualarm sweep`)",
@@ -107,7 +127,9 @@ def render(r: dict) -> str:
         f"{r['runs']} runs of the squeeze scenario ({r['duration']:g} s simulated, K_F in [0.1, 0.9]) "
         f"in this process, then as a sweep on a warmed-up LocalCluster of 1 and of 2 single-threaded workers; "
         f"medians of {r['repeats']} interleaved repetitions; the sweep's wall includes the metric probe, the "
-        "submission, the transfers, one Parquet file per run and the tables.",
+        "submission, the transfers, one Parquet file per run and the tables. CPU time: this process's "
+        "(client and the LocalCluster's scheduler) plus the workers' (`time.process_time`), which other "
+        "processes on the machine do not inflate the way they inflate the walls.",
         "",
         "| figure | now | target | met |",
         "| --- | ---: | ---: | :---: |",
@@ -117,7 +139,9 @@ def render(r: dict) -> str:
         f"before, {', '.join(f'{x:.2f}' for x in r['load_end'])} after (a shared machine: other processes take "
         f"cores from the 2-worker run); code {r['commit'][:12]}. Raw walls (s): in process "
         f"{', '.join(f'{x:.2f}' for x in r['times']['in_process'])}; 1 worker "
-        f"{', '.join(f'{x:.2f}' for x in r['times'][1])}; 2 workers {', '.join(f'{x:.2f}' for x in r['times'][2])}.",
+        f"{', '.join(f'{x:.2f}' for x in r['times'][1])}; 2 workers {', '.join(f'{x:.2f}' for x in r['times'][2])}; "
+        f"CPU (s): in process {', '.join(f'{x:.2f}' for x in r['cpu']['in_process'])}; 1 worker "
+        f"{', '.join(f'{x:.2f}' for x in r['cpu'][1])}; 2 workers {', '.join(f'{x:.2f}' for x in r['cpu'][2])}.",
     ]
     return "\n".join(lines) + "\n"
 
