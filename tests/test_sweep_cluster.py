@@ -18,6 +18,7 @@ import pytest
 REPO = Path(__file__).resolve().parents[1]
 K_F = [0.25, 0.5, 0.75, 1.25, 1.5, 2.0]
 A = [0.0, 0.5]
+DASK = [sys.executable, "-m", "dask"]  # the `dask` command of this interpreter
 
 
 def _free_port() -> int:
@@ -55,10 +56,10 @@ def cluster(tmp_path):
                                        start_new_session=True)
 
     try:
-        start("scheduler", ["dask", "scheduler", "--host", "127.0.0.1", "--port", str(port), "--no-dashboard"])
+        start("scheduler", [*DASK, "scheduler", "--host", "127.0.0.1", "--port", str(port), "--no-dashboard"])
         _wait(lambda: _connectable(port), 60, "the scheduler")
         for i in range(2):
-            start(f"w{i}", ["dask", "worker", address, "--name", f"w{i}", "--nthreads", "1", "--no-nanny",
+            start(f"w{i}", [*DASK, "worker", address, "--name", f"w{i}", "--nthreads", "1", "--no-nanny",
                             "--host", "127.0.0.1", "--no-dashboard"])
         yield address, procs, env
     finally:
