@@ -68,7 +68,7 @@ def open_client(workers: int | None = None, scheduler: str | None = None):
     with dask.config.set(LOCAL_CLUSTER_CONFIG):
         cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=":0",
                                silence_logs=logging.ERROR)
-    return Client(cluster), cluster
+        return Client(cluster), cluster
 
 
 def _metric_names(payload: ScenarioPayload) -> list:
