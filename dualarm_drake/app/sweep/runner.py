@@ -5,12 +5,13 @@ LocalCluster (one single-threaded worker process per core, or --workers N)
 or of an existing scheduler (--scheduler tcp://HOST:PORT); `run_sweep` then
 
 1. skips the runs already in OUT/runs/ (store.py: a rerun resumes);
-2. asks one worker for the metric names a run computes (a run of a few
-   ticks, which also fills numba's disk cache for the workers on its machine)
-   and checks the sweep's `metrics` against them (an unknown name fails
-   before any run);
-3. registers the warm-up plugin (task.WarmUp: every worker, also one that
-   joins or restarts later, loads the compiled laws and Drake once);
+2. unless every worker holds the warm-up plugin of this base scenario (an
+   earlier sweep): warms up one worker (a run of a few ticks, which fills
+   numba's disk cache for the workers on its machine), then registers the
+   plugin (task.WarmUp: every worker, also one that joins or restarts later,
+   loads the compiled laws and Drake once);
+3. checks the sweep's `metrics` against the names the warm-up run computed
+   (an unknown name fails before any run);
 4. submits one task per missing run, each carrying the scenario as YAML
    (task.run_task builds its own diagram), and records each row as its task
    finishes.
@@ -36,7 +37,7 @@ from pathlib import Path
 
 from dualarm_drake.app.sweep.spec import ScenarioPayload, SweepError, load_sweep
 from dualarm_drake.app.sweep.store import ResultStore
-from dualarm_drake.app.sweep.task import EXTRA_METRICS, WarmUp, has_plugin, run_metrics, run_task
+from dualarm_drake.app.sweep.task import WarmUp, plugin_metric_names, run_task, warm_up
 
 # allowed-failures 1: a task whose worker dies is retried once, then KilledWorker.
 # worker-saturation 1.0: a worker holds only the task it runs (none queued
@@ -69,15 +70,6 @@ def open_client(workers: int | None = None, scheduler: str | None = None):
         cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=":0",
                                silence_logs=logging.ERROR)
         return Client(cluster), cluster
-
-
-def _metric_names(payload: ScenarioPayload) -> list:
-    """The metrics a run of the scenario computes (a run of a few ticks)."""
-    scenario = payload.scenario()
-    scenario.duration = 5 * scenario.station.time_step
-    scenario.log_period = scenario.station.time_step
-    metrics, _ = run_metrics(scenario)
-    return sorted(set(metrics) | set(EXTRA_METRICS))
 
 
 class Progress:
@@ -139,10 +131,14 @@ def run_sweep(sweep, out_dir, client, stream=None, log=print, task=run_task) -> 
         log(f"  cluster {client.scheduler.address}: {n_workers} worker(s); a run whose worker dies is retried "
             f"{allowed} time(s) (distributed.scheduler.allowed-failures; worker-saturation {saturation})")
         # One worker first (it compiles what numba's disk cache lacks), then the rest load it.
-        known = client.submit(_metric_names, payload, pure=False).result()
         plugin = WarmUp(payload)
-        if not all(client.run(has_plugin, plugin.name).values()):
+        found = list(client.run(plugin_metric_names, plugin.name).values())
+        if not found or any(names is None for names in found):
+            # One worker first (it compiles what numba's disk cache lacks), then the rest load it.
+            known = client.submit(warm_up, payload, pure=False).result()[1]
             client.register_plugin(plugin)
+        else:  # every worker warmed up for this scenario already (an earlier sweep)
+            known = found[0]
         for i, m in enumerate(metrics):
             if m not in known:
                 raise SweepError(f"{sweep.source}: metrics[{i}]: unknown metric '{m}'; known: {known}")

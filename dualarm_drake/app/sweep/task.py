@@ -155,16 +155,17 @@ def provenance() -> dict:
     return dict(version=dualarm_drake.__version__, commit=commit)
 
 
-def warm_up(payload: ScenarioPayload) -> float:
+def warm_up(payload: ScenarioPayload) -> tuple[float, list]:
     """A few ticks of the sweep's base scenario: loads the compiled laws (numba's
-    cache) and Drake's libraries once per process.  Returns its wall time."""
+    cache) and Drake's libraries once per process.  Returns its wall time and
+    the names of the metrics a run computes."""
     start = time.perf_counter()
     scenario = payload.scenario()
     scenario.duration = 5 * scenario.station.time_step
     scenario.log_period = scenario.station.time_step
-    run_metrics(scenario)
+    metrics, _ = run_metrics(scenario)
     provenance()
-    return time.perf_counter() - start
+    return time.perf_counter() - start, sorted(set(metrics) | set(EXTRA_METRICS))
 
 
 class WarmUp(WorkerPlugin):
@@ -177,10 +178,13 @@ class WarmUp(WorkerPlugin):
         self.name = "dualarm-sweep-warm-up-" + hashlib.sha256(payload.yaml.encode()).hexdigest()[:12]
 
     def setup(self, worker):
-        worker.log_event("dualarm-warm-up", {"seconds": warm_up(self.payload)})
+        seconds, self.metric_names = warm_up(self.payload)
+        worker.log_event("dualarm-warm-up", {"seconds": seconds})
 
 
-def has_plugin(name, dask_worker=None) -> bool:
-    """Whether a worker holds the plugin `name` (run through Client.run)."""
-    return name in dask_worker.plugins
+def plugin_metric_names(name, dask_worker=None):
+    """The metric names the worker's warm-up plugin `name` found, or None if the
+    worker has no such plugin (run through Client.run)."""
+    plugin = dask_worker.plugins.get(name)
+    return getattr(plugin, "metric_names", None)
 
