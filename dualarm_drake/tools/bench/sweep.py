@@ -113,6 +113,8 @@ def render(r: dict) -> str:
         ("runs per second, 1 worker", f"{r['runs_per_s_1']:.3f}", "", ""),
         ("runs per second, 2 workers", f"{r['runs_per_s_2']:.3f}", "", ""),
         ("speed-up, 2 workers / 1", f"{r['speedup']:.2f}", ">= 1.7", ok(r["speedup"] >= 1.7)),
+        ("speed-up in each repetition", ", ".join(f"{a / b:.2f}" for a, b in zip(r["times"][1], r["times"][2])),
+         "", ""),
         ("wall per run in process (s)", f"{r['per_run_in_process_s']:.3f}", "", ""),
         ("wall per run, sweep with 1 worker (s)", f"{r['per_run_1_worker_s']:.3f}", "", ""),
         ("sweep overhead per run (wall)", f"{100 * r['overhead']:.1f} %", "<= 10 %", ok(r["overhead"] <= 0.10)),
