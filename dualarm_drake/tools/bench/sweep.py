@@ -10,7 +10,7 @@ K_F stepped over [0.1, 0.9] (stable, so every run costs the same).
   (build the diagram, simulate, the metrics): the work a worker does;
 - sweep, W workers: `run_sweep` on a LocalCluster of W single-threaded
   worker processes that have already warmed up (one earlier sweep), timed
-  from the call to its return: the metric probe, the submission, the
+  from the call to its return: the warm-up check, the submission, the
   transfer of every scenario and row, the results written per run and the
   tables; a fresh output folder each time, so nothing is skipped.
 
@@ -128,7 +128,8 @@ def render(r: dict) -> str:
         "Hand-run with `python -m dualarm_drake.tools.bench.sweep` (not part of `dualarm bench`): "
         f"{r['runs']} runs of the squeeze scenario ({r['duration']:g} s simulated, K_F in [0.1, 0.9]) "
         f"in this process, then as a sweep on a warmed-up LocalCluster of 1 and of 2 single-threaded workers; "
-        f"medians of {r['repeats']} interleaved repetitions; the sweep's wall includes the metric probe, the "
+        f"medians of {r['repeats']} interleaved repetitions; the sweep's wall includes the warm-up check (the workers "
+        "hold this scenario's warm-up plugin from the first sweep, so no probe run), the "
         "submission, the transfers, one Parquet file per run and the tables. CPU time: this process's "
         "(client and the LocalCluster's scheduler) plus the workers' (`time.process_time`), which other "
         "processes on the machine do not inflate the way they inflate the walls.",
