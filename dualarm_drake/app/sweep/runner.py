@@ -42,15 +42,18 @@ from dualarm_drake.app.sweep.task import WarmUp, plugin_metric_names, run_task, 
 # allowed-failures 1: a task whose worker dies is retried once, then KilledWorker.
 # worker-saturation 1.0: a worker holds only the task it runs (none queued
 # behind it), so a dying worker charges its death to that one run alone.
-# No work stealing (the queue is on the scheduler already), and the diagnostic
-# ticks and system monitor at 1 s and 2 s instead of 20 ms and 0.5 s: measured,
+# No work stealing (the queue is on the scheduler already), no statistical
+# profiler on the workers (a stack sample every 10 ms, under the GIL of the
+# running task), and the diagnostic ticks and system monitor at 1 s and 2 s
+# instead of 20 ms and 0.5 s: measured,
 # the client + scheduler process then takes half the CPU (0.25 s instead of 0.5 s
 # over eight 1.2 s runs), CPU a LocalCluster takes from its own workers.
 LOCAL_CLUSTER_CONFIG = {"distributed.scheduler.allowed-failures": 1,
                         "distributed.scheduler.worker-saturation": 1.0,
                         "distributed.scheduler.work-stealing": False,
                         "distributed.admin.tick.interval": "1s",
-                        "distributed.admin.system-monitor.interval": "2s"}
+                        "distributed.admin.system-monitor.interval": "2s",
+                        "distributed.worker.profile.enabled": False}
 
 
 def open_client(workers: int | None = None, scheduler: str | None = None):
