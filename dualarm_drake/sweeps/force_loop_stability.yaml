@@ -6,8 +6,8 @@
 # step past the bound (|eigenvalue| >= 1.05 at a = 0.8) to grow and saturate.
 # The K_F grid sits half a step off the bounds at the a values (1, 1.5, 3, 4, 9).
 #
-# Shipped size: 24 x 7 = 168 runs, about 1.5 min on 2 cores.
-# Full size (step 0.1 in K_F, 0.05 in a; about 2 300 runs, ~10 min on 2 cores):
+# Shipped size: 24 x 7 = 168 runs, about 40 s on 2 cores (measured: every a boundary within one step).
+# Full size (step 0.1 in K_F, 0.05 in a; 2 280 runs, about 8 min on 2 cores):
 #   k_f: start 0.05, stop 11.95, num 120;  a: start 0.0, stop 0.9, num 19
 name: force_loop_stability
 description: K_F x a stability map of the internal-force loop against K_F = (1 + a)/(1 - a)

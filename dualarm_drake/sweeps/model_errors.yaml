@@ -5,7 +5,7 @@
 # (3.53), h_int,ss = -V# (J^T)# (g - g^) for an arm-gravity error (3.59); the
 # prediction (h_int_predicted, analysis.rest) is evaluated at each run's final state.
 #
-# Shipped size: 3 x 4 = 12 runs of 2 s, about 1 min on 2 cores.
+# Shipped size: 3 x 4 = 12 runs of 2 s, about 15 s on 2 cores (measured h_int within 2e-5 N of the prediction).
 # Full size: object_mass_factor start 0.0, stop 2.0, num 21; arm_gravity_factor
 #   start 0.8, stop 1.2, num 21 (441 runs), and duration 3.0 for a tighter rest.
 name: model_errors
