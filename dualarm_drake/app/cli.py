@@ -247,6 +247,12 @@ def cmd_bench(args):
     return bench_main(args.out, quick=args.quick)
 
 
+def cmd_sweep(args):
+    from dualarm_drake.app.sweep.runner import sweep_main
+
+    return sweep_main(args.sweep, out=args.out, workers=args.workers, scheduler=args.scheduler)
+
+
 class _DefaultsFormatter(argparse.ArgumentDefaultsHelpFormatter):
     """Shows an option's default, except when there is none (None) or it is a flag's False."""
 
@@ -314,6 +320,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", default=".", help="directory for ROBUSTNESS.md and its plots (robustness/)")
     p.add_argument("--quick", action="store_true", help="one strength per fault, short runs (a smoke run)")
     p.set_defaults(func=cmd_stress)
+    p = add("sweep", "run a parameter study (a sweep file, or a shipped one) on dask.distributed")
+    p.add_argument("sweep", help="sweep file, or one of the shipped names (e.g. force_loop_stability)")
+    p.add_argument("--out", help="output directory (default results/sweeps/<sweep name>); a rerun resumes it")
+    g = p.add_mutually_exclusive_group()
+    g.add_argument("--workers", type=int, help="local cluster: number of worker processes (default: one per core)")
+    g.add_argument("--scheduler", help="an existing dask scheduler, tcp://HOST:PORT")
+    p.set_defaults(func=cmd_sweep)
     return parser
 
 
