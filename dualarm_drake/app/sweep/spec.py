@@ -276,6 +276,9 @@ def make_sweep(spec: SweepSpec, source: str = "sweep", relative_to: Path | None 
     except (ScenarioError, FileNotFoundError) as e:
         raise SweepError(f"scenario: {e}") from None
     base.replay = False
+    # A study maps where the analytic conditions break (K_F past its bound, ...): a run
+    # beyond them is a data point, so the pre-run checks warn instead of refusing it.
+    base.checks = "warn"
     if spec.duration is not None:
         if not spec.duration > 0:
             raise SweepError(f"duration: must be a positive number of seconds, got {spec.duration}")
