@@ -9,6 +9,7 @@ CLIK claims drive the ClikIntegrator alone
 (`dualarm_drake.diagram.clik_alone.run_clik`), cached here too.
 """
 
+import dataclasses
 import time
 from dataclasses import dataclass, field
 
@@ -109,15 +110,27 @@ class Run:
 class Measurements:
     """Runs shared between claims, computed on first use and kept.
 
-    bisection_iterations: of the K_F stability search (claim 8)."""
+    bisection_iterations: of the K_F stability search (claim 8).
+    station_config: the station of every run (default: the two iiwa arms);
+    controller: the base ControllerConfig every run's config is made from
+    (its gains; default ControllerConfig()); `label` names the setting in logs."""
 
-    def __init__(self, bisection_iterations: int = 7, verbose: bool = False):
+    def __init__(self, bisection_iterations: int = 7, verbose: bool = False,
+                 station_config: StationConfig | None = None, controller: ControllerConfig | None = None,
+                 label: str = "dual iiwa"):
         self.bisection_iterations = bisection_iterations
         self.verbose = verbose
+        self.label = label
         self._cache = {}
-        self.parts = MakeDualArmStation()
-        self.model = ControlModel()
+        self.station_config = station_config or StationConfig()
+        self.controller = controller or ControllerConfig()
+        self.parts = MakeDualArmStation(self.station_config)
+        self.model = ControlModel() if station_config is None else self.parts.control_model
         self.q0 = self.parts.q0.copy()
+
+    def config(self, **changes) -> ControllerConfig:
+        """The base controller config with `changes`."""
+        return dataclasses.replace(self.controller, **changes)
 
     def _log(self, msg):
         if self.verbose:
@@ -154,7 +167,8 @@ class Measurements:
                    station_config=None, w_ext=None) -> Run:
         def make():
             start = time.perf_counter()
-            loop = RegulationLoop(config, q_d=q_d, station_config=station_config, log_period=log_period)
+            loop = RegulationLoop(config, q_d=q_d, station_config=station_config or self.station_config,
+                                  log_period=log_period)
             loop.set_state()
             if w_ext is not None:
                 loop.apply_object_wrench(w_ext)
@@ -165,28 +179,28 @@ class Measurements:
         return self.cached(key, make)
 
     def pd_short(self) -> Run:
-        return self.regulation("pd_short", ControllerConfig(mode="pd"), self.q_d_short, 2.0, 0.005)
+        return self.regulation("pd_short", self.config(mode="pd"), self.q_d_short, 2.0, 0.005)
 
     def filtered_short(self) -> Run:
-        return self.regulation("filtered_short", ControllerConfig(mode="filtered"), self.q_d_short, 2.0, 0.001)
+        return self.regulation("filtered_short", self.config(mode="filtered"), self.q_d_short, 2.0, 0.001)
 
     def filtered_short_half_step(self) -> Run:
-        return self.regulation("filtered_short_0.5ms", ControllerConfig(mode="filtered"), self.q_d_short, 0.5,
-                               0.0005, station_config=StationConfig(time_step=0.0005))
+        return self.regulation("filtered_short_0.5ms", self.config(mode="filtered"), self.q_d_short, 0.5,
+                               0.0005, station_config=dataclasses.replace(self.station_config, time_step=0.0005))
 
     def none_short(self) -> Run:
-        return self.regulation("none_short", ControllerConfig(mode="filtered", null_space_projector="none"),
+        return self.regulation("none_short", self.config(mode="filtered", null_space_projector="none"),
                                self.q_d_short, 2.0, 0.01)
 
     def mass_error(self) -> Run:
-        return self.regulation("mass_error", ControllerConfig(object_mass_factor=0.5), None, 2.0, 0.001)
+        return self.regulation("mass_error", self.config(object_mass_factor=0.5), None, 2.0, 0.001)
 
     def arm_error(self, null_space="dynamic") -> Run:
-        cfg = ControllerConfig(arm_gravity_factor=0.95, null_space_projector=null_space)
+        cfg = self.config(arm_gravity_factor=0.95, null_space_projector=null_space)
         return self.regulation(f"arm_error_{null_space}", cfg, None, 3.0, 0.01)
 
     def disturbance(self, mode) -> Run:
-        return self.regulation(f"disturbance_{mode}", ControllerConfig(mode=mode), None, 2.0, 0.01, w_ext=W_EXT)
+        return self.regulation(f"disturbance_{mode}", self.config(mode=mode), None, 2.0, 0.01, w_ext=W_EXT)
 
     def filtered_short_linearization(self):
         return self.cached("lin_filtered_short", lambda: self.filtered_short().loop.linearize())
@@ -210,10 +224,10 @@ class Measurements:
         def make():
             start = time.perf_counter()
             init = None if kick is None else list(np.asarray(h_int_d) + np.asarray(kick))
-            cfg = ControllerConfig(force_loop=True, k_f=k_f, force_filter_a=a, h_int_d=list(h_int_d),
-                                   initial_h_int=init, integral_gain=integral_gain,
-                                   arm_gravity_factor=arm_gravity_factor)
-            loop = RegulationLoop(cfg, log_period=log_period)
+            cfg = self.config(force_loop=True, k_f=k_f, force_filter_a=a, h_int_d=list(h_int_d),
+                              initial_h_int=init, integral_gain=integral_gain,
+                              arm_gravity_factor=arm_gravity_factor)
+            loop = RegulationLoop(cfg, station_config=self.station_config, log_period=log_period)
             loop.set_state()
             diverged = False
             try:
@@ -273,8 +287,8 @@ class Measurements:
         self-motion.  The step's own effect after one period is the difference
         from the same step without the change (superposition)."""
         def make():
-            cfg = ControllerConfig(null_space_projector=null_space)
-            loop = RegulationLoop(cfg, log_period=0.001)
+            cfg = self.config(null_space_projector=null_space)
+            loop = RegulationLoop(cfg, station_config=self.station_config, log_period=0.001)
             loop.set_state()
             loop.advance_to(1.0)
             kp = np.asarray(loop.config.kp)
