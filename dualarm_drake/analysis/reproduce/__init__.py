@@ -18,6 +18,8 @@ KinetostaticFilterController + constant q_d (qdot_d = 0).
   claims_rest.py       claims 3-7: rest states, V and the power balance, gravity estimates
   claims_force.py      claim 8: the internal-force loop
   claims_stability.py  claims 9-11: disturbance, certificate, beyond the chapter
+  claims_square.py     the square case (two UR3e: S rows, rotated bases R), the mixed pair (M rows)
+  claims_limits.py     a 6-joint arm's wrist singularity and torque limits (U rows)
   report.py            CLAIMS in report order, REPRODUCTION.md, run_all, reproduce_main
   plots.py             the report's figures
 
