@@ -107,12 +107,13 @@ def claim_U1d(m: Measurements) -> Row:
     qdot_norm = np.linalg.norm(out["qdot_d"], axis=1)
     damped = np.flatnonzero(out["sigma_min"] < cfg.sigma_threshold)
     sin_q5 = np.array([ur3e_singularity_measures(q[:6])["wrist"] for q in out["q_d"]])
-    worst_ratio, undamped = 0.0, 0.0
+    worst_ratio, undamped, v_ad = 0.0, 0.0, []
     for n in damped:
         J = J_task(sm.model, out["q_d"][n])
         sigma = np.linalg.svd(J, compute_uv=False)
         lam2 = (1 - (sigma[-1] / cfg.sigma_threshold) ** 2) * cfg.lambda_max ** 2
-        x = np.r_[out["ref"](out["t"][n]).v_ad, np.zeros(6)] + K_CLIK * out["e"][n]
+        v_ad.append(np.asarray(out["ref"](out["t"][n]).v_ad))
+        x = np.r_[v_ad[-1], np.zeros(6)] + K_CLIK * out["e"][n]
         worst_ratio = max(worst_ratio, qdot_norm[n] / (np.linalg.norm(x) / (2.0 * np.sqrt(lam2))))
         undamped = max(undamped, float(np.linalg.norm(np.linalg.solve(J, x))))
     entered = len(damped) > 0
@@ -131,7 +132,8 @@ def claim_U1d(m: Measurements) -> Row:
                disagreement="the CLIK did not enter the damped region, or qdot left the bound",
                data=dict(worst_ratio=worst_ratio, qdot_max=float(qdot_norm.max()), undamped=undamped,
                          sigma_min=out["sigma_min"], sin_q5=sin_q5, t=out["t"], damped=damped,
-                         q_d=out["q_d"], qdot_d=out["qdot_d"], e=out["e"], threshold=cfg.sigma_threshold,
+                         q_d=out["q_d"], qdot_d=out["qdot_d"], e=out["e"], v_ad=np.array(v_ad), k=K_CLIK,
+                         threshold=cfg.sigma_threshold,
                          lambda_max=cfg.lambda_max))
 
 
@@ -158,8 +160,8 @@ def claim_U1e(m: Measurements) -> Row:
         A = grasp_algebra(sm.model, q, loop.estimate.p_G1Ocm_G1)
         sv = np.linalg.svd(A.J, compute_uv=False)
         rows.append((out["t"][n], sv[-1], sv[0] * np.linalg.norm(A.W_pinv @ A.W, 2),
-                     float(np.linalg.norm(tau - tau0))))
-    t, smin, smax, task = (np.array(c) for c in zip(*rows))
+                     float(np.linalg.norm(tau - tau0)), q, tau - tau0))
+    t, smin, smax, task, qs, taus = (np.array(c) for c in zip(*rows))
     bound = smax * np.linalg.norm(tau_j) / (2 * lam)  # sigma_max(J) |W# W| |tau_j| / (2 lambda)
     k = int(np.argmin(smin))
     growth = float(task[k] * smin[k])  # |task torque| sigma_min: constant if it grows like 1/sigma_min
@@ -178,7 +180,8 @@ def claim_U1e(m: Measurements) -> Row:
                             f"filtered task torque grows like 1/sigma_min (|tau| sigma_min = {growth:.3g} N m at "
                             "the closest sample); below the effort limits nothing reports the near-singular "
                             "(J^T)#. A damped (J^T)# (and a flag) needs a change to the controller, not made here",
-               data=dict(t=t, sigma_min=smin, sigma_max=smax, task=task, bound=bound, tau_j=tau_j))
+               data=dict(t=t, sigma_min=smin, sigma_max=smax, task=task, bound=bound, tau_j=tau_j, q=qs,
+                         task_torque=taus, p_G1Ocm_G1=np.asarray(loop.estimate.p_G1Ocm_G1), lam=lam))
 
 
 # ---------------------------------------------------------------------------

@@ -25,6 +25,7 @@ import yaml
 from pydrake.common.yaml import yaml_load_typed
 
 from dualarm_drake.analysis.certificate import lyapunov_certificate
+from dualarm_drake.analysis.energy import power_balance
 from dualarm_drake.analysis.reproduce.claims_force import claim_8a, claim_8b, claim_8d
 from dualarm_drake.analysis.reproduce.claims_rest import claim_3, claim_4a, claim_4b, claim_5a, claim_5b, claim_7
 from dualarm_drake.analysis.reproduce.claims_stability import claim_10
@@ -156,9 +157,19 @@ def claim_S5a(m: Measurements) -> Row:
 def claim_S5b(m: Measurements) -> Row:
     sm = ur3e(m)
     row = _again(claim_5b(sm), "S5b", "dual_ur3e", sm)
-    row.disagreement = ("the worst residual is the first step (t = 0), where the weld constraint's force builds "
-                        "from zero: that start transient shrinks with T by about 0.6, not 0.5; after 10 ms the "
-                        "residual is below 0.5 % of the peak dissipation at both steps")
+    worst_t, late = [], []
+    for f in (sm.filtered_short(), sm.filtered_short_half_step()):
+        s = f.loop.lyapunov(f.logs)
+        keep = (s.t >= 0.01) & (s.t <= 0.5 + 1e-12)
+        residual = power_balance(s.t[keep], s.V[keep], s.dissipation[keep]).residual
+        late.append(float(np.abs(residual).max() / s.dissipation.max()))
+        worst_t.append(float(s.t[int(np.argmax(np.abs(s.balance_V.residual)))]))
+    row.data.update(worst_t=worst_t, late_relative=late)
+    row.disagreement = (f"the worst residual is the first step (t = {worst_t[0]:g} s, {worst_t[1]:g} s), where the "
+                        "weld constraint's force builds from zero: that start transient shrinks with T by "
+                        f"{row.data['r2'] / row.data['r1']:.2f}, not 0.5; from 10 ms on the worst residual is "
+                        f"{late[0]:.2%} of the peak dissipation at 1 ms and {late[1]:.2%} at 0.5 ms (ratio "
+                        f"{late[1] / late[0]:.2f})")
     return row
 
 
@@ -180,9 +191,23 @@ def claim_S8b(m: Measurements) -> Row:
 def claim_S8d(m: Measurements) -> Row:
     sm = ur3e(m)
     row = claim_8d(sm)
+    lin = sm.force_linearization(0.5, 0.0)
+    w, vecs = np.linalg.eig(lin.A)
+    near = np.argsort(np.abs(w - row.data["predicted"]))[:6]
+    far = near[np.argmax(np.abs(w[near] - row.data["predicted"]))]
+    hf = vecs[lin.block("controller:h_f"), far].real
+    hf = hf / np.abs(hf).max()
+    along = float(abs(hf[:3] @ sm.grasp_axis))
+    row.data.update(outlier=complex(w[far]), outlier_h_f=hf, outlier_along_grasp_axis=along)
+    row.disagreement = (f"one channel sits at {w[far].real:.3f}: its eigenvector's h_f part is "
+                        f"{fmt(hf, 2)}, the force along the grasp axis (|f . u| = {along:.2f}), the squeeze. "
+                        "A rigid grasp passes J^T V x to the reading as x at once (W V = 0), so the gap is the "
+                        "SAP weld's compliance (the 7-joint row notes it as the spread): on the light UR3e "
+                        "hands the squeeze reaches the next reading only in part, a loop gain of about "
+                        f"{-w[far].real / 0.5:.2f} K_F in that channel (a reading, not derived here)")
     return _again(row, "S8d", "dual_ur3e", sm,
                   notes=f"{len(row.data['eigenvalues'])} states (plant {2 * sm.model.nq}, controller h_f 6, wrist "
-                        "reading 12)")
+                        "reading 12); the bound (S8b) is still K_F < 1")
 
 
 def claim_S10(m: Measurements) -> Row:
