@@ -107,13 +107,16 @@ def claim_U1d(m: Measurements) -> Row:
     qdot_norm = np.linalg.norm(out["qdot_d"], axis=1)
     damped = np.flatnonzero(out["sigma_min"] < cfg.sigma_threshold)
     sin_q5 = np.array([ur3e_singularity_measures(q[:6])["wrist"] for q in out["q_d"]])
-    worst_ratio, undamped, v_ad = 0.0, 0.0, []
+    worst_ratio, undamped, v_ad = 0.0, 0.0, []  # v_ad: v_d per damped sample
     for n in damped:
         J = J_task(sm.model, out["q_d"][n])
         sigma = np.linalg.svd(J, compute_uv=False)
         lam2 = (1 - (sigma[-1] / cfg.sigma_threshold) ** 2) * cfg.lambda_max ** 2
-        v_ad.append(np.asarray(out["ref"](out["t"][n]).v_ad))
-        x = np.r_[v_ad[-1], np.zeros(6)] + K_CLIK * out["e"][n]
+        ref = out["ref"](out["t"][n])
+        R_a = state_at(sm.model, out["q_d"][n]).R_a
+        # v_d of (3.27), (3.28): [v_ad; omega_ad x R_a p_rd^a; 0] (the relative rates of the reference are zero)
+        v_ad.append(np.r_[ref.v_ad, np.cross(ref.v_ad[3:], R_a @ ref.p_rd_a), Z3])
+        x = v_ad[-1] + K_CLIK * out["e"][n]
         worst_ratio = max(worst_ratio, qdot_norm[n] / (np.linalg.norm(x) / (2.0 * np.sqrt(lam2))))
         undamped = max(undamped, float(np.linalg.norm(np.linalg.solve(J, x))))
     entered = len(damped) > 0
@@ -132,7 +135,7 @@ def claim_U1d(m: Measurements) -> Row:
                disagreement="the CLIK did not enter the damped region, or qdot left the bound",
                data=dict(worst_ratio=worst_ratio, qdot_max=float(qdot_norm.max()), undamped=undamped,
                          sigma_min=out["sigma_min"], sin_q5=sin_q5, t=out["t"], damped=damped,
-                         q_d=out["q_d"], qdot_d=out["qdot_d"], e=out["e"], v_ad=np.array(v_ad), k=K_CLIK,
+                         q_d=out["q_d"], qdot_d=out["qdot_d"], e=out["e"], v_d=np.array(v_ad), k=K_CLIK,
                          threshold=cfg.sigma_threshold,
                          lambda_max=cfg.lambda_max))
 
