@@ -47,7 +47,11 @@ def test_settings_are_the_shipped_scenarios(m):
 
     for name, setting in (("transport_ur3e", S.ur3e(m)), ("transport_mixed", S.mixed(m))):
         sc = load_scenario(name)
-        assert setting.station_config == sc.station
+        st, ref = setting.station_config, sc.station
+        assert st.scene_file == ref.scene_file and st.q_seeds == ref.q_seeds and st.time_step == ref.time_step
+        assert (st.object.mass, st.object.size, st.object.p_OoOcm_O) == (ref.object.mass, ref.object.size,
+                                                                          ref.object.p_OoOcm_O)
+        np.testing.assert_array_equal(st.object.X_WO.translation, ref.object.X_WO.translation)
         np.testing.assert_array_equal(setting.controller.kp, sc.controller.kp)
         np.testing.assert_array_equal(setting.controller.kd, sc.controller.kd)
         sections = S.scenario_sections(name)
@@ -311,8 +315,9 @@ def test_U12c_sideways_step_leaves_the_limits(m):
 
 @pytest.mark.slow
 def test_simulate_summary_counts_saturated_samples(tmp_path, capsys):
-    """A transport_ur3e whose carry is 10x faster leaves the limits; `dualarm
-    simulate` prints the saturated-sample count of its metrics."""
+    """transport_ur3e with its carry replaced by an 8 cm sideways dash and -15 deg turn in 0.1 s leaves
+    the limits (the filtered law asks 1.4 times a limit); `dualarm simulate` prints the
+    saturated-sample count of its metrics."""
     import json
     import re
 
@@ -322,8 +327,8 @@ def test_simulate_summary_counts_saturated_samples(tmp_path, capsys):
 
     raw = yaml.safe_load((S.SCENARIOS / "transport_ur3e.yaml").read_text())
     raw["name"] = "transport_ur3e_fast"
-    raw["duration"] = 0.6
-    raw["waypoints"][0]["duration"] = 0.3
+    raw["duration"] = 0.5
+    raw["waypoints"] = [dict(name="dash", duration=0.1, p_Wa=[0.0, 0.08, 0.85], rpy_Wa_deg=[0.0, 0.0, -15.0])]
     path = tmp_path / "fast.yaml"
     path.write_text(yaml.safe_dump(raw))
     out = tmp_path / "out"

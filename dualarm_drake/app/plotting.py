@@ -39,8 +39,9 @@ def _measured(logs):
     return logs["t"] >= logs["measured_from"][0]
 
 
-def plot_run(logs: dict, out_dir, title: str = "") -> list:
-    """The four plots of a closed-loop run; returns the written paths."""
+def plot_run(logs: dict, out_dir, title: str = "", arms=(("iiwa_1", 7), ("iiwa_2", 7))) -> list:
+    """The four plots of a closed-loop run; returns the written paths.  arms: (name,
+    joint count) of arm 1 and arm 2, in the order of q = [q_1; q_2]."""
     from pathlib import Path
 
     import numpy as np
@@ -68,14 +69,16 @@ def plot_run(logs: dict, out_dir, title: str = "") -> list:
     paths.append(_save(fig, f"{title}: task-space tracking", out_dir / "task_errors.png"))
 
     fig, axes = plt.subplots(2, 1, figsize=(9, 7), sharex=True)
-    for arm in range(2):
-        for j in range(7):
-            axes[arm].plot(t, logs["tau"][:, 7 * arm + j], label=f"joint {j + 1}")
-        sat = np.any(np.abs(logs["tau_commanded"][:, 7 * arm:7 * arm + 7] - logs["tau"][:, 7 * arm:7 * arm + 7])
-                     > 1e-9, axis=1)
+    start = 0
+    for arm, (name, n_arm) in enumerate(arms):
+        cols = slice(start, start + n_arm)
+        start += n_arm
+        for j in range(n_arm):
+            axes[arm].plot(t, logs["tau"][:, cols.start + j], label=f"joint {j + 1}")
+        sat = np.any(np.abs(logs["tau_commanded"][:, cols] - logs["tau"][:, cols]) > 1e-9, axis=1)
         if sat.any():
             axes[arm].plot(t[sat], np.zeros(sat.sum()), "rx", label="saturated")
-        axes[arm].set_ylabel(f"iiwa_{arm + 1} torque [N m]")
+        axes[arm].set_ylabel(f"{name} torque [N m]")
         axes[arm].legend(fontsize=7, ncol=4)
     axes[1].set_xlabel("t [s]")
     paths.append(_save(fig, f"{title}: joint torques (applied)", out_dir / "joint_torques.png"))

@@ -32,7 +32,8 @@ def run_scenario_to_dir(scenario, out_dir, progress: bool = False):
     (out_dir / "metrics.json").write_text(json.dumps(result.metrics, indent=2))
     files.append(out_dir / "metrics.json")
     if len(result.logs["t"]) > 1:
-        files += plot_run(result.logs, out_dir, title=scenario.name)
+        model = loop.station.control_model
+        files += plot_run(result.logs, out_dir, title=scenario.name, arms=tuple(zip(model.arm_names, model.nq_arms)))
     if meshcat is not None:
         (out_dir / "replay.html").write_text(meshcat.StaticHtml())
         files.append(out_dir / "replay.html")

@@ -95,6 +95,13 @@ def write_report(rows, out_dir, plots=(), total_time=None, header_notes=(), repo
         "`python -c \"from dualarm_drake.analysis.reproduce import run_all; run_all('reproduction', "
         "report_path='REPRODUCTION.md')\"` from the repository root.",
         "",
+        "Rows 1-11 run two iiwa 14 arms (7 joints each, J 12x14). The lettered rows after them run the shipped",
+        "UR3e scenes with the scenarios' boxes, seeds and gains (analysis/reproduce/claims_square.py,",
+        "claims_limits.py): S on dual_ur3e, the chapter's own square J (12x12) and its (3.40) without a null-space",
+        "term; R on dual_ur3e_rotated (bases turned 30 / 160 deg) with the box's centre of mass off-centre; M on",
+        "iiwa_ur3e (J 12x13); U a 6-joint arm's wrist singularity and effort limits. A row named after a 7-joint",
+        "row (S3 after 3) repeats its set point and its prediction on that scene.",
+        "",
     ]
     lines += list(header_notes)
     lines += ["", "| claim | equation | predicted | measured | tolerance | verdict |", "|---|---|---|---|---|---|"]
@@ -126,7 +133,8 @@ def write_report(rows, out_dir, plots=(), total_time=None, header_notes=(), repo
         "finite differences of its one-step map, each evaluation a Drake Simulator advanced by one period (1 ms) from",
         "a perturbed copy of the rest context (`dualarm_drake.analysis.linearization.linearize_step_map`). The state "
         "includes the",
-        "plant's [q; v] (28), the controller's discrete state (the force loop's filter h_f) and the wrist reading",
+        "plant's [q; v] (28 for two iiwa arms, 24 for two UR3e), the controller's discrete state (the force",
+        "loop's filter h_f) and the wrist reading",
         "h (12, the plant's sampled output, perturbed through an offset before the controller). The Lyapunov",
         "certificate is `pydrake.math.RealDiscreteLyapunovEquation` in balanced coordinates.",
     ]
