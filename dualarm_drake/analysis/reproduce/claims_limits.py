@@ -32,7 +32,7 @@ from dualarm_drake.analysis.reproduce.harness import Measurements, Row, state_at
 from dualarm_drake.analysis.rest import grasp_algebra
 from dualarm_drake.diagram.clik_alone import run_clik
 from dualarm_drake.diagram.loop import AddDualArmLoop
-from dualarm_drake.math.cooperative import CooperativeReference, grasp_poses_from_task
+from dualarm_drake.math.cooperative import CooperativeReference, CooperativeState, grasp_poses_from_task
 from dualarm_drake.station.closed_chain_ik import solve_grasp_configuration
 from dualarm_drake.station.singularities import ur3e_singularity_measures
 from dualarm_drake.station.station import MakeDualArmStation, object_estimate_from_station
@@ -72,8 +72,16 @@ def _rotation_rate(R_plus, R_minus, h):
 def wrist_reference(model, path, h=1e-4):
     """The task reference of `path` (poses at q(t)); v_ad by central differences;
     the relative rates zero (the relative pose changes slowly: the CLIK's K e takes it)."""
+    context = model.CreateDefaultContext()
+
+    def task_state(q):  # state_at with one context
+        model.plant.SetPositions(context, q)
+        k = model.calc(context, with_dynamics=False)
+        return CooperativeState.from_grasp_poses(k.X_WG1.translation(), k.X_WG1.rotation().matrix(),
+                                                 k.X_WG2.translation(), k.X_WG2.rotation().matrix())
+
     def ref(t):
-        s, sp, sm = state_at(model, path(t)), state_at(model, path(t + h)), state_at(model, path(t - h))
+        s, sp, sm = task_state(path(t)), task_state(path(t + h)), task_state(path(t - h))
         v = np.r_[(sp.p_a - sm.p_a) / (2 * h), _rotation_rate(sp.R_a, sm.R_a, h)]
         return CooperativeReference(p_ad=s.p_a, R_ad=s.R_a, v_ad=v, p_rd_a=s.p_r_a, R_rd1=s.R_r1,
                                     pdot_rd_a=Z3, omega_rd1=Z3)
