@@ -90,8 +90,8 @@ def write_report(rows, out_dir, plots=(), total_time=None, header_notes=(), repo
         "",
         "Verdict: *agrees* when |measured - predicted| is within the stated tolerance; *DISAGREES* otherwise,",
         "with the reason found (see \"Rows that disagree\"). Where the chapter and docs/method.md differ, the",
-        "prediction is docs/method.md's and the row says what the chapter's statement would give; rows 8f and 11a",
-        "test the chapter's statement itself. Regenerate this file with",
+        "prediction is docs/method.md's and the row says what the chapter's statement would give; rows 8f, 11a",
+        "and S11a test the chapter's statement itself. Regenerate this file with",
         "`python -c \"from dualarm_drake.analysis.reproduce import run_all; run_all('reproduction', "
         "report_path='REPRODUCTION.md')\"` from the repository root.",
         "",
