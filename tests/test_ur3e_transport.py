@@ -2,12 +2,7 @@
 UR3e) in the real Simulator: the object goes where the scenario says with the
 grasp held, no commanded torque leaves the effort limits (the peak share is
 measured, for both laws on the square case), and at rest the filtered law
-commands the static torques g + J^T W# g_o of tests/ur3e_statics.py.
-
-These need the station that takes its arms from the scene and per-arm seeds
-(station.q_seeds, issue 10 item 1); before that lands they are skipped."""
-
-import dataclasses
+commands the static torques g + J^T W# g_o of tests/ur3e_statics.py."""
 
 import numpy as np
 import pytest
@@ -15,13 +10,8 @@ from pydrake.math import RigidTransform, RollPitchYaw, RotationMatrix
 from ur3e_statics import SceneArms, static_hold
 
 from dualarm_drake.station.resources import model_path
-from dualarm_drake.station.station import StationConfig
 
-pytestmark = [
-    pytest.mark.slow,
-    pytest.mark.skipif("q_seeds" not in {f.name for f in dataclasses.fields(StationConfig)},
-                       reason="needs the station with arms from the scene and station.q_seeds (issue 10 item 1)"),
-]
+pytestmark = pytest.mark.slow
 
 RUNS = [("transport_ur3e", "filtered"), ("transport_ur3e", "pd"), ("transport_mixed", "filtered")]
 SCENES = {"transport_ur3e": "dual_ur3e.dmd.yaml", "transport_mixed": "iiwa_ur3e.dmd.yaml"}

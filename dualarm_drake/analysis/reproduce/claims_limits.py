@@ -40,7 +40,7 @@ from dualarm_drake.station.station import MakeDualArmStation, object_estimate_fr
 Z3 = np.zeros(3)
 K_CLIK = 50.0
 WRIST_SWEEP = 0.4  # rad: arm 1's q5 goes from -WRIST_SWEEP to +WRIST_SWEEP, through the wrist set q5 = 0
-STEP_Y = (0.02, 0.05)  # m: the sideways set-point steps of U12c (the box's set point moved in y)
+STEP_Y = (0.02, 0.05, 0.12)  # m: the sideways set-point steps of U12c (the box's set point moved in y)
 
 
 # ---------------------------------------------------------------------------
@@ -340,7 +340,8 @@ def claim_U12c(m: Measurements) -> Row:
                "; ".join(parts), f"first tick to {tol:g} relative (worst {worst:.1g})", bool(worst <= tol),
                notes="constant q_d closing the chain with the box's set point moved sideways (y), start at rest at "
                      "q0, 1.5 s; the plant applies the clamped torque; saturated samples: steps with a joint at "
-                     "its limit",
+                     "its limit. Unlike the iiwa's 2 cm step (docs/method.md, torque limits: the clamped filtered "
+                     "loop does not recover), the UR3e's clamped filtered loop recovers from every step here",
                data=dict(steps=data, worst=worst, limits=limits))
 
 

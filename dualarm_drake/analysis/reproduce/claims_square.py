@@ -115,6 +115,7 @@ def claim_S3(m: Measurements) -> Row:
 def claim_S4a(m: Measurements) -> Row:
     sm = ur3e(m)
     row = claim_4a(sm)
+    row.equation = "(3.40), (3.43)"
     return _again(row, "S4a", "dual_ur3e", sm,
                   notes="the chapter's (3.40), no null-space term (J square: (J^T)# = J^-T, N = 0); same set point "
                         f"as S3; force ratio filtered/PD {row.data['ratio']:.2g}")
@@ -259,6 +260,7 @@ def claim_R3(m: Measurements) -> Row:
 def claim_R4a(m: Measurements) -> Row:
     sm = ur3e_rotated(m)
     row = claim_4a(sm)
+    row.equation = "(3.40), (3.43)"
     return _again(row, "R4a", "dual_ur3e_rotated", sm,
                   notes=f"as R3; the chapter's (3.40) (projector \"none\"); force ratio filtered/PD "
                         f"{row.data['ratio']:.2g}")
