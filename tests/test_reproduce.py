@@ -507,8 +507,12 @@ def test_11g_integral_action_removes_the_bias(m, model):
 
 
 def test_every_claim_has_a_row_and_the_report_links_its_plots(tmp_path):
-    claims = {f.__name__.split("_")[1].rstrip("abcdefg") for f in R.CLAIMS}
+    names = [f.__name__.split("_")[1] for f in R.CLAIMS]
+    claims = {n.rstrip("abcdefg") for n in names if n[0].isdigit()}
     assert claims == {str(i) for i in range(1, 12)}
+    # the issue-10 rows (tests/test_square_case.py, test_singular_ur3e.py): S, R, M, U after the numbered ones
+    lettered = [n for n in names if not n[0].isdigit()]
+    assert {n[0] for n in lettered} == set("SRMU") and names[-len(lettered):] == lettered
     rows = [R.Row("3", "a | b", "(3.39)", "1", "1.0001", "1e-3", True, notes="n"),
             R.Row("8f", "c", "(3.63)", "2", "700", "1 %", False, disagreement="the chapter omits the bound")]
     (tmp_path / "x.png").write_bytes(b"")
