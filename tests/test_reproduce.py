@@ -507,8 +507,12 @@ def test_11g_integral_action_removes_the_bias(m, model):
 
 
 def test_every_claim_has_a_row_and_the_report_links_its_plots(tmp_path):
-    claims = {f.__name__.split("_")[1].rstrip("abcdefg") for f in R.CLAIMS}
+    names = [f.__name__.split("_")[1] for f in R.CLAIMS]
+    claims = {n.rstrip("abcdefg") for n in names if n[0].isdigit()}
     assert claims == {str(i) for i in range(1, 12)}
+    # the issue-10 rows (tests/test_square_case.py, test_singular_ur3e.py): S, R, M, U after the numbered ones
+    lettered = [n for n in names if not n[0].isdigit()]
+    assert {n[0] for n in lettered} == set("SRMU") and names[-len(lettered):] == lettered
     rows = [R.Row("3", "a | b", "(3.39)", "1", "1.0001", "1e-3", True, notes="n"),
             R.Row("8f", "c", "(3.63)", "2", "700", "1 %", False, disagreement="the chapter omits the bound")]
     (tmp_path / "x.png").write_bytes(b"")
@@ -592,7 +596,8 @@ def test_run_all_writes_the_report_and_plots(m, tmp_path, capsys):
     rows = R.run_all(tmp_path / "out", report_path=tmp_path / "REPRODUCTION.md", measurements=m)
     out = capsys.readouterr().out
     assert len(rows) == len(R.CLAIMS)
-    assert {r.claim for r in rows if not r.passed} == {"8f", "11a", "11f"}  # the documented disagreements
+    # the documented disagreements (S5a, S5b, S8d, U1e: tests/test_square_case.py, test_singular_ur3e.py)
+    assert {r.claim for r in rows if not r.passed} == {"8f", "11a", "11f", "S5a", "S5b", "S8d", "U1e"}
     text = (tmp_path / "REPRODUCTION.md").read_text()
     pngs = sorted(p.name for p in (tmp_path / "out").glob("*.png"))
     assert len(pngs) >= 6

@@ -7,6 +7,7 @@ from pathlib import Path
 
 from dualarm_drake.analysis.reproduce.claims_clik import claim_1a, claim_1b, claim_1c, claim_1d, claim_2a, claim_2b
 from dualarm_drake.analysis.reproduce.claims_force import claim_8a, claim_8b, claim_8c, claim_8d, claim_8e, claim_8f
+from dualarm_drake.analysis.reproduce.claims_limits import LIMIT_CLAIMS
 from dualarm_drake.analysis.reproduce.claims_rest import (
     claim_3,
     claim_4a,
@@ -18,6 +19,7 @@ from dualarm_drake.analysis.reproduce.claims_rest import (
     claim_6c,
     claim_7,
 )
+from dualarm_drake.analysis.reproduce.claims_square import SQUARE_CLAIMS
 from dualarm_drake.analysis.reproduce.claims_stability import (
     claim_9a,
     claim_9b,
@@ -38,6 +40,9 @@ CLAIMS = [
     claim_1a, claim_1b, claim_1c, claim_1d, claim_2a, claim_2b, claim_3, claim_4a, claim_4b, claim_5a, claim_5b,
     claim_6a, claim_6b, claim_6c, claim_7, claim_8a, claim_8b, claim_8c, claim_8d, claim_8e, claim_8f,
     claim_9a, claim_9b, claim_10, claim_11a, claim_11b, claim_11c, claim_11d, claim_11e, claim_11f, claim_11g,
+    # issue 10: the square case (S), rotated bases + off-centre COM (R), the mixed pair (M), the UR3e's
+    # singularities and torque limits (U)
+    *SQUARE_CLAIMS, *LIMIT_CLAIMS,
 ]
 
 
@@ -85,10 +90,17 @@ def write_report(rows, out_dir, plots=(), total_time=None, header_notes=(), repo
         "",
         "Verdict: *agrees* when |measured - predicted| is within the stated tolerance; *DISAGREES* otherwise,",
         "with the reason found (see \"Rows that disagree\"). Where the chapter and docs/method.md differ, the",
-        "prediction is docs/method.md's and the row says what the chapter's statement would give; rows 8f and 11a",
-        "test the chapter's statement itself. Regenerate this file with",
+        "prediction is docs/method.md's and the row says what the chapter's statement would give; rows 8f, 11a",
+        "and S11a test the chapter's statement itself. Regenerate this file with",
         "`python -c \"from dualarm_drake.analysis.reproduce import run_all; run_all('reproduction', "
         "report_path='REPRODUCTION.md')\"` from the repository root.",
+        "",
+        "Rows 1-11 run two iiwa 14 arms (7 joints each, J 12x14). The lettered rows after them run the shipped",
+        "UR3e scenes with the scenarios' boxes, seeds and gains (analysis/reproduce/claims_square.py,",
+        "claims_limits.py): S on dual_ur3e, the chapter's own square J (12x12) and its (3.40) without a null-space",
+        "term; R on dual_ur3e_rotated (bases turned 30 / 160 deg) with the box's centre of mass off-centre; M on",
+        "iiwa_ur3e (J 12x13); U a 6-joint arm's wrist singularity and effort limits. A row named after a 7-joint",
+        "row (S3 after 3) repeats its set point and its prediction on that scene.",
         "",
     ]
     lines += list(header_notes)
@@ -121,7 +133,8 @@ def write_report(rows, out_dir, plots=(), total_time=None, header_notes=(), repo
         "finite differences of its one-step map, each evaluation a Drake Simulator advanced by one period (1 ms) from",
         "a perturbed copy of the rest context (`dualarm_drake.analysis.linearization.linearize_step_map`). The state "
         "includes the",
-        "plant's [q; v] (28), the controller's discrete state (the force loop's filter h_f) and the wrist reading",
+        "plant's [q; v] (28 for two iiwa arms, 24 for two UR3e), the controller's discrete state (the force",
+        "loop's filter h_f) and the wrist reading",
         "h (12, the plant's sampled output, perturbed through an offset before the controller). The Lyapunov",
         "certificate is `pydrake.math.RealDiscreteLyapunovEquation` in balanced coordinates.",
     ]
