@@ -52,6 +52,7 @@ def _in_process(k_f, a, duration):
     """The scenario run here, set by hand (not through the sweep's paths)."""
     s = load_scenario("squeeze")
     s.controller.k_f, s.controller.force_filter_a, s.duration, s.replay = k_f, a, duration, False
+    s.checks = "warn"  # as the sweep sets it: K_F = 1.5 with a = 0 is past the bound on purpose
     try:
         return run_closed_loop(build_closed_loop(s))
     except SimulationFailed as e:
