@@ -51,7 +51,7 @@ def test_good_scenario_loads(tmp_path):
         (GOOD.replace("  p_Wa: [0.0, 0.0, 0.9]", "  p_Wa: [0.0, zero, 0.9]"),
          r"waypoints\[0\]\.p_Wa\[1\]: expected a number"),
         (GOOD.replace("duration: 0.2", "duration: fast"), r"^.*duration: expected a number"),
-        (GOOD.replace("  duration: 0.1\n", ""), r"waypoints\[0\]: missing required field 'duration'"),
+        (GOOD.replace("  duration: 0.1\n", ""), r"waypoints\[0\]\.duration: missing required field 'duration'"),
         (GOOD.replace("  duration: 0.1", "  duration: .nan"), r"waypoints\[0\]\.duration: must be finite"),
         (GOOD.replace("  duration: 0.1", "  duration: -0.1"), r"waypoint 0 \('lift'\).*duration"),
         (GOOD.replace("duration: 0.2", "duration: -1.0"), r"duration must be a positive"),

@@ -66,8 +66,12 @@ def at_path(path: str, message: str) -> str:
     return f"{'.'.join(parts)}: {message}"
 
 
-def check_raw(value, tp, path: str) -> None:
-    """Checks raw YAML `value` against type `tp`, raising ScenarioError at `path`."""
+def check_raw(value, tp, path: str, required: dict | None = None, root: str = "top level") -> None:
+    """Checks raw YAML `value` against type `tp`, raising ScenarioError at `path`.
+    `required` maps a dataclass to the fields a file must give (default: the
+    scenario's); `root` names the top level in messages.  The sweep file's
+    schema is checked by the same rules (app.sweep.spec)."""
+    required = _REQUIRED if required is None else required
     if tp is schema.Transform:  # a pose that must be given (e.g. station.object.X_WO)
         if value is None:
             raise ScenarioError(f"{path}: expected a Transform mapping, got null")
@@ -82,21 +86,21 @@ def check_raw(value, tp, path: str) -> None:
         args = [a for a in typing.get_args(tp) if a is not type(None)]
         if value is None:
             return
-        return check_raw(value, args[0], path)
+        return check_raw(value, args[0], path, required, root)
     if dataclasses.is_dataclass(tp):
         if not isinstance(value, dict):
-            raise ScenarioError(f"{path or 'top level'}: expected a mapping of {_type_name(tp)} fields, got {value!r}")
+            raise ScenarioError(f"{path or root}: expected a mapping of {_type_name(tp)} fields, got {value!r}")
         fields = {f.name: f for f in dataclasses.fields(tp)}
         unknown = sorted(set(value) - set(fields), key=str)
         if unknown:
-            raise ScenarioError(f"{path or 'top level'}: unknown key(s) {unknown}; known keys: {sorted(fields)}")
-        for name in _REQUIRED.get(tp, ()):
+            raise ScenarioError(f"{path or root}: unknown key(s) {unknown}; known keys: {sorted(fields)}")
+        for name in required.get(tp, ()):
             if name not in value:
-                raise ScenarioError(f"{path}: missing required field '{name}'")
+                raise ScenarioError(f"{path + '.' if path else ''}{name}: missing required field '{name}'")
         hints = typing.get_type_hints(tp)
         for name, item in value.items():
             where = f"{path}.{name}" if path else name
-            check_raw(item, hints[name], where)
+            check_raw(item, hints[name], where, required, root)
             n = _LENGTHS.get((tp, name))
             if n is not None and isinstance(item, list) and len(item) != n:
                 raise ScenarioError(f"{where}: expected {n} numbers, got {len(item)}")
@@ -106,7 +110,7 @@ def check_raw(value, tp, path: str) -> None:
             raise ScenarioError(f"{path}: expected a list, got {value!r}")
         (item_tp,) = typing.get_args(tp) or (typing.Any,)
         for i, item in enumerate(value):
-            check_raw(item, item_tp, f"{path}[{i}]")
+            check_raw(item, item_tp, f"{path}[{i}]", required, root)
         return
     if tp is float:
         if isinstance(value, bool) or not isinstance(value, (int, float)):

@@ -43,6 +43,7 @@ import yaml
 from pydrake.common.yaml import yaml_dump_typed, yaml_load_typed
 
 from dualarm_drake.app.scenario import Scenario, ScenarioError, load_scenario, validate_scenario
+from dualarm_drake.app.scenario_yaml import check_raw
 
 SWEEP_DIR = Path(__file__).resolve().parents[2] / "sweeps"
 VARIATIONS = ("grid", "list", "random")
@@ -99,44 +100,12 @@ _REQUIRED = {SweepSpec: ("scenario", "parameters", "metrics"), Parameter: ("path
 
 
 def _check_raw(value, tp, path):
-    """The raw YAML against the dataclass schema: unknown keys, missing fields, types."""
-    origin = typing.get_origin(tp)
-    if origin is typing.Union:
-        if value is None:
-            return
-        return _check_raw(value, [a for a in typing.get_args(tp) if a is not type(None)][0], path)
-    if dataclasses.is_dataclass(tp):
-        if not isinstance(value, dict):
-            raise SweepError(f"{path or 'sweep'}: expected a mapping of {tp.__name__} fields, got {value!r}")
-        names = {f.name for f in dataclasses.fields(tp)}
-        unknown = sorted(set(value) - names)
-        if unknown:
-            raise SweepError(f"{path or 'sweep'}: unknown key(s) {unknown}; known keys: {sorted(names)}")
-        for name in _REQUIRED.get(tp, ()):
-            if name not in value:
-                raise SweepError(f"{path + '.' if path else ''}{name}: missing required field")
-        hints = typing.get_type_hints(tp)
-        for name, item in value.items():
-            _check_raw(item, hints[name], f"{path}.{name}" if path else name)
-        return
-    if origin is list:
-        if not isinstance(value, list):
-            raise SweepError(f"{path}: expected a list, got {value!r}")
-        (item_tp,) = typing.get_args(tp)
-        for i, item in enumerate(value):
-            _check_raw(item, item_tp, f"{path}[{i}]")
-        return
-    if tp is float:
-        if isinstance(value, bool) or not isinstance(value, (int, float)) or not np.isfinite(value):
-            raise SweepError(f"{path}: expected a finite number, got {value!r}")
-    elif tp is int:
-        if isinstance(value, bool) or not isinstance(value, int):
-            raise SweepError(f"{path}: expected an integer, got {value!r}")
-    elif tp is bool:
-        if not isinstance(value, bool):
-            raise SweepError(f"{path}: expected true or false, got {value!r}")
-    elif tp is str and not isinstance(value, str):
-        raise SweepError(f"{path}: expected a string, got {value!r}")
+    """The raw YAML against the dataclass schema (unknown keys, missing fields,
+    types), by the scenario file's rules (app.scenario_yaml.check_raw)."""
+    try:
+        check_raw(value, tp, path, required=_REQUIRED, root="sweep")
+    except ScenarioError as e:
+        raise SweepError(str(e)) from None
 
 
 # ---------------------------------------------------------------------------
