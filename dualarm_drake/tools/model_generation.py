@@ -11,7 +11,6 @@ collision primitives and mesh extents recorded in the table.  There is no
 collision geometry: the object is welded, not held by contact.
 """
 
-import json
 from pathlib import Path
 
 from dualarm_drake.station.resources import models_dir
@@ -31,22 +30,7 @@ _GREY = "0.55 0.55 0.58 1"
 def load_parameters(path: Path | None = None) -> dict:
     """The iiwa 14 parameter table (a dict), checked for the fields the model needs."""
     path = Path(path) if path is not None else models_dir() / PARAMETER_FILE
-    try:
-        params = json.loads(path.read_text())
-    except FileNotFoundError:
-        raise FileNotFoundError(f"iiwa parameter table not found: {path}") from None
-    except json.JSONDecodeError as e:
-        raise ValueError(f"iiwa parameter table {path} is not valid JSON: {e}") from None
-    for key in ("links", "joints", "flange_offset_z", "nominal_q"):
-        if key not in params:
-            raise ValueError(f"iiwa parameter table {path} lacks the field '{key}'")
-    for name in ARM_LINKS:
-        if name not in params["links"]:
-            raise ValueError(f"iiwa parameter table {path} lacks links.{name}")
-    for name in ARM_JOINTS:
-        if name not in params["joints"]:
-            raise ValueError(f"iiwa parameter table {path} lacks joints.{name}")
-    return params
+    return sdf.read_table(path, "iiwa", ("links", "joints", "flange_offset_z", "nominal_q"), ARM_LINKS, ARM_JOINTS)
 
 
 def _visuals(params: dict, link: str) -> list[str]:

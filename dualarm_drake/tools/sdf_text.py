@@ -1,6 +1,29 @@
 """SDFormat text of a serial arm's elements, shared by the model generators
 (model_generation for the iiwa 14, ur3e_model for the UR3e): one writer per
-element, so that both models are written the same way."""
+element, so that both models are written the same way; and the reader of
+their parameter tables."""
+
+import json
+from pathlib import Path
+
+
+def read_table(path: Path, robot: str, keys, links, joints) -> dict:
+    """A robot's parameter table (JSON), checked for the top-level `keys` and
+    for every link and joint the model is built from; errors name the field."""
+    try:
+        params = json.loads(Path(path).read_text())
+    except FileNotFoundError:
+        raise FileNotFoundError(f"{robot} parameter table not found: {path}") from None
+    except json.JSONDecodeError as e:
+        raise ValueError(f"{robot} parameter table {path} is not valid JSON: {e}") from None
+    for key in keys:
+        if key not in params:
+            raise ValueError(f"{robot} parameter table {path} lacks the field '{key}'")
+    for section, names in (("links", links), ("joints", joints)):
+        for name in names:
+            if name not in params[section]:
+                raise ValueError(f"{robot} parameter table {path} lacks {section}.{name}")
+    return params
 
 
 def vec(values) -> str:

@@ -22,7 +22,6 @@ cylinders; there is no collision geometry (the object is welded, not held by
 contact).
 """
 
-import json
 import math
 from pathlib import Path
 
@@ -60,21 +59,9 @@ _BLUE_LINKS = ("ur_shoulder_link", "ur_wrist_1_link", "ur_wrist_3_link")
 def load_ur3e_parameters(path: Path | None = None) -> dict:
     """The UR3e parameter table (a dict), checked for the fields the model needs."""
     path = Path(path) if path is not None else models_dir() / PARAMETER_FILE
-    try:
-        params = json.loads(path.read_text())
-    except FileNotFoundError:
-        raise FileNotFoundError(f"UR3e parameter table not found: {path}") from None
-    except json.JSONDecodeError as e:
-        raise ValueError(f"UR3e parameter table {path} is not valid JSON: {e}") from None
-    for key in ("links", "joints", "tool0", "fk_check", "visual_cylinders"):
-        if key not in params:
-            raise ValueError(f"UR3e parameter table {path} lacks the field '{key}'")
-    for name in UR3E_LINKS:
-        if name not in params["links"]:
-            raise ValueError(f"UR3e parameter table {path} lacks links.{name}")
+    params = sdf.read_table(path, "UR3e", ("links", "joints", "tool0", "fk_check", "visual_cylinders"),
+                            UR3E_LINKS, UR3E_JOINTS)
     for name in UR3E_JOINTS:
-        if name not in params["joints"]:
-            raise ValueError(f"UR3e parameter table {path} lacks joints.{name}")
         for field in ("parent", "child", "xyz", "rpy", "axis", "lower", "upper", "velocity", "effort"):
             if field not in params["joints"][name]:
                 raise ValueError(f"UR3e parameter table {path} lacks joints.{name}.{field}")
