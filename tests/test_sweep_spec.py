@@ -166,8 +166,20 @@ def test_the_payload_carries_the_scenario_exactly():
 
 
 def test_the_shipped_sweeps_load():
-    for name, n in (("force_loop_stability", 24 * 7), ("model_errors", 12)):
+    for name, n in (("force_loop_stability", 24 * 7), ("model_errors", 12), ("fault_monte_carlo", 24)):
         assert len(load_sweep(name).runs) == n
+
+
+def test_the_fault_monte_carlo_draws_land_on_the_fault_fields():
+    sweep = load_sweep("fault_monte_carlo")
+    draws = np.array([[run["params"][p] for p in ("faults.wrist_bias[0]", "faults.wrist_noise_sigma[0]",
+                                                   "faults.object_com_error[0]")] for run in sweep.runs])
+    assert np.all(np.abs(draws[:, 0]) <= 5.0) and np.all((0.0 <= draws[:, 1]) & (draws[:, 1] <= 2.0))
+    assert len(np.unique(draws[:, 0])) == len(draws)  # random, not a grid
+    s = apply_parameters(sweep.base, sweep.runs[3]["params"])
+    assert s.faults.wrist_bias[0] == draws[3, 0] and s.faults.wrist_bias[1:] == [0.0] * 11
+    assert s.faults.wrist_noise_sigma[0] == draws[3, 1] and s.faults.object_com_error[0] == draws[3, 2]
+    s.faults.validate()
 
 
 class _Stream(io.StringIO):
