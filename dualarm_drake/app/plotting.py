@@ -256,7 +256,9 @@ def plot_lyapunov(r, path, fmt="png"):
     if has_o:
         axes[1].plot(tm, np.diff(V_o) / np.diff(t), color="C1", ls="--", lw=1.2, label=r"$dV_o/dt$")
     axes[1].plot(tm, -b.dissipation_mid, color="C2", ls="--", label=r"$-\dot q^T K_d \dot q$")
-    axes[1].plot(tm, s_mid, color="C4", ls=":", label=r"supply $\dot q^T K_d \dot q_d + \tilde q^T K_p \dot q_d$")
+    supply_label = r"supply $\dot q^T K_d \dot q_d + \tilde q^T K_p \dot q_d$" + (
+        r" $+ \dot q^T \tau_{ff}$" if r.scenario.controller.inertia_feedforward else "")
+    axes[1].plot(tm, s_mid, color="C4", ls=":", label=supply_label)
     axes[1].plot(tm, s_mid - b.dissipation_mid, color="k", lw=0.8, ls="-.", label="dissipation + supply")
     axes[1].set_ylabel("power [W]")
     axes[1].legend(fontsize=7, ncol=2)
@@ -266,9 +268,10 @@ def plot_lyapunov(r, path, fmt="png"):
         series.append((r"$V_o$: the same", bo.residual - s_mid, {"color": "C1", "ls": "--"}))
     _log_floor(axes[2], tm, series, 1e-9, "W")
     if r.scenario.controller.inertia_feedforward:
-        axes[2].text(0.99, 0.97, "inertia_feedforward: the power of its torque is not in the supply term\n"
-                     "(the residual while the reference moves)", transform=axes[2].transAxes, ha="right",
-                     va="top", fontsize=7, color="0.35")
+        axes[2].text(0.99, 0.97, r"inertia_feedforward: the supply holds $\dot q^T \tau_{ff}$, with $\ddot q_d$ "
+                     "differenced over the log period\n(the controller differences over its own: the residual "
+                     "while the reference moves)", transform=axes[2].transAxes, ha="right", va="top", fontsize=7,
+                     color="0.35")
     axes[2].set_ylabel("balance residual [W]")
     axes[2].set_xlabel("t [s]")
     axes[2].legend(fontsize=7, loc="upper left")

@@ -119,8 +119,9 @@ def verdict(prediction: dict | None, failure: str | None) -> dict:
 def energy_channels(loop, logs: dict) -> dict:
     """V_o (3.56) along the run (analysis.energy.lyapunov_from_log, its own
     route) and the supply of a moving set point,
-    qdot^T Kd qdot_d + q~^T Kp qdot_d, so that dV/dt = -qdot^T Kd qdot + supply
-    can be drawn (app.analyze states the same balance)."""
+    qdot^T Kd qdot_d + q~^T Kp qdot_d (+ qdot^T tau_ff with the inertia
+    feed-forward), so that dV/dt = -qdot^T Kd qdot + supply can be drawn
+    (app.analyze states the same balance)."""
     from dualarm_drake.analysis.energy import lyapunov_from_log
     from dualarm_drake.station.station import object_estimate_from_station
 
@@ -134,7 +135,32 @@ def energy_channels(loop, logs: dict) -> dict:
     q_tilde = logs["q_d"] - logs["x"][:, :n]
     kp, kd = np.asarray(cfg.kp, dtype=float), np.asarray(cfg.kd, dtype=float)
     supply = np.einsum("ij,j,ij->i", v, kd, logs["qdot_d"]) + np.einsum("ij,j,ij->i", q_tilde, kp, logs["qdot_d"])
+    if cfg.inertia_feedforward:
+        supply += feedforward_power(station.control_model, logs["x"][:, :n], v, logs["qdot_d"], logs["t"])
     return {"V_o": log.V_o[:, None], "supply": supply[:, None]}
+
+
+def feedforward_power(model, q, v, qdot_d, t) -> np.ndarray:
+    """qdot^T tau_ff at each log sample: the power that the [extension] inertia
+    feed-forward M(q) qddot_d + C(q, qdot_d) qdot_d feeds into V (3.44), from the
+    controller's own law (controller_law.inertia_feedforward) on the control
+    model.  qddot_d is the backward difference over the log period, where the
+    controller differences over its own period: the balance closes to that
+    difference (the plot's residual)."""
+    from dualarm_drake.systems.controller_law import inertia_feedforward
+
+    plant = model.plant
+    context = plant.CreateDefaultContext()
+    power = np.zeros(len(t))
+    for k in range(len(t)):
+        plant.SetPositions(context, q[k])
+        plant.SetVelocities(context, qdot_d[k])
+        M = plant.CalcMassMatrix(context)
+        C_qdot_d = plant.CalcBiasTerm(context)  # C(q, qdot_d) qdot_d
+        previous, dt = (qdot_d[k - 1], t[k] - t[k - 1]) if k > 0 else (qdot_d[k], 1.0)
+        tau_ff = inertia_feedforward.py_func(M, C_qdot_d, qdot_d[k], previous, k > 0, dt)
+        power[k] = v[k] @ tau_ff
+    return power
 
 
 def summarize(loop, logs: dict, metrics: dict) -> dict:
