@@ -307,6 +307,9 @@ def test_actuation_is_clipped_and_saturation_flagged(parts, mode):
         (dict(integral_gain=-1.0), "integral_gain"),
         (dict(period=0.0), "period"),
         (dict(initial_h_int=[0.0] * 3), "initial_h_int"),
+        (dict(sigma_threshold=-0.01), "controller.sigma_threshold"),
+        (dict(lambda_max=float("inf")), "controller.lambda_max"),
+        (dict(lambda_max="0.1"), "controller.lambda_max"),
     ],
 )
 def test_bad_config_names_the_field(parts, change, field):

@@ -67,12 +67,12 @@ class Case:
         self.h_int_command = np.array([3.0, -1.0, 2.0, 0.2, -0.1, 0.3])
         assert not np.any(self.M[:7, 7:]) and not np.any(self.M[7:, :7])  # arms only: block-diagonal
 
-    def law(self, mode, projector, filter_damping, feedforward, limits=None):
+    def law(self, mode, projector, filter_damping, feedforward, limits=None, **damping):
         return ControllerLaw(
             kp=self.kp, kd=self.kd, p_G1Ocm_G1=self.p_G1Ocm_G1, g_o_hat=self.g_o_hat,
             arm_gravity_factor=self.arm_gravity_factor,
             effort_limits=np.full(14, 1e4) if limits is None else limits, filtered=mode == "filtered",
-            projector=projector, filter_damping=filter_damping, feedforward=feedforward, period=PERIOD)
+            projector=projector, filter_damping=filter_damping, feedforward=feedforward, period=PERIOD, **damping)
 
     def inputs(self, force_loop, feedforward, has_previous, **change):
         x = dict(state=np.r_[self.q, self.v], q_d=self.q_d, qdot_d=self.qdot_d, Jd_WG1=self.Jd1, Jd_WG2=self.Jd2,
@@ -160,13 +160,17 @@ def test_feedforward_needs_its_inputs(case):
 
 @pytest.mark.parametrize("projector", ["dynamic", "euclidean", "none"])
 def test_rank_deficient_jacobian_raises(case, projector):
-    """A grasp Jacobian without rank makes (J^T)# undefined: the filtered law raises;
-    the pd law does not need (J^T)#."""
+    """A grasp Jacobian without rank makes the undamped (J^T)# undefined (lambda_max = 0):
+    the filtered law raises; the pd law does not need (J^T)#.  Damped (the default), it
+    stays finite and reports lambda_2^2 = lambda_max^2 (sigma_min = 0)."""
     c = case
     inputs = c.inputs(False, False, False, Jd_WG2=np.zeros((6, 14)))  # arm 2 lost all rank
     with pytest.raises(np.linalg.LinAlgError):
-        c.law("filtered", projector, False, False).torque(**inputs)
-    assert np.all(np.isfinite(c.law("pd", projector, False, False).torque(**inputs)))
+        c.law("filtered", projector, False, False, lambda_max=0.0).torque(**inputs)
+    assert np.all(np.isfinite(c.law("pd", projector, False, False, lambda_max=0.0).torque(**inputs)))
+    lambda2 = np.full(2, np.nan)
+    assert np.all(np.isfinite(c.law("filtered", projector, False, False).torque(**inputs, lambda2_out=lambda2)))
+    assert lambda2[0] == 0.0 and lambda2[1] == 0.1 ** 2
 
 
 def test_dynamic_projector_needs_positive_definite_M(case):
@@ -183,7 +187,8 @@ def test_dynamic_projector_needs_positive_definite_M(case):
     "change,field",
     [(dict(projector="x"), "projector"), (dict(kp=np.ones(13)), "kp"), (dict(kd=np.full(14, np.nan)), "kd"),
      (dict(p_G1Ocm_G1=np.zeros(2)), "p_G1Ocm_G1"), (dict(g_o_hat=np.zeros(3)), "g_o_hat"),
-     (dict(effort_limits=np.ones(12)), "effort_limits")],
+     (dict(effort_limits=np.ones(12)), "effort_limits"), (dict(sigma_threshold=-0.1), "sigma_threshold"),
+     (dict(lambda_max=np.nan), "lambda_max")],
 )
 def test_bad_law_names_the_field(change, field):
     args = dict(kp=np.ones(14), kd=np.ones(14), p_G1Ocm_G1=np.zeros(3), g_o_hat=np.zeros(6), arm_gravity_factor=1.0,

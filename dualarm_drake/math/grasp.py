@@ -112,9 +112,10 @@ def cholesky_solve_in_place(L, b):
 
 
 @compiled
-def _solve_normal_equations(J, X):
-    """y = G^-1 b for [G | b] = J X^T with X = [A J^T | A t]^T (m + 1 rows): the
-    normal equations (J A J^T) y = J A t of (J^T)# t with the weight A (I or M^-1)."""
+def _solve_normal_equations(J, X, lambda2):
+    """y = (G + lambda2 I)^-1 b for [G | b] = J X^T with X = [A J^T | A t]^T (m + 1 rows):
+    the normal equations (J A J^T + lambda2 I) y = J A t of (J^T)# t with the weight A
+    (I or M^-1), damped by lambda2 >= 0 (lambda2 = 0: G itself, untouched)."""
     m, n = J.shape
     G_b = np.empty((m, m + 1))
     for i in range(m):
@@ -123,6 +124,9 @@ def _solve_normal_equations(J, X):
             for k in range(n):
                 s += J[i, k] * X[j, k]
             G_b[i, j] = s
+    if lambda2 != 0.0:
+        for i in range(m):
+            G_b[i, i] += lambda2
     y = G_b[:, m].copy()
     cholesky_solve_in_place(cholesky_factor(G_b), y)  # G = G_b[:, :m]: only its lower triangle is read
     return y
@@ -192,22 +196,25 @@ def centre_of_mass_in_world(X_WG1, p_G1Ocm_G1):
 
 
 @compiled
-def transpose_pinv_times(J, t):
-    """(J^T)# t = (J J^T)^-1 J t (docs/method.md section 5), for a full-row-rank J (one
-    arm's J_i, 6x7).  Raises numpy.linalg.LinAlgError if J J^T is not positive definite."""
-    return _solve_normal_equations(J, _rows_and(J, t))
+def transpose_pinv_times(J, t, lambda2=0.0):
+    """(J^T)# t = (J J^T + lambda2 I)^-1 J t (docs/method.md section 5): for lambda2 = 0
+    (the default) the pseudo-inverse of a full-row-rank J (one arm's J_i, 6x7), for
+    lambda2 > 0 the damped one.  Raises numpy.linalg.LinAlgError if J J^T + lambda2 I
+    is not positive definite."""
+    return _solve_normal_equations(J, _rows_and(J, t), lambda2)
 
 
 @compiled
-def dynamically_consistent_transpose_pinv_times(J, M, t):
-    """(J^T)#_M t = (J M^-1 J^T)^-1 J M^-1 t (docs/method.md section 5), M symmetric
-    positive definite (one arm's M_i, 7x7).  Raises numpy.linalg.LinAlgError if M
-    or J M^-1 J^T is not positive definite."""
+def dynamically_consistent_transpose_pinv_times(J, M, t, lambda2=0.0):
+    """(J^T)#_M t = (J M^-1 J^T + lambda2 I)^-1 J M^-1 t (docs/method.md section 5), M
+    symmetric positive definite (one arm's M_i, 7x7), lambda2 >= 0 the damping (default
+    0: undamped).  Raises numpy.linalg.LinAlgError if M or J M^-1 J^T + lambda2 I is not
+    positive definite."""
     X = _rows_and(J, t)
     L = cholesky_factor(M)
     for r in range(X.shape[0]):
         cholesky_solve_in_place(L, X[r])  # X = [M^-1 J^T | M^-1 t]^T
-    return _solve_normal_equations(J, X)
+    return _solve_normal_equations(J, X, lambda2)
 
 
 # ---------------------------------------------------------------------------

@@ -29,6 +29,12 @@ and the object's weight -m^ g_vec (m^ = object_mass_factor * mass) at the
 estimated centre of mass p_o = p_1 + R_1 p_G1Ocm_G1, so that (3.52) and (3.59)
 can be reproduced.
 
+Singularities.  Per arm, (J_i^T)# is damped like the CLIK's J#: J_i J_i^T (or
+J_i M_i^-1 J_i^T) + lambda_i^2 I, lambda_i^2 = (1 - (sigma_min(J_i) /
+sigma_threshold)^2) lambda_max^2 below `sigma_threshold` and exactly 0 above it
+(controller_law; the law is then bit for bit the undamped one).  The "damped"
+output says which arm is damped, "sigma_min" gives sigma_min(J_i).
+
 Force measurement.  h_f is the internal force the loop uses:
 
   h_f = a h_f[k-1] + (1 - a) V# h     (first-order low-pass, a = force_filter_a;
@@ -59,8 +65,9 @@ Implementation.  The law is written once, in systems/controller_law.py
 (compiled), over the grasp maps of math/grasp.py.  One cache entry per context
 holds a plant context of the control model and everything one tick computes
 (the Drake queries at the measured q, h_f, the torques), shared by the outputs
-and the updates.  A grasp Jacobian that loses rank at the measured q makes
-(J^T)# undefined: the evaluation raises RuntimeError saying so.
+and the updates.  With lambda_max = 0 (undamped), a grasp Jacobian that loses
+rank at the measured q makes (J^T)# undefined: the evaluation raises
+RuntimeError saying so.
 
 Discrete state (only with force_loop = True): one group of 13 numbers
   [h_f (6); z (6); primed (1)]   (primed = 0 until the first update);
@@ -86,6 +93,8 @@ from dualarm_drake.station.station import ObjectEstimate
 from dualarm_drake.systems.controller_law import (
     PROJECTORS,
     ControllerLaw,
+    arm_jacobian,
+    arm_sigma_min,
     filtered_internal_force,
     internal_force_command,
 )
@@ -134,6 +143,11 @@ class ControllerConfig:
     period: float = 0.001
     # h_f at the first tick (the wrist reading is no measurement then); None: h_int_d.
     initial_h_int: typing.Optional[list[float]] = None
+    # Damped (J^T)# of the filtered law, per arm, as the CLIK's J# (clik.sigma_threshold, clik.lambda_max):
+    # lambda_i^2 = (1 - (sigma_min(J_i)/sigma_threshold)^2) lambda_max^2 below the threshold, 0 above it
+    # (lambda_max = 0: undamped, and a singular J_i raises).
+    sigma_threshold: float = 0.05
+    lambda_max: float = 0.1
 
     def validate(self, nq: int | None = None):
         """Raises ValueError naming the offending field; returns self.  With
@@ -167,6 +181,10 @@ class ControllerConfig:
             raise ValueError(f"controller.integral_gain must be a non-negative number, got {self.integral_gain}")
         if not (np.isfinite(self.period) and self.period > 0.0):
             raise ValueError(f"controller.period must be a positive number of seconds, got {self.period}")
+        for name in ("sigma_threshold", "lambda_max"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not (np.isfinite(v) and v >= 0.0):
+                raise ValueError(f"controller.{name} must be a non-negative number, got {v!r}")
         if self.initial_h_int is not None:
             h0 = np.asarray(self.initial_h_int, dtype=float)
             if h0.shape != (6,) or not np.all(np.isfinite(h0)):
@@ -190,6 +208,8 @@ class KinetostaticFilterController(LeafSystem):
         - actuation
         - tau_commanded
         - saturated
+        - sigma_min
+        - damped
 
     Ports (W = world frame; joints in the plant's order, arm 1 then arm 2):
 
@@ -208,6 +228,10 @@ class KinetostaticFilterController(LeafSystem):
     (out)
     saturated      n    1.0 where |tau_commanded| > effort limit, else 0.0   --    1
     (out)
+    sigma_min      2    sigma_min(J_WGi) of each arm's grasp Jacobian        --    -
+    (out)               (smallest singular value, linear rows in m)
+    damped (out)   2    1.0 where the filtered law damps arm i's (J_i^T)#    --    -
+                        (lambda_i > 0: sigma_min < sigma_threshold), else 0.0
     ============== ==== ==================================================== ===== ============
     """
 
@@ -236,7 +260,7 @@ class KinetostaticFilterController(LeafSystem):
             arm_gravity_factor=config.arm_gravity_factor, effort_limits=self._limits,
             filtered=config.mode == "filtered", projector=config.null_space_projector,
             filter_damping=config.filter_damping, feedforward=config.inertia_feedforward, period=config.period,
-            nq_arms=control_model.nq_arms,
+            nq_arms=control_model.nq_arms, sigma_threshold=config.sigma_threshold, lambda_max=config.lambda_max,
         )
         self._dynamic = self._law.dynamically_consistent
         if self._dynamic:
@@ -286,6 +310,10 @@ class KinetostaticFilterController(LeafSystem):
             "saturated", n,
             lambda c, out: out.SetFromVector((np.abs(self._tick.Eval(c).out[0]) > self._limits).astype(float)),
         )
+        self.DeclareVectorOutputPort("sigma_min", 2, self._output_sigma_min)
+        self.DeclareVectorOutputPort(
+            "damped", 2, lambda c, out: out.SetFromVector((self._tick.Eval(c).lambda2 > 0.0).astype(float))
+        )
 
     # Port accessors (Drake's style), so wiring code names no port by string or index.
     def get_state_input_port(self):
@@ -308,6 +336,12 @@ class KinetostaticFilterController(LeafSystem):
 
     def get_saturated_output_port(self):
         return self.GetOutputPort("saturated")
+
+    def get_sigma_min_output_port(self):
+        return self.GetOutputPort("sigma_min")
+
+    def get_damped_output_port(self):
+        return self.GetOutputPort("damped")
 
     @property
     def config(self) -> ControllerConfig:
@@ -349,6 +383,11 @@ class KinetostaticFilterController(LeafSystem):
         x[n] = 1.0
         discrete_state.get_mutable_vector(self._qdot_prev).SetFromVector(x)
 
+    def _output_sigma_min(self, context, out):
+        k = self._tick.Eval(context)  # the tick's Jacobians at the measured q
+        n1 = self._model.nq_arms[0]
+        out.SetFromVector([arm_sigma_min(arm_jacobian(k.Jd1, 0, n1)), arm_sigma_min(arm_jacobian(k.Jd2, 1, n1))])
+
     def _calc_tick(self, context, value):
         """The control model at q (J_WG1, J_WG2 as Drake returns them, the grasp
         poses, Drake's gravity force, M and, with the feed-forward, C(q, qdot_d)
@@ -388,12 +427,14 @@ class KinetostaticFilterController(LeafSystem):
                 state=x, q_d=self._q_d.Eval(context), qdot_d=qdot_d, Jd_WG1=k.Jd1, Jd_WG2=k.Jd2,
                 X_WG1=k.X_WG1, X_WG2=k.X_WG2, tau_g=k.tau_g, M=k.M, h_int_command=h_int_command,
                 C_qdot_d=k.bias, qdot_d_previous=qdot_d_previous, has_previous=has_previous,
+                lambda2_out=k.lambda2,
             )
         except np.linalg.LinAlgError as e:
             raise RuntimeError(
                 f"controller at t = {context.get_time():.6g} s: "
                 + ("J_i M_i^-1 J_i^T" if self._dynamic else "J_i J_i^T")
-                + " is singular at the measured q (a grasp Jacobian lost rank); (J^T)# of (3.40) is undefined there"
+                + " is singular at the measured q (a grasp Jacobian lost rank); the undamped (J^T)# of (3.40) "
+                "(controller.lambda_max = 0) is undefined there"
             ) from e
 
 
@@ -402,7 +443,7 @@ class _ControllerScratch:
     tick" cache entry): a control-model plant context and what one tick
     computes (see `_calc_tick`)."""
 
-    __slots__ = ("plant_context", "Jd1", "Jd2", "X_WG1", "X_WG2", "tau_g", "M", "bias", "h_f", "out")
+    __slots__ = ("plant_context", "Jd1", "Jd2", "X_WG1", "X_WG2", "tau_g", "M", "bias", "h_f", "out", "lambda2")
 
     def __init__(self, plant_context, n):
         self.plant_context = plant_context
@@ -411,6 +452,7 @@ class _ControllerScratch:
         self.bias = _frozen(np.zeros(n))
         self.h_f = np.zeros(6)
         self.out = np.zeros((2, n))
+        self.lambda2 = np.zeros(2)  # each arm's lambda_i^2 of (J^T)#
 
 
 def _frozen(a):

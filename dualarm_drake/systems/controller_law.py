@@ -16,9 +16,19 @@ p_2 and the estimated centre of mass p_o = p_1 + R_1 p_G1Ocm_G1:
   then       tau += J^T V x,  x = h_int,d + K_F (h_int,d - h_f) + K_I z             (3.61)
              tau += M(q) qddot_d + C(q, qdot_d) qdot_d     [extension: feed-forward]
 
-(J^T)# is taken per arm: the Euclidean (J_i J_i^T)^-1 J_i, or the dynamically
-consistent (J_i M_i^-1 J_i^T)^-1 J_i M_i^-1 (projector "dynamic"; M
-block-diagonal over the arms, which the controller checks).  qddot_d is the
+(J^T)# is taken per arm: the Euclidean (J_i J_i^T + lambda_i^2 I)^-1 J_i, or the
+dynamically consistent (J_i M_i^-1 J_i^T + lambda_i^2 I)^-1 J_i M_i^-1 (projector
+"dynamic"; M block-diagonal over the arms, which the controller checks), damped
+like the CLIK's J# (systems/clik_law.py, the same `damping_lambda2`):
+
+  lambda_i^2 = 0                                          sigma_min(J_i) >= sigma_threshold
+             = (1 - (sigma_min(J_i)/sigma_threshold)^2) lambda_max^2   below it
+
+so at every posture with sigma_min(J_i) above the threshold (J_i J_i^T -
+sigma_threshold^2 I positive definite: one 6x6 Cholesky, `arm_damping_lambda2`)
+the law is exactly the undamped one; only below it is sigma_min(J_i) computed
+(sqrt of lambda_min(J_i J_i^T)).  The Euclidean damped inverse keeps
+|(J_i^T)# t| <= |t| / (2 lambda_i) (docs/method.md section 5, U1e).  qddot_d is the
 backward difference (qdot_d - qdot_d[k-1]) / period of the desired velocity
 against its value at the previous tick (zero at the first tick); both
 feed-forward terms vanish for a constant set point (qdot_d = 0 at consecutive
@@ -28,7 +38,7 @@ ticks), as (3.48) needs.  The torque is then limited to the effort limits.
 limits, switches); its `torque` evaluates the law at one tick from the control
 model's quantities.  The arithmetic is compiled (dualarm_drake.math.compiled):
 `joint_torque` and the force-loop helpers.  A singular J_i J_i^T (or J_i M_i^-1
-J_i^T) raises numpy.linalg.LinAlgError.
+J_i^T) raises numpy.linalg.LinAlgError only without damping (lambda_max = 0).
 """
 
 from dataclasses import dataclass
@@ -47,6 +57,7 @@ from dualarm_drake.math.grasp import (
     transpose_pinv_times,
 )
 from dualarm_drake.math.spatial import LINEAR_FIRST_ROWS
+from dualarm_drake.systems.clik_law import damping_lambda2, sigma_min_of_gram
 
 PROJECTORS = ("dynamic", "euclidean", "none")
 
@@ -67,14 +78,71 @@ def blockdiag_transpose_times(J_WG1, J_WG2, w):
 
 
 @compiled
-def transpose_pinv_per_arm(J_WG1, J_WG2, M, tau, dynamically_consistent):
-    """y = (J^T)# tau (12), arm by arm: Euclidean, or dynamically consistent with the
-    arms' diagonal blocks of M (docs/method.md section 5)."""
+def gram(J):
+    """J J^T (m x m, symmetric), without a BLAS call."""
+    m, n = J.shape
+    G = np.empty((m, m))
+    for i in range(m):
+        for j in range(i + 1):
+            s = 0.0
+            for k in range(n):
+                s += J[i, k] * J[j, k]
+            G[i, j] = G[j, i] = s
+    return G
+
+
+@compiled
+def arm_sigma_min(J):
+    """sigma_min(J) = sqrt(lambda_min(J J^T)) (systems.clik_law.sigma_min_of_gram)."""
+    return sigma_min_of_gram(gram(J))[0]
+
+
+@compiled
+def exceeds_on_diagonal_shift(G, s2):
+    """G - s2 I is positive definite (G symmetric, lower triangle read): a Cholesky
+    factorization, in place of a copy, that runs to the end.  For G = J J^T this says
+    lambda_min(G) = sigma_min(J)^2 > s2 without an eigenvalue solve."""
+    m = G.shape[0]
+    L = np.zeros((m, m))
+    for j in range(m):
+        d = G[j, j] - s2
+        for k in range(j):
+            d -= L[j, k] * L[j, k]
+        if not d > 0.0:  # also NaN
+            return False
+        L[j, j] = np.sqrt(d)
+        for i in range(j + 1, m):
+            v = G[i, j]
+            for k in range(j):
+                v -= L[i, k] * L[j, k]
+            L[i, j] = v / L[j, j]
+    return True
+
+
+@compiled
+def arm_damping_lambda2(J, sigma_threshold, lambda_max):
+    """lambda^2 of one arm's damped (J_i^T)# (module docstring): 0 when sigma_min(J_i) >
+    sigma_threshold (J_i J_i^T - sigma_threshold^2 I positive definite, one 6x6
+    Cholesky), else systems.clik_law.damping_lambda2 at sigma_min(J_i) = sqrt of
+    lambda_min(J_i J_i^T) (the CLIK's schedule, continuous at the threshold)."""
+    G = gram(J)
+    if exceeds_on_diagonal_shift(G, sigma_threshold * sigma_threshold):
+        return 0.0
+    return damping_lambda2(sigma_min_of_gram(G)[0], sigma_threshold, lambda_max)
+
+
+@compiled
+def transpose_pinv_per_arm(J_WG1, J_WG2, M, tau, dynamically_consistent, lambda2):
+    """y = (J^T)# tau (12), arm by arm: Euclidean (J_i J_i^T + lambda_i^2 I)^-1 J_i, or
+    dynamically consistent (J_i M_i^-1 J_i^T + lambda_i^2 I)^-1 J_i M_i^-1 with the arms'
+    diagonal blocks of M (docs/method.md section 5); lambda2 = (lambda_1^2, lambda_2^2)."""
     n1 = J_WG1.shape[1]
     if dynamically_consistent:
-        return np.concatenate((dynamically_consistent_transpose_pinv_times(J_WG1, M[:n1, :n1], tau[:n1]),
-                               dynamically_consistent_transpose_pinv_times(J_WG2, M[n1:, n1:], tau[n1:])))
-    return np.concatenate((transpose_pinv_times(J_WG1, tau[:n1]), transpose_pinv_times(J_WG2, tau[n1:])))
+        return np.concatenate((
+            dynamically_consistent_transpose_pinv_times(J_WG1, M[:n1, :n1], tau[:n1], lambda2[0]),
+            dynamically_consistent_transpose_pinv_times(J_WG2, M[n1:, n1:], tau[n1:], lambda2[1])))
+    return np.concatenate((transpose_pinv_times(J_WG1, tau[:n1], lambda2[0]),
+                           transpose_pinv_times(J_WG2, tau[n1:], lambda2[1])))
 
 
 @compiled
@@ -105,10 +173,12 @@ def internal_force_command(h_int_d, h_f, z, k_f, k_i):
 @compiled
 def joint_torque(state, q_d, qdot_d, Jd_WG1, Jd_WG2, X_WG1, X_WG2, tau_g, M, h_int_command, C_qdot_d,
                  qdot_d_previous, has_previous, kp, kd, p_G1Ocm_G1, g_o_hat, arm_gravity_factor, effort_limits,
-                 filtered, dynamically_consistent, null_space_term, filter_damping, feedforward, period, n1):
+                 filtered, dynamically_consistent, null_space_term, filter_damping, feedforward, period, n1,
+                 sigma_threshold, lambda_max, lambda2):
     """[tau_commanded; tau limited to +-effort_limits] (2 x n) of the module
     docstring.  The arguments are those of `ControllerLaw.torque`, then the
-    fields of `ControllerLaw` (which calls this); arm 1 has the first n1 joints."""
+    fields of `ControllerLaw` (which calls this); arm 1 has the first n1 joints.
+    lambda2 (2) receives each arm's lambda_i^2 of (J^T)# (0 in pd mode)."""
     n = q_d.shape[0]
     q, v = state[:n], state[n:]
     stiffness = kp * (q_d - q)  # Kp q~
@@ -117,9 +187,13 @@ def joint_torque(state, q_d, qdot_d, Jd_WG1, Jd_WG2, X_WG1, X_WG2, tau_g, M, h_i
     p_W1, p_W2 = X_WG1[:, 3], X_WG2[:, 3]
     p_Wo = centre_of_mass_in_world(X_WG1, p_G1Ocm_G1)
     # tau = tau_joint + J^T w: the joint-space terms, and the hand wrenches w (12) that act through J^T.
+    lambda2[0] = lambda2[1] = 0.0
     if filtered:
         tau_j = stiffness + damping if filter_damping else stiffness
-        y = transpose_pinv_per_arm(J_WG1, J_WG2, M, tau_j, dynamically_consistent)  # (J^T)# tau_j
+        if lambda_max > 0.0:  # damped least squares below sigma_threshold, as the CLIK's J#
+            lambda2[0] = arm_damping_lambda2(J_WG1, sigma_threshold, lambda_max)
+            lambda2[1] = arm_damping_lambda2(J_WG2, sigma_threshold, lambda_max)
+        y = transpose_pinv_per_arm(J_WG1, J_WG2, M, tau_j, dynamically_consistent, lambda2)  # (J^T)# tau_j
         # (3.40) kinetostatic filtering J^T W# W y, with the object weight J^T W# g^_o.
         w = W_pinv_times(p_W1, p_W2, p_Wo, W_times(p_W1, p_W2, p_Wo, y) + g_o_hat)
         tau_joint = np.zeros(n)
@@ -159,7 +233,8 @@ class ControllerLaw:
     Derived: dynamically_consistent (the filtered law with projector "dynamic")
     and null_space_term (projector other than "none"; it acts on an arm only
     if that arm has more than 6 joints).  nq_arms = (n1, n2): the joints of each
-    arm (default (7, 7), two iiwa arms).
+    arm (default (7, 7), two iiwa arms).  sigma_threshold, lambda_max: the damping of
+    (J^T)# (module docstring; lambda_max = 0: undamped).
     """
 
     kp: np.ndarray
@@ -174,6 +249,8 @@ class ControllerLaw:
     feedforward: bool
     period: float
     nq_arms: tuple = (7, 7)
+    sigma_threshold: float = 0.05
+    lambda_max: float = 0.1
 
     def __post_init__(self):
         if self.projector not in PROJECTORS:
@@ -192,6 +269,11 @@ class ControllerLaw:
         for name, kind in (("arm_gravity_factor", float), ("filtered", bool), ("filter_damping", bool),
                            ("feedforward", bool), ("period", float)):
             object.__setattr__(self, name, kind(getattr(self, name)))
+        for name in ("sigma_threshold", "lambda_max"):
+            v = float(getattr(self, name))
+            if not (np.isfinite(v) and v >= 0.0):
+                raise ValueError(f"{name} must be a non-negative number, got {getattr(self, name)!r}")
+            object.__setattr__(self, name, v)
         object.__setattr__(self, "dynamically_consistent", self.filtered and self.projector == "dynamic")
         object.__setattr__(self, "null_space_term", self.projector != "none")
         zero = np.zeros(n)
@@ -199,7 +281,7 @@ class ControllerLaw:
         object.__setattr__(self, "_zero", zero)
 
     def torque(self, *, state, q_d, qdot_d, Jd_WG1, Jd_WG2, X_WG1, X_WG2, tau_g, M, h_int_command=None,
-               C_qdot_d=None, qdot_d_previous=None, has_previous=False):
+               C_qdot_d=None, qdot_d_previous=None, has_previous=False, lambda2_out=None):
         """[tau_commanded; tau limited] (2 x n, N m) at one tick.
 
         state = [q; v] (2n, rad, rad/s); q_d, qdot_d: desired (n each); Jd_WG1,
@@ -210,7 +292,10 @@ class ControllerLaw:
         feed-forward).  h_int_command: x of (3.61) (6, `internal_force_command`),
         None without the force loop.  With the feed-forward: C_qdot_d = C(q,
         qdot_d) qdot_d, qdot_d_previous (n) and has_previous (a previous tick
-        exists)."""
+        exists).  lambda2_out: an optional array (2) that receives each arm's lambda_i^2
+        of (J^T)# (0 above sigma_threshold and in pd mode)."""
+        if lambda2_out is None:
+            lambda2_out = np.empty(2)
         if C_qdot_d is None:
             if self.feedforward:
                 raise ValueError("ControllerLaw.torque: the feed-forward needs C_qdot_d, qdot_d_previous and "
@@ -221,4 +306,4 @@ class ControllerLaw:
                             qdot_d_previous, has_previous, self.kp, self.kd, self.p_G1Ocm_G1, self.g_o_hat,
                             self.arm_gravity_factor, self.effort_limits, self.filtered, self.dynamically_consistent,
                             self.null_space_term, self.filter_damping, self.feedforward, self.period,
-                            self.nq_arms[0])
+                            self.nq_arms[0], self.sigma_threshold, self.lambda_max, lambda2_out)
