@@ -135,6 +135,11 @@ def channel_manifest(logs: dict, layout: dict) -> dict:
         "tau": ("N m", "joint", "applied joint torque (limited to the effort limits)", layout["tau_columns"]),
         "tau_commanded": ("N m", "joint", "commanded joint torque before the effort limits",
                           [c.replace("tau[", "tau_commanded[", 1) for c in layout["tau_columns"]]),
+        "arm_sigma_min": ("-", "-", "smallest singular value of each arm's grasp Jacobian J_WGi (the controller's; "
+                          "its (J_i^T)# is damped below controller.sigma_threshold)",
+                          [f"arm_sigma_min[{g}]" for g in grasp_names]),
+        "damped": ("-", "-", "1 where the filtered law damps the arm's (J_i^T)# (sigma_min < "
+                   "controller.sigma_threshold), else 0", [f"damped[{g}]" for g in grasp_names]),
         "h_ext": ("N, N m", "world", "W h: resultant wrench on the object about its centre of mass (3.31)",
                   [f"f_ext_{c}" for c in XYZ] + [f"mu_ext_{c}" for c in XYZ]),
         "h_int": ("N, N m", "world", "V# h: internal (squeeze) wrench (3.60)",

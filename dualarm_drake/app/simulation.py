@@ -46,6 +46,8 @@ def logged_ports(loop: DualArmLoop) -> list:
         ("sigma_min", clik.get_sigma_min_output_port()),
         ("tau", ctrl.get_actuation_output_port()),
         ("tau_commanded", ctrl.get_tau_commanded_output_port()),
+        ("arm_sigma_min", ctrl.get_sigma_min_output_port()),
+        ("damped", ctrl.get_damped_output_port()),
         ("h_ext", loop.estimator.get_h_ext_output_port()),
         ("h_int", loop.estimator.get_h_int_output_port()),
         ("V", loop.lyapunov.get_V_output_port()),
