@@ -94,24 +94,42 @@ def test_U1d_damped_qdot_bound(m, u1d):
     assert u1d.passed
 
 
-def test_U1e_controller_pinv_grows_like_one_over_sigma(m, u1d):
-    """The documented disagreement: the filtered law's task torque, recomputed
-    here as J^T W# W J^-T tau_j, passes the damped bound near the wrist set and
-    grows like 1/sigma_min."""
+def damped_lambda2(sigma, threshold=0.05, lambda_max=0.1):
+    """The schedule written out: 0 at and above the threshold, (1 - (sigma/threshold)^2) lambda_max^2 below."""
+    return 0.0 if sigma >= threshold else (1.0 - (sigma / threshold) ** 2) * lambda_max ** 2
+
+
+def test_U1e_controller_pinv_is_damped_and_says_so(m, u1d):
+    """U1e: the filtered law's task torque, recomputed here as J^T W# W (J^T)#_lambda tau_j
+    with explicit (J_i J_i^T + lambda_i^2 I)^-1 J_i per arm, matches the controller's,
+    stays inside the damped bound where the undamped J^-T leaves it (growing like
+    1/sigma_min), and the "damped" flag is set exactly where sigma_min(J_i) < 0.05."""
     row = CLAIM["U1e"](m)
     print(f"\n[{row.claim}] {row.verdict}\n  predicted {row.predicted}\n  measured  {row.measured}")
     d = row.data
+    assert d["threshold"] == 0.05 and d["lam"] == 0.1  # the defaults the schedule above writes out
     model = S.ur3e(m).model
     k = int(np.argmin(d["sigma_min"]))
     for n in (0, k, len(d["t"]) - 1):
         a = grasp_algebra(model, d["q"][n], d["p_G1Ocm_G1"])
         J = a["J"]
-        task = J.T @ a["Wp"] @ a["W"] @ np.linalg.solve(J.T, d["tau_j"])
-        np.testing.assert_allclose(d["task_torque"][n], task, atol=1e-7 * np.abs(task).max())
+        y = []
+        for i in (0, 1):
+            J_i, t_i = J[6 * i:6 * i + 6, 6 * i:6 * i + 6], d["tau_j"][6 * i:6 * i + 6]
+            s_i = np.linalg.svd(J_i, compute_uv=False)[-1]
+            assert d["sigma_port"][n][i] == pytest.approx(s_i, rel=1e-9)
+            assert d["damped"][n][i] == float(s_i < 0.05)
+            y.append(np.linalg.solve(J_i @ J_i.T + damped_lambda2(s_i) * np.eye(6), J_i @ t_i))
+        task = J.T @ a["Wp"] @ a["W"] @ np.concatenate(y)
+        np.testing.assert_allclose(d["task_torque"][n], task, atol=1e-9 * np.abs(task).max())
+        undamped = J.T @ a["Wp"] @ a["W"] @ np.linalg.solve(J.T, d["tau_j"])
+        assert d["undamped"][n] == pytest.approx(np.linalg.norm(undamped), rel=1e-7)
         assert d["sigma_min"][n] == pytest.approx(np.linalg.svd(J, compute_uv=False)[-1], rel=1e-9)
-    assert d["task"][k] > d["bound"][k]  # leaves the damped bound
-    assert d["task"][k] > 10 * d["task"][0]
+    assert d["damped"][k].any() and not d["damped"][0].any()
+    assert np.all(d["task"] <= d["bound"])
+    assert d["task"][k] < 0.5 * d["undamped"][k]
+    assert d["task"][0] == pytest.approx(d["undamped"][0], rel=1e-9)  # above the threshold: the undamped law
     near = d["sigma_min"] < 0.02
-    product = d["task"][near] * d["sigma_min"][near]
-    assert product.max() / product.min() < 3.0  # ~ 1/sigma_min
-    assert not row.passed and "undamped" in row.disagreement
+    product = d["undamped"][near] * d["sigma_min"][near]
+    assert product.max() / product.min() < 3.0  # undamped ~ 1/sigma_min
+    assert row.passed

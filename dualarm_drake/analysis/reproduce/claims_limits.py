@@ -6,9 +6,10 @@ Singularities (U1d, U1e): the UR3e's J_WG is square, so on its wrist set
        damped least-squares inverse keeps |qdot| <= |v_d + K e| / (2 lambda)
        (the bound of claim 1d) and its "sigma_min" output says it entered the
        damped region (sigma_min < sigma_threshold).
-  U1e  the controller's (J^T)# at the same configurations: the filtered law's
-       task torque J^T W# W (J^T)# tau_j, against the damped bound
-       sigma_max(J) |tau_j| / (2 lambda) a damped (J^T)# would keep.
+  U1e  the controller's damped (J^T)# at the same configurations: the filtered
+       law's task torque J^T W# W (J^T)#_lambda tau_j against the bound of
+       docs/method.md section 5 (per arm 1/(2 lambda_i) in the damped region),
+       and its "damped" / "sigma_min" outputs against sigma_min(J_i).
 
 Torque limits (U12a-c): the peak commanded torque against UR's effort limits,
 for PD (3.38) and the filtered law (3.40), on the shipped transports
@@ -149,50 +150,77 @@ def claim_U1d(m: Measurements) -> Row:
 
 
 def claim_U1e(m: Measurements) -> Row:
-    """The controller's (J^T)# at the CLIK's configurations of U1d."""
+    """The controller's damped (J^T)# at the CLIK's configurations of U1d."""
     sm = ur3e(m)
     out = wrist_clik(m)
-    lam = out["cfg"].lambda_max
     loop = m.cached("controller_probe_ur3e", lambda: RegulationLoop(sm.config(mode="filtered"),
                                                                     station_config=sm.station_config))
+    threshold, lam_max = loop.config.sigma_threshold, loop.config.lambda_max
     kp = np.asarray(loop.config.kp)
     # tau_j = Kp q~: 1 N m on joints 1-5 and 0.5 N m on joint 6 of each arm (not orthogonal to
     # the wrist's lost direction, which at q5 = 0 mixes joints 4 and 6 only)
     tau_j = np.tile([1.0, 1.0, 1.0, 1.0, 1.0, 0.5], 2)
-    ctrl_ctx = loop.controller.GetMyContextFromRoot(loop.context)
+    ctrl = loop.controller
+    ctrl_ctx = ctrl.GetMyContextFromRoot(loop.context)
     rows = []
     for n in range(0, len(out["t"]), 25):
         q = out["q_d"][n]
         loop.set_state(q)
         loop.set_q_d(q + tau_j / kp)
-        tau = loop.controller.get_tau_commanded_output_port().Eval(ctrl_ctx)
+        tau = ctrl.get_tau_commanded_output_port().Eval(ctrl_ctx)
+        damped = ctrl.get_damped_output_port().Eval(ctrl_ctx).copy()
+        sigma_port = ctrl.get_sigma_min_output_port().Eval(ctrl_ctx).copy()
         loop.set_q_d(q)
-        tau0 = loop.controller.get_tau_commanded_output_port().Eval(ctrl_ctx)  # g + J^T W# g_o
+        tau0 = ctrl.get_tau_commanded_output_port().Eval(ctrl_ctx)  # g + J^T W# g_o
         A = grasp_algebra(sm.model, q, loop.estimate.p_G1Ocm_G1)
         sv = np.linalg.svd(A.J, compute_uv=False)
-        rows.append((out["t"][n], sv[-1], sv[0] * np.linalg.norm(A.W_pinv @ A.W, 2),
-                     float(np.linalg.norm(tau - tau0)), q, tau - tau0))
-    t, smin, smax, task, qs, taus = (np.array(c) for c in zip(*rows))
-    bound = smax * np.linalg.norm(tau_j) / (2 * lam)  # sigma_max(J) |W# W| |tau_j| / (2 lambda)
+        WpW = np.linalg.norm(A.W_pinv @ A.W, 2)
+        # The bound of docs/method.md section 5 (U1e), per arm i: lambda_i^2 from the schedule
+        # (1 - (sigma_i/threshold)^2) lambda_max^2 below the threshold, and |(J_i^T)#_lambda t_i| <=
+        # c_i |t_i| with c_i = max over sigma >= sigma_i of sigma / (sigma^2 + lambda_i^2).
+        c, s_arm, lam2 = [], [], []
+        for i in (0, 1):
+            J_i = A.J[6 * i:6 * i + 6, 6 * i:6 * i + 6]
+            s_i = np.linalg.svd(J_i, compute_uv=False)[-1]
+            l2 = (1.0 - (s_i / threshold) ** 2) * lam_max ** 2 if s_i < threshold else 0.0
+            c.append(1.0 / (2.0 * np.sqrt(l2)) if s_i <= np.sqrt(l2) else s_i / (s_i ** 2 + l2))
+            s_arm.append(s_i)
+            lam2.append(l2)
+        bound = sv[0] * WpW * np.hypot(c[0] * np.linalg.norm(tau_j[:6]), c[1] * np.linalg.norm(tau_j[6:]))
+        undamped = float(np.linalg.norm(A.J.T @ A.W_pinv @ A.W @ np.linalg.solve(A.J.T, tau_j)))
+        rows.append((out["t"][n], sv[-1], sv[0] * WpW, float(np.linalg.norm(tau - tau0)), q, tau - tau0, bound,
+                     undamped, np.array(s_arm), np.array(lam2), damped, sigma_port))
+    (t, smin, smax, task, qs, taus, bound, undamped, s_arm, lam2, damped, sigma_port) = (
+        np.array(col) for col in zip(*rows))
     k = int(np.argmin(smin))
-    growth = float(task[k] * smin[k])  # |task torque| sigma_min: constant if it grows like 1/sigma_min
-    ok = bool(np.all(task <= bound))
-    return Row("U1e", "dual_ur3e: the controller's (J^T)# near the UR3e wrist singularity",
-               "(3.40) with (J^T)# = J^-T (square J)",
-               f"bounded like the CLIK: |J^T W# W (J^T)# tau_j| <= sigma_max(J) |W# W| |tau_j| / (2 lambda) "
-               f"(lambda = {lam:g}: <= {bound.max():.3g} N m)",
-               f"|J^T W# W J^-T tau_j| up to {task.max():.3g} N m at sigma_min(J) = {smin[k]:.2g} "
-               f"({task[k] / bound[k]:.3g} x the bound; away from it {task[0]:.3g} N m at {smin[0]:.2g})",
-               "<= the bound", ok,
+    within = bool(np.all(task <= bound * (1.0 + 1e-9)))
+    flags_agree = bool(np.array_equal(damped > 0.5, s_arm < threshold))
+    sigma_agree = bool(np.allclose(sigma_port, s_arm, rtol=1e-6, atol=1e-12))
+    entered = bool(np.any(s_arm < threshold))
+    ok = within and flags_agree and sigma_agree and entered
+    n_damped = int(np.sum(np.any(damped > 0.5, axis=1)))
+    return Row("U1e", "dual_ur3e: the controller's damped (J^T)# near the UR3e wrist singularity",
+               "(3.40) with (J_i^T)# = (J_i J_i^T + lambda_i^2 I)^-1 J_i (square J_i), lambda_i from the CLIK's "
+               "schedule",
+               "bounded like the CLIK: |J^T W# W (J^T)#_lambda tau_j| <= sigma_max(J) |W# W| "
+               "|(c_1 |tau_j,1|, c_2 |tau_j,2|)|, c_i = 1/(2 lambda_i) where sigma_min(J_i) <= lambda_i "
+               f"(docs/method.md section 5; up to {bound.max():.3g} N m here); the \"damped\" output flags "
+               "sigma_min(J_i) < sigma_threshold",
+               f"|J^T W# W (J^T)#_lambda tau_j| up to {task.max():.3g} N m (max ratio to the bound "
+               f"{np.max(task / bound):.3g}; at sigma_min(J) = {smin[k]:.2g}: {task[k]:.3g} N m against "
+               f"{bound[k]:.3g}, undamped {undamped[k]:.3g}); damped flagged at {n_damped} of {len(t)} samples, "
+               f"{'as' if flags_agree else 'NOT as'} sigma_min(J_i) < {threshold:g} says",
+               "<= the bound; flags match", ok,
                notes=f"|tau_j| = {np.linalg.norm(tau_j):.3g} N m (1 N m on joints 1-5, 0.5 on 6); {len(t)} "
-                     "configurations of U1d's CLIK run; the controller clamps to the effort limits and flags "
-                     "\"saturated\" once the demand leaves them",
-               disagreement="the controller's (J^T)# is undamped ((J J^T)^-1 J, systems/controller_law.py): the "
-                            f"filtered task torque grows like 1/sigma_min (|tau| sigma_min = {growth:.3g} N m at "
-                            "the closest sample); below the effort limits nothing reports the near-singular "
-                            "(J^T)#. A damped (J^T)# (and a flag) needs a change to the controller, not made here",
+                     f"configurations of U1d's CLIK run; controller.sigma_threshold {threshold:g}, lambda_max "
+                     f"{lam_max:g}; the undamped J^-T would ask up to {undamped.max():.3g} N m (growing like "
+                     "1/sigma_min); above the threshold the law is exactly the undamped one",
+               disagreement="the damped task torque left the bound, or the controller's \"damped\" / "
+                            "\"sigma_min\" outputs disagree with sigma_min(J_i) computed here",
                data=dict(t=t, sigma_min=smin, sigma_max=smax, task=task, bound=bound, tau_j=tau_j, q=qs,
-                         task_torque=taus, p_G1Ocm_G1=np.asarray(loop.estimate.p_G1Ocm_G1), lam=lam))
+                         task_torque=taus, p_G1Ocm_G1=np.asarray(loop.estimate.p_G1Ocm_G1), lam=lam_max,
+                         threshold=threshold, undamped=undamped, sigma_arm=s_arm, lambda2=lam2, damped=damped,
+                         sigma_port=sigma_port))
 
 
 # ---------------------------------------------------------------------------
