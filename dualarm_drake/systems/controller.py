@@ -229,7 +229,8 @@ class KinetostaticFilterController(LeafSystem):
     saturated      n    1.0 where |tau_commanded| > effort limit, else 0.0   --    1
     (out)
     sigma_min      2    sigma_min(J_WGi) of each arm's grasp Jacobian        --    -
-    (out)               (smallest singular value, linear rows in m)
+    (out)               (smallest singular value, as sqrt(lambda_min(J_i
+                        J_i^T)): rounding ~ sqrt(eps) sigma_max near 0)
     damped (out)   2    1.0 where the filtered law damps arm i's (J_i^T)#    --    -
                         (lambda_i > 0: sigma_min < sigma_threshold), else 0.0
     ============== ==== ==================================================== ===== ============
