@@ -596,8 +596,8 @@ def test_run_all_writes_the_report_and_plots(m, tmp_path, capsys):
     rows = R.run_all(tmp_path / "out", report_path=tmp_path / "REPRODUCTION.md", measurements=m)
     out = capsys.readouterr().out
     assert len(rows) == len(R.CLAIMS)
-    # the documented disagreements (S5a, S5b, S8d, U1e: tests/test_square_case.py, test_singular_ur3e.py)
-    assert {r.claim for r in rows if not r.passed} == {"8f", "11a", "11f", "S5a", "S5b", "S8d", "U1e"}
+    # the documented disagreements (S5a, S5b, S8d: tests/test_square_case.py)
+    assert {r.claim for r in rows if not r.passed} == {"8f", "11a", "11f", "S5a", "S5b", "S8d"}
     text = (tmp_path / "REPRODUCTION.md").read_text()
     pngs = sorted(p.name for p in (tmp_path / "out").glob("*.png"))
     assert len(pngs) >= 6
