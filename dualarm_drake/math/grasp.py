@@ -74,24 +74,34 @@ def matvec(A, x):
 
 
 @compiled
-def cholesky_factor(A):
-    """L, lower triangular, with A = L L^T (A symmetric positive definite, n x n;
-    only its lower triangle is read).  Raises numpy.linalg.LinAlgError if A is
-    not (numerically) positive definite."""
+def cholesky_factor_shifted(A, shift, L):
+    """L <- the lower-triangular factor of A - shift I = L L^T (A symmetric, n x n,
+    only its lower triangle read); returns False as soon as A - shift I is found
+    not (numerically) positive definite (a NaN too), True when it is."""
     n = A.shape[0]
-    L = np.zeros((n, n))
     for j in range(n):
-        d = A[j, j]
+        d = A[j, j] - shift
         for k in range(j):
             d -= L[j, k] * L[j, k]
         if not d > 0.0:  # also NaN
-            raise np.linalg.LinAlgError("matrix is not positive definite")
+            return False
         L[j, j] = np.sqrt(d)
         for i in range(j + 1, n):
             s = A[i, j]
             for k in range(j):
                 s -= L[i, k] * L[j, k]
             L[i, j] = s / L[j, j]
+    return True
+
+
+@compiled
+def cholesky_factor(A):
+    """L, lower triangular, with A = L L^T (A symmetric positive definite, n x n;
+    only its lower triangle is read).  Raises numpy.linalg.LinAlgError if A is
+    not (numerically) positive definite."""
+    L = np.zeros(A.shape)
+    if not cholesky_factor_shifted(A, 0.0, L):
+        raise np.linalg.LinAlgError("matrix is not positive definite")
     return L
 
 

@@ -52,6 +52,7 @@ from dualarm_drake.math.grasp import (
     W_pinv_times,
     W_times,
     centre_of_mass_in_world,
+    cholesky_factor_shifted,
     dynamically_consistent_transpose_pinv_times,
     matvec,
     transpose_pinv_times,
@@ -99,24 +100,10 @@ def arm_sigma_min(J):
 
 @compiled
 def exceeds_on_diagonal_shift(G, s2):
-    """G - s2 I is positive definite (G symmetric, lower triangle read): a Cholesky
-    factorization, in place of a copy, that runs to the end.  For G = J J^T this says
+    """G - s2 I is positive definite (G symmetric, lower triangle read): grasp's
+    Cholesky of the shifted matrix runs to the end.  For G = J J^T this says
     lambda_min(G) = sigma_min(J)^2 > s2 without an eigenvalue solve."""
-    m = G.shape[0]
-    L = np.zeros((m, m))
-    for j in range(m):
-        d = G[j, j] - s2
-        for k in range(j):
-            d -= L[j, k] * L[j, k]
-        if not d > 0.0:  # also NaN
-            return False
-        L[j, j] = np.sqrt(d)
-        for i in range(j + 1, m):
-            v = G[i, j]
-            for k in range(j):
-                v -= L[i, k] * L[j, k]
-            L[i, j] = v / L[j, j]
-    return True
+    return cholesky_factor_shifted(G, s2, np.zeros(G.shape))
 
 
 @compiled
