@@ -91,3 +91,13 @@ def rot_axis(k, angle):
     k = np.asarray(k, dtype=float) / np.linalg.norm(k)
     K = np.array([[0.0, -k[2], k[1]], [k[2], 0.0, -k[0]], [-k[1], k[0], 0.0]])
     return np.eye(3) + math.sin(angle) * K + (1.0 - math.cos(angle)) * K @ K
+
+
+def check_discrete_lyapunov_certificate(A, cert):
+    """The certificate of x[k+1] = A x[k] checked here, in its balanced
+    coordinates (D the balancing scales): P~ > 0 and A~^T P~ A~ - P~ < 0."""
+    d = cert.D
+    A_b = A * d[None, :] / d[:, None]
+    P_b = cert.P * d[:, None] * d[None, :]
+    assert np.linalg.eigvalsh(P_b).min() > 0
+    assert np.linalg.eigvalsh(A_b.T @ P_b @ A_b - P_b).max() < 0

@@ -17,7 +17,7 @@ scenario.
 
 import numpy as np
 import pytest
-from independent_algebra import I3, grasp_algebra
+from independent_algebra import I3, check_discrete_lyapunov_certificate, grasp_algebra
 
 from dualarm_drake.analysis import reproduce as R
 from dualarm_drake.analysis.certificate import balance, lyapunov_certificate
@@ -384,12 +384,7 @@ def test_10_local_asymptotic_stability_certified(m):
     A = row.data["A"]
     assert A.shape == (40, 40)
     assert np.abs(np.linalg.eigvals(A)).max() < 1.0
-    cert = lyapunov_certificate(A)
-    d = cert.D
-    A_b = A * d[None, :] / d[:, None]
-    P_b = cert.P * d[:, None] * d[None, :]
-    assert np.linalg.eigvalsh(P_b).min() > 0
-    assert np.linalg.eigvalsh(A_b.T @ P_b @ A_b - P_b).max() < 0
+    check_discrete_lyapunov_certificate(A, lyapunov_certificate(A))
     assert row.passed
 
 

@@ -4,11 +4,9 @@ three singular sets, and sigma_min well away from 0 at the scenario postures."""
 
 import numpy as np
 import pytest
-from pydrake.multibody.parsing import Parser
-from pydrake.multibody.plant import MultibodyPlant
 from pydrake.multibody.tree import JacobianWrtVariable
+from ur3e_statics import ur3e_plant
 
-from dualarm_drake.station.resources import model_path
 from dualarm_drake.station.singularities import (
     SINGULARITY_KINDS,
     jacobian_sigma_min,
@@ -30,10 +28,7 @@ NOMINAL = [0.0, -1.2, 1.6, -1.97, -1.5708, 0.0]
 
 @pytest.fixture(scope="module")
 def arm():
-    plant = MultibodyPlant(0.0)
-    instance = Parser(plant).AddModels(str(model_path("ur3e.sdf")))[0]
-    plant.WeldFrames(plant.world_frame(), plant.GetFrameByName("ur_base_link", instance))
-    plant.Finalize()
+    plant, instance = ur3e_plant()
     return plant, instance, plant.GetFrameByName("ur_tool0", instance)
 
 

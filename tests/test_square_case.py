@@ -13,7 +13,7 @@ the row gives.  The closed-loop transports are marked slow.
 
 import numpy as np
 import pytest
-from independent_algebra import grasp_algebra
+from independent_algebra import check_discrete_lyapunov_certificate, grasp_algebra
 
 from dualarm_drake.analysis import reproduce as R
 from dualarm_drake.analysis.certificate import lyapunov_certificate
@@ -225,12 +225,7 @@ def test_S8d_squeeze_channel_is_the_outlier(m):
 
 
 def _certified(A):
-    cert = lyapunov_certificate(A)
-    d = cert.D
-    A_b = A * d[None, :] / d[:, None]
-    P_b = cert.P * d[:, None] * d[None, :]
-    assert np.linalg.eigvalsh(P_b).min() > 0
-    assert np.linalg.eigvalsh(A_b.T @ P_b @ A_b - P_b).max() < 0
+    check_discrete_lyapunov_certificate(A, lyapunov_certificate(A))
 
 
 def test_S10_certified(m):

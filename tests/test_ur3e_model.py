@@ -8,9 +8,8 @@ import json
 import numpy as np
 import pytest
 from independent_algebra import Rx, Ry, Rz, rot_axis
-from pydrake.multibody.parsing import Parser
-from pydrake.multibody.plant import MultibodyPlant
 from pydrake.multibody.tree import RevoluteJoint
+from ur3e_statics import ur3e_plant
 
 from dualarm_drake.station.resources import model_path
 from dualarm_drake.tools.ur3e_model import (
@@ -33,10 +32,7 @@ UR_POSITION_DEG = [360.0, 360.0, 180.0, 360.0, 360.0, 360.0]
 
 @pytest.fixture(scope="module")
 def arm():
-    plant = MultibodyPlant(0.0)
-    instance = Parser(plant).AddModels(str(model_path("ur3e.sdf")))[0]
-    plant.WeldFrames(plant.world_frame(), plant.GetFrameByName("ur_base_link", instance))
-    plant.Finalize()
+    plant, instance = ur3e_plant()
     return plant, instance
 
 

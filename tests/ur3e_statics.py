@@ -24,6 +24,18 @@ from pydrake.multibody.tree import JacobianWrtVariable
 from pydrake.solvers import Solve
 
 
+def ur3e_plant():
+    """(plant, instance): one UR3e (models/ur3e.sdf) welded to the world at its
+    base link, finalized."""
+    from dualarm_drake.station.resources import model_path
+
+    plant = MultibodyPlant(0.0)
+    instance = Parser(plant).AddModels(str(model_path("ur3e.sdf")))[0]
+    plant.WeldFrames(plant.world_frame(), plant.GetFrameByName("ur_base_link", instance))
+    plant.Finalize()
+    return plant, instance
+
+
 class SceneArms:
     """A finalized plant of a scene and, per arm, (name, instance, grasp frame,
     position indices)."""
