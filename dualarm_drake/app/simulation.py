@@ -29,17 +29,27 @@ from dualarm_drake.diagram.loop import DualArmLoop, initial_task_state
 from dualarm_drake.math.cooperative import CooperativeState, grasp_poses_from_task
 from dualarm_drake.station.closed_chain_ik import UnreachableError, solve_grasp_configuration
 from dualarm_drake.station.station import MakeDualArmStation, closed_chain_gap
+from dualarm_drake.station.wrench_sensor import sensed_wrenches
 from dualarm_drake.systems.reference import TaskSpaceReference
 from dualarm_drake.systems.reference_ports import REFERENCE_SLICES
-from dualarm_drake.systems.safety_monitor import SafetyMonitor
+from dualarm_drake.systems.safety_monitor import N_SIGNALS, SafetyMonitor
+
+#: Logged only to derive the columns of `LogDerivation` (not in the run's logs).
+RAW_ONLY = ("generalized_acceleration", "net_actuation")
 
 
 def logged_ports(loop: DualArmLoop) -> list:
-    """(log name, output port) of every logged signal of the scenario's loop."""
+    """(log name, output port) of every signal the logger records during the run:
+    raw signals, cheap to read (the plant's ports, the CLIK's and the
+    controller's tick values, the reference).  The columns that would cost a
+    system's work per sample (h, h_ext, h_int, V, dissipation, the safety
+    monitor's signals) are derived from these after the run (`LogDerivation`)."""
     parts, clik, ctrl = loop.parts, loop.clik, loop.controller
     return [
         ("x", parts.get_state_output_port()),
-        ("h", parts.get_h_output_port()),
+        # The wrist sensor's inputs beside x (sampled by the plant): h follows from them.
+        ("generalized_acceleration", parts.get_generalized_acceleration_output_port()),
+        ("net_actuation", parts.get_net_actuation_output_port()),
         ("q_d", clik.get_q_d_output_port()),
         ("qdot_d", clik.get_qdot_d_output_port()),
         ("e", clik.get_e_output_port()),
@@ -48,14 +58,60 @@ def logged_ports(loop: DualArmLoop) -> list:
         ("tau_commanded", ctrl.get_tau_commanded_output_port()),
         ("arm_sigma_min", ctrl.get_sigma_min_output_port()),
         ("damped", ctrl.get_damped_output_port()),
-        ("h_ext", loop.estimator.get_h_ext_output_port()),
-        ("h_int", loop.estimator.get_h_int_output_port()),
-        ("V", loop.lyapunov.get_V_output_port()),
-        ("dissipation", loop.lyapunov.get_dissipation_output_port()),
         # The stacked reference (one callback per sample, not seven); `build_closed_loop`
         # gives each of its REFERENCE_SLICES its own log name.
         ("reference", loop.reference.get_reference_output_port()),
     ]
+
+
+#: The logs' channels in their order (before the reference's slices and the traces of
+#: compute_metrics); the derived ones among them come from `LogDerivation`.
+CHANNEL_ORDER = ("x", "h", "q_d", "qdot_d", "e", "sigma_min", "tau", "tau_commanded", "arm_sigma_min", "damped",
+                 "h_ext", "h_int", "V", "dissipation", "h_reading", "tau_sent", "tau_applied", "monitor_signals")
+
+
+class LogDerivation:
+    """The logs' columns that are functions of the logged raw signals, computed
+    after the run (or per flushed chunk) sample by sample with the systems' own
+    functions, so that the loop pays nothing for them:
+
+      h               GraspWrenchSensor's "h": wrench_sensor.sensed_wrenches(x, vdot, tau_net)
+      h_ext, h_int    InternalForceEstimator's: its split_at(q, h)
+      V, dissipation  LyapunovMonitor's: its values_at(x, q_d)
+      monitor_signals SafetyMonitor's "signals": its signals_at(x, h, reference) (with a monitor)
+
+    Each sample's value is what the system's output port gives in the running
+    diagram's context at that sample (tests/test_log_derivation.py).  Each
+    derivation holds scratch contexts of its own: one thread at a time."""
+
+    def __init__(self, loop: DualArmLoop, monitor=None):
+        sensor = loop.parts.diagram.GetSubsystemByName("grasp_wrench_sensor")
+        self._sensor = sensor.new_model()
+        self._estimator, self._lyapunov, self._monitor = loop.estimator, loop.lyapunov, monitor
+        self._n = loop.parts.control_model.nq
+        self._estimator_context = self._estimator.new_plant_context()
+        self._lyapunov_context = self._lyapunov.new_plant_context()
+        self._monitor_context = None if monitor is None else monitor.new_plant_context()
+
+    def __call__(self, raw: dict) -> dict:
+        """The derived columns (rows = samples) of the raw samples `raw` (log name -> rows)."""
+        x, vdot, tau_net, q_d = raw["x"], raw["generalized_acceleration"], raw["net_actuation"], raw["q_d"]
+        m = len(x)
+        h, split, lyapunov = np.zeros((m, 12)), np.zeros((m, 12)), np.zeros((m, 3))
+        n = self._n
+        for k in range(m):
+            h[k] = sensed_wrenches(self._sensor, x[k], vdot[k], tau_net[k])
+            split[k] = self._estimator.split_at(self._estimator_context, x[k, :n], h[k])
+            lyapunov[k] = self._lyapunov.values_at(self._lyapunov_context, x[k], q_d[k])
+        out = {"h": h, "h_ext": split[:, :6].copy(), "h_int": split[:, 6:].copy(), "V": lyapunov[:, :1].copy(),
+               "dissipation": lyapunov[:, 1:2].copy()}
+        if self._monitor is not None:
+            signals = np.zeros((m, N_SIGNALS))
+            reference = raw["reference"]
+            for k in range(m):
+                self._monitor.signals_at(self._monitor_context, x[k], h[k], reference[k], signals[k])
+            out["monitor_signals"] = signals
+        return out
 
 
 @dataclass
@@ -68,10 +124,11 @@ class ClosedLoop:
     initial_state: CooperativeState
     meshcat: object = None
     visualizer: object = None
-    log_slices: dict = None  # log name -> rows of loggers["all"]'s samples
+    log_slices: dict = None  # raw log name -> rows of loggers["all"]'s samples
     loop: DualArmLoop = None  # the systems of the loop (diagram.loop.AddDualArmLoop)
     faults: Faults = None  # the fault systems (diagram.faults), none for a fault-free scenario
     safety_monitor: SafetyMonitor = None  # None when scenario.monitors.enabled is false
+    derivation: LogDerivation = None  # the derived columns of the logs (from the raw samples)
 
 
 def check_waypoints_reachable(reference: TaskSpaceReference, scenario: Scenario, station) -> None:
@@ -119,7 +176,7 @@ def build_closed_loop(scenario: Scenario, meshcat=None) -> ClosedLoop:
         builder.Connect(port, mux.get_input_port(i))
         log_slices[log_name] = slice(start, start + port.size())
         start += port.size()
-    reference = log_slices.pop("reference")
+    reference = log_slices["reference"]  # stacked, for the safety monitor's derived signals
     for name, rows in REFERENCE_SLICES.items():
         log_slices[name] = slice(reference.start + rows.start, reference.start + rows.stop)
     logger = builder.AddSystem(VectorLogSink(start, scenario.log_period))
@@ -137,7 +194,7 @@ def build_closed_loop(scenario: Scenario, meshcat=None) -> ClosedLoop:
     diagram = builder.Build()
     diagram.set_name(f"dualarm_{scenario.name}")
     return ClosedLoop(scenario, diagram, station, systems, loggers, x0, meshcat, visualizer, log_slices, loop, faults,
-                      monitor)
+                      monitor, LogDerivation(loop, monitor))
 
 
 def add_safety_monitor(builder, scenario: Scenario, loop: DualArmLoop):
@@ -146,7 +203,9 @@ def add_safety_monitor(builder, scenario: Scenario, loop: DualArmLoop):
     if not scenario.monitors.enabled:
         return None
     parts = loop.parts
-    period = scenario.monitors.check_period or parts.config.time_step
+    # None: one check per log sample; 0: every plant step (MonitorConfig.check_period).
+    check_period = scenario.monitors.check_period
+    period = scenario.log_period if check_period is None else check_period or parts.config.time_step
     monitor = builder.AddSystem(SafetyMonitor(parts.control_model, parts.X_OG1.inverse() @ parts.X_OG2,
                                               scenario.monitors, period))
     monitor.set_name("safety_monitor")
@@ -157,7 +216,8 @@ def add_safety_monitor(builder, scenario: Scenario, loop: DualArmLoop):
 
 
 def fault_and_monitor_ports(loop: DualArmLoop, faults: Faults, monitor) -> list:
-    """(log name, port) of the faulted readings the controller sees and of the monitor's signals."""
+    """(log name, port) of the faulted readings the controller sees (the monitor's
+    signals are derived after the run: `LogDerivation`)."""
     ports = []
     if faults.wrist is not None:
         ports.append(("h_reading", faults.wrist.get_y_output_port()))
@@ -166,8 +226,6 @@ def fault_and_monitor_ports(loop: DualArmLoop, faults: Faults, monitor) -> list:
         ports.append(("tau_sent", delayed.get_y_output_port() if delayed is not None
                       else loop.controller.get_actuation_output_port()))
         ports.append(("tau_applied", faults.torque_limit.get_output_port()))
-    if monitor is not None:
-        ports.append(("monitor_signals", monitor.get_signals_output_port()))
     return ports
 
 
@@ -274,12 +332,20 @@ class RunProgress:
 
 def new_log_samples(loop: ClosedLoop, context, start: int) -> dict:
     """The logged samples from index `start` on, by log name (as `collect_logs`
-    names them): the chunk a periodic flush writes."""
+    names them), the derived columns (`LogDerivation`) included: the chunk a
+    periodic flush writes."""
     log = loop.loggers["all"].FindLog(context)
     data = log.data()  # a view on the logger's buffer, not a copy
+    raw = {name: np.ascontiguousarray(data[rows, start:].T) for name, rows in loop.log_slices.items()}
+    derived = loop.derivation(raw)
     chunk = {"t": log.sample_times()[start:].copy()}
-    for name, rows in loop.log_slices.items():
-        chunk[name] = data[rows, start:].T.copy()
+    for name in (*CHANNEL_ORDER, *REFERENCE_SLICES, *raw):
+        if name in chunk or name == "reference" or name in RAW_ONLY:
+            continue
+        if name in derived:
+            chunk[name] = derived[name]
+        elif name in raw:
+            chunk[name] = raw[name]
     return chunk
 
 
@@ -326,10 +392,13 @@ def run_closed_loop(loop: ClosedLoop, progress: bool = False, stream=None, targe
     start = time.perf_counter()
     bar = RunProgress(stream, scenario.duration) if progress else None
 
+    taken = []  # the flushed chunks (derived once: collect_logs joins them)
+
     def do_flush():
         nonlocal flushed
         chunk = new_log_samples(loop, context, flushed)
         flushed += len(chunk["t"])
+        taken.append(chunk)
         flush(chunk, {"simulated_time_s": float(context.get_time()), "closed_chain_gap_max_m": float(gap),
                       "wall_time_s": time.perf_counter() - start})
 
@@ -367,7 +436,7 @@ def run_closed_loop(loop: ClosedLoop, progress: bool = False, stream=None, targe
             loop.visualizer.PublishRecording()
         if flush is not None:
             do_flush()
-        logs = collect_logs(loop, context)
+        logs = collect_logs(loop, context, taken)
         metrics, traces = compute_metrics(loop, logs, gap)
     logs.update(traces)
     metrics.update(monitor_metrics(loop, context, logs, stopped))
@@ -387,15 +456,19 @@ def run_closed_loop(loop: ClosedLoop, progress: bool = False, stream=None, targe
     return result
 
 
-def collect_logs(loop: ClosedLoop, context) -> dict:
-    """The logger's samples, one array per signal (rows = samples), and
-    "measured_from": the first time at which the measured wrenches are
-    measurements."""
-    log = loop.loggers["all"].FindLog(context)
-    logs = {"t": log.sample_times().copy()}
-    data = log.data()
-    for name, rows in loop.log_slices.items():
-        logs[name] = data[rows].T.copy()
+def collect_logs(loop: ClosedLoop, context, chunks=()) -> dict:
+    """The logs of the run in `context`: one array per channel (rows = samples),
+    the derived columns included, and "measured_from": the first time at which
+    the measured wrenches are measurements.  `chunks`: the `new_log_samples`
+    already taken (the first samples, in order), joined here with the rest
+    rather than derived again."""
+    chunks = list(chunks)
+    taken = sum(len(c["t"]) for c in chunks)
+    rest = new_log_samples(loop, context, taken)
+    if chunks:
+        logs = {name: np.concatenate([c[name] for c in chunks] + [rest[name]]) for name in rest}
+    else:
+        logs = rest
     # The plant's sampled outputs read zero before its first step: the samples
     # at t = 0 of the measured wrenches are not measurements.
     logs["measured_from"] = np.array([loop.station.config.time_step])

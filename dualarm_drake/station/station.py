@@ -21,6 +21,8 @@ Exported ports of the station diagram:
   input  "applied_spatial_force"   the plant's (optional; diagram.faults' external wrench)
   output "state"         [q1; q2; v1; v2] (2 (n1 + n2))
   output "h"             measured hand wrenches [f1; mu1; f2; mu2] (12), world
+  output "generalized_acceleration", "net_actuation"   the plant's (n1 + n2 each; the
+                         sensor's inputs beside "state", sampled at the plant's step)
   output "reaction_forces", "body_poses", "query_object"   (plant / scene graph)
 """
 
@@ -238,6 +240,12 @@ class StationParts:
     def get_h_output_port(self):
         return self.diagram.GetOutputPort("h")
 
+    def get_generalized_acceleration_output_port(self):
+        return self.diagram.GetOutputPort("generalized_acceleration")
+
+    def get_net_actuation_output_port(self):
+        return self.diagram.GetOutputPort("net_actuation")
+
     def get_reaction_forces_output_port(self):
         return self.diagram.GetOutputPort("reaction_forces")
 
@@ -311,6 +319,9 @@ def MakeDualArmStation(config: StationConfig | None = None, name: str = "station
     builder.ExportInput(plant.get_applied_spatial_force_input_port(), "applied_spatial_force")
     builder.ExportOutput(plant.get_state_output_port(), "state")
     builder.ExportOutput(sensor.get_h_output_port(), "h")
+    # The sensor's other inputs, sampled by the plant (cheap to log; h follows from them).
+    builder.ExportOutput(plant.get_generalized_acceleration_output_port(), "generalized_acceleration")
+    builder.ExportOutput(plant.get_net_actuation_output_port(), "net_actuation")
     builder.ExportOutput(plant.get_reaction_forces_output_port(), "reaction_forces")
     builder.ExportOutput(plant.get_body_poses_output_port(), "body_poses")
     builder.ExportOutput(scene_graph.get_query_output_port(), "query_object")

@@ -168,6 +168,57 @@ def _check_same_arms(plant, arms_model) -> None:
                              "(other bases or grasp frames: load both from one scene file)")
 
 
+class WrenchSensorModel:
+    """What `sensed_wrenches` needs of a station plant and the arms' model: the
+    arms' plant and grasp frames, the plant's step and damping, and scratch (a
+    context of the arms' plant, set whole by every call: one model serves one
+    thread at a time)."""
+
+    def __init__(self, plant, arms_model, checked: bool = False):
+        if not checked:
+            _check_same_arms(plant, arms_model)
+        self._source = (plant, arms_model)
+        arms_plant = arms_model.plant
+        self.arms_plant = arms_plant
+        self.G1, self.G2 = arms_model.G1, arms_model.G2
+        self.n1 = int(arms_model.nq_arms[0])
+        self.world = arms_plant.world_frame()
+        self.context = arms_plant.CreateDefaultContext()  # scratch: fully set by every sample
+        self.x_n = np.empty(arms_plant.num_multibody_states())  # scratch: the sample's state
+        self.forces = MultibodyForces(arms_plant)  # scratch: gravity and damping at the sample's state
+        self.origin = np.zeros(3)
+        # With sampled ports, vdot and tau are of the step that ended at the current state.
+        self.sampled = plant.time_step() > 0 and plant.has_sampled_output_ports()
+        self.dt = plant.time_step()  # 0 for a continuous plant
+        # SAP takes joint damping implicitly, -D v_{n+1}; the force elements give -D v_n.
+        damping = _joint_damping(arms_plant)
+        self.damping_dt = damping * self.dt if np.any(damping) and self.dt > 0 else None
+
+    def copy(self) -> "WrenchSensorModel":
+        """The same model with scratch of its own."""
+        return WrenchSensorModel(*self._source, checked=True)
+
+
+def sensed_wrenches(model: WrenchSensorModel, x, vdot, tau) -> np.ndarray:
+    """h = [h1; h2] (12) from the plant's state x (2n), accelerations vdot (n) and
+    net actuation tau (n) by (*), (**) (module docstring): the GraspWrenchSensor's
+    "h", also applied to logged samples after a run."""
+    if model.sampled and not vdot.any() and not tau.any():
+        return np.zeros(12)  # the plant has not stepped: no sample
+    plant, pc = model.arms_plant, model.context
+    # The state of the sample: the last step's initial state (sampled ports) or the current one.
+    plant.SetPositionsAndVelocities(pc, pre_step_state(x, vdot, model.dt, model.x_n) if model.sampled else x)
+    # (*) r = tau - (M vdot + C v - tau_g + D v): force elements are gravity and joint damping.
+    plant.CalcForceElementsContribution(pc, model.forces)
+    r = tau - plant.CalcInverseDynamics(pc, vdot, model.forces)
+    if model.damping_dt is not None:
+        r -= model.damping_dt * vdot  # D (v_{n+1} - v_n) = D dt vdot
+    kV, W = JacobianWrtVariable.kV, model.world
+    J_WG1 = plant.CalcJacobianSpatialVelocity(pc, kV, model.G1, model.origin, W, W)
+    J_WG2 = plant.CalcJacobianSpatialVelocity(pc, kV, model.G2, model.origin, W, W)
+    return hand_wrenches(J_WG1, J_WG2, r, model.n1)
+
+
 class GraspWrenchSensor(LeafSystem):
     """h = [h1; h2] from the arms' joint-space dynamics (module docstring).
 
@@ -183,27 +234,18 @@ class GraspWrenchSensor(LeafSystem):
 
     def __init__(self, plant, arms_model):
         super().__init__()
-        _check_same_arms(plant, arms_model)
-        arms_plant = arms_model.plant
-        self._arms_plant = arms_plant
-        self._G1, self._G2 = arms_model.G1, arms_model.G2
-        self._n1 = int(arms_model.nq_arms[0])
-        self._W = arms_plant.world_frame()
-        self._context = arms_plant.CreateDefaultContext()  # scratch: fully set by every sample
-        self._x_n = np.empty(arms_plant.num_multibody_states())  # scratch: the sample's state
-        self._forces = MultibodyForces(arms_plant)  # scratch: gravity and damping at the sample's state
-        self._origin = np.zeros(3)
-        self._nv = nv = plant.num_velocities()
-        # With sampled ports, vdot and tau are of the step that ended at the current state.
-        self._sampled = plant.time_step() > 0 and plant.has_sampled_output_ports()
-        self._dt = plant.time_step()  # 0 for a continuous plant
-        # SAP takes joint damping implicitly, -D v_{n+1}; the force elements give -D v_n.
-        damping = _joint_damping(arms_plant)
-        self._damping_dt = damping * self._dt if np.any(damping) and self._dt > 0 else None
+        self._sensor = WrenchSensorModel(plant, arms_model)
+        nv = plant.num_velocities()
         self._state = self.DeclareVectorInputPort("state", 2 * nv)
         self._vdot = self.DeclareVectorInputPort("generalized_acceleration", nv)
         self._tau = self.DeclareVectorInputPort("net_actuation", nv)
         self.DeclareVectorOutputPort("h", 12, self._calc_h, prerequisites_of_calc={self.all_input_ports_ticket()})
+
+    def new_model(self) -> "WrenchSensorModel":
+        """A WrenchSensorModel of this sensor's plant and arms with scratch of its
+        own: `sensed_wrenches(model, x, vdot, tau)` is then this sensor's "h" at
+        those inputs (app.simulation derives the logged h with it after a run)."""
+        return self._sensor.copy()
 
     def get_state_input_port(self):
         return self._state
@@ -218,21 +260,5 @@ class GraspWrenchSensor(LeafSystem):
         return self.GetOutputPort("h")
 
     def _calc_h(self, context, output):
-        x = self._state.Eval(context)
-        vdot = self._vdot.Eval(context)
-        tau = self._tau.Eval(context)
-        if self._sampled and not vdot.any() and not tau.any():
-            output.SetFromVector(np.zeros(12))  # the plant has not stepped: no sample
-            return
-        plant, pc = self._arms_plant, self._context
-        # The state of the sample: the last step's initial state (sampled ports) or the current one.
-        plant.SetPositionsAndVelocities(pc, pre_step_state(x, vdot, self._dt, self._x_n) if self._sampled else x)
-        # (*) r = tau - (M vdot + C v - tau_g + D v): force elements are gravity and joint damping.
-        plant.CalcForceElementsContribution(pc, self._forces)
-        r = tau - plant.CalcInverseDynamics(pc, vdot, self._forces)
-        if self._damping_dt is not None:
-            r -= self._damping_dt * vdot  # D (v_{n+1} - v_n) = D dt vdot
-        kV, W = JacobianWrtVariable.kV, self._W
-        J_WG1 = plant.CalcJacobianSpatialVelocity(pc, kV, self._G1, self._origin, W, W)
-        J_WG2 = plant.CalcJacobianSpatialVelocity(pc, kV, self._G2, self._origin, W, W)
-        output.SetFromVector(hand_wrenches(J_WG1, J_WG2, r, self._n1))
+        output.SetFromVector(sensed_wrenches(self._sensor, self._state.Eval(context), self._vdot.Eval(context),
+                                             self._tau.Eval(context)))

@@ -111,14 +111,24 @@ class InternalForceEstimator(LeafSystem):
     def get_h_int_output_port(self):
         return self.GetOutputPort("h_int")
 
+    def new_plant_context(self):
+        """A context of the control model's plant, for `split_at`."""
+        return self._plant.CreateDefaultContext()
+
+    def split_at(self, plant_context, q, h) -> np.ndarray:
+        """[h_ext; h_int] (12) at joint positions q (n) and hand wrenches h (12):
+        this system's outputs at those inputs, in `plant_context` (a context of
+        the control model's plant, `new_plant_context`, set here).  The system
+        and app.simulation's derivation of the logs both call it."""
+        self._plant.SetPositions(plant_context, q)
+        return split_measured_wrench(  # (3.31), (3.60)
+            self._G1.CalcPoseInWorld(plant_context).GetAsMatrix34(),
+            self._G2.CalcPoseInWorld(plant_context).GetAsMatrix34(), self._p_G1Ocm_G1, h,
+        )
+
     def _calc(self, context, value):
         k = value.get_mutable_value()
-        pc = k.plant_context
-        self._plant.SetPositions(pc, self._state.Eval(context)[:self._n])
-        k.values = split_measured_wrench(  # (3.31), (3.60)
-            self._G1.CalcPoseInWorld(pc).GetAsMatrix34(), self._G2.CalcPoseInWorld(pc).GetAsMatrix34(),
-            self._p_G1Ocm_G1, self._h.Eval(context),
-        )
+        k.values = self.split_at(k.plant_context, self._state.Eval(context)[:self._n], self._h.Eval(context))
 
 
 def AddInternalForceEstimator(

@@ -78,6 +78,20 @@ class GravityCorrection:
         return U_o - U_o_hat + (1.0 - self._arm_factor) * U_arms
 
 
+def lyapunov_values(plant, plant_context, x, q_d, kp, kd, correction=None) -> np.ndarray:
+    """[V (3.44), qdot^T Kd qdot (3.48), V_o (3.56) or NaN without `correction`]
+    at the station state x = [q; v] and set point q_d, with the diagonal gains
+    kp, kd (n); `plant_context` (the station plant's) is set to x here."""
+    plant.SetPositionsAndVelocities(plant_context, x)
+    v = plant.GetVelocities(plant_context)
+    q_tilde = q_d - plant.GetPositions(plant_context)
+    M = plant.CalcMassMatrix(plant_context)  # includes the object (weld joint) and the rotors
+    V = 0.5 * v @ M @ v + 0.5 * q_tilde @ (kp * q_tilde)  # (3.44)
+    D = v @ (kd * v)  # (3.48)
+    V_o = np.nan if correction is None else V + correction(plant_context)  # (3.56)
+    return np.array([V, D, V_o])
+
+
 class _Scratch:
     def __init__(self, plant_context):
         self.plant_context = plant_context
@@ -165,17 +179,20 @@ class LyapunovMonitor(LeafSystem):
         """V_o of (3.56); only with an object estimate (see the constructor)."""
         return self.GetOutputPort("V_o")
 
+    def new_plant_context(self):
+        """A context of the station plant, for `values_at`."""
+        return self._plant.CreateDefaultContext()
+
+    def values_at(self, plant_context, x, q_d) -> np.ndarray:
+        """[V, dissipation, V_o] at the state x (2n) and set point q_d (n): this
+        system's outputs at those inputs (V_o NaN without an object estimate), in
+        `plant_context` (a station plant context, `new_plant_context`, set here).
+        The system and app.simulation's derivation of the logs both call it."""
+        return lyapunov_values(self._plant, plant_context, x, q_d, self._kp, self._kd, self._correction)
+
     def _calc(self, context, value):
         scratch = value.get_mutable_value()
-        plant, plant_context = self._plant, scratch.plant_context
-        plant.SetPositionsAndVelocities(plant_context, self._state.Eval(context))
-        v = plant.GetVelocities(plant_context)
-        q_tilde = self._q_d.Eval(context) - plant.GetPositions(plant_context)
-        M = plant.CalcMassMatrix(plant_context)  # includes the object (weld joint) and the rotors
-        V = 0.5 * v @ M @ v + 0.5 * q_tilde @ (self._kp * q_tilde)  # (3.44)
-        D = v @ (self._kd * v)  # (3.48)
-        V_o = np.nan if self._correction is None else V + self._correction(plant_context)  # (3.56)
-        scratch.values = np.array([V, D, V_o])
+        scratch.values = self.values_at(scratch.plant_context, self._state.Eval(context), self._q_d.Eval(context))
 
     def _eval(self, context):
         return self._values.Eval(context).values

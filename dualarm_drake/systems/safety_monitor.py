@@ -1,8 +1,10 @@
 """Run-time safety monitor: the cheap limit checks of a run, evaluated every
-control tick (issue 11; the scenario's `monitors:` section, `MonitorConfig`).
+`monitors.check_period` (issue 11; the scenario's `monitors:` section,
+`MonitorConfig`): by default at the scenario's log period, with 0 every control
+tick.
 
-Every tick the monitor computes, from the station's state and wrist reading and
-the reference,
+At every check the monitor computes, from the station's state and wrist reading
+and the reference,
 
   f_int, mu_int     |f_int|, |mu_int| of h_int = V# h (3.60) (N, N m)
   gap               closed-chain gap |p_WG1 + R_WG1 p_G1G2 - p_WG2| (m): hand 2's
@@ -17,13 +19,16 @@ the reference,
   joint_margin      min over joints of the distance to the position limits (rad)
 
 and keeps, per signal, the time and value of the first violation and the worst
-value with its time (discrete state, so a run's record is in its context).  The
-check is a periodic unrestricted update at the plant's step: it reads the same
-context as the plant's step and the controller's force loop at that tick (the
-state and wrist reading of tick k, before the step), so it shares their cached
-evaluations.  With
-`stop_on_violation` the first violation returns EventStatus.ReachedTermination:
-the Simulator stops at that tick with everything logged so far.
+value with its time (discrete state, so a run's record is in its context): the
+record is per check, so with the default period a violation's time is that of
+the first log sample (= check) at which it shows, and its worst value the worst
+over the checks; `check_period: 0` makes both tick-exact.  The check is a
+periodic unrestricted update at a plant step: it reads the same context as the
+plant's step and the controller's force loop at that tick (the state and wrist
+reading of tick k, before the step), so it shares their cached evaluations.
+With `stop_on_violation` the first violation returns
+EventStatus.ReachedTermination: the Simulator stops at that check with
+everything logged so far.
 
 The checks that need a history (saturated fraction, force-loop instability) and
 the orientation errors are evaluated from the logs after the run
@@ -34,6 +39,7 @@ the controller's path): the monitor watches the physics, not the sensor.
 """
 
 import math
+import typing
 from dataclasses import dataclass
 
 import numpy as np
@@ -53,9 +59,12 @@ class MonitorConfig:
     enabled: bool = True
     # End the run at the first violation of a run-time check (everything up to it is kept).
     stop_on_violation: bool = False
-    # Period (s) of the run-time checks; 0: every plant step.  Each check costs about 60 us of a
-    # ~450 us tick, plus the wrist sensor (~70 us) when the controller does not read it already.
-    check_period: float = 0.0
+    # Period (s) of the run-time checks.  None (the default): the scenario's log period, so
+    # the record holds one check per log sample; 0: every plant step (tick-exact); a positive
+    # number: that period.  Each check costs about 60 us of a ~450 us tick, plus the wrist
+    # sensor (~70 us) when the controller does not read it already: every tick that is ~30 %
+    # of the transport loop, at the 5 ms log period a fifth of it.
+    check_period: typing.Optional[float] = None
     # Grasp limits on the internal wrench h_int = V# h (3.60).
     max_internal_force: float = 150.0  # N
     max_internal_moment: float = 15.0  # N m
@@ -81,6 +90,8 @@ class MonitorConfig:
                      "max_task_orientation_error", "max_saturated_fraction", "min_joint_limit_margin",
                      "instability_window", "instability_floor", "instability_ratio", "check_period"):
             v = getattr(self, name)
+            if v is None and name == "check_period":
+                continue
             if not (math.isfinite(v) and v >= 0.0):
                 raise ValueError(f"monitors.{name} must be a non-negative number, got {v}")
         if not self.instability_window > 0.0:
@@ -118,7 +129,7 @@ def violated(values, limits) -> np.ndarray:
 
 
 class SafetyMonitor(LeafSystem):
-    """The run-time checks of the module docstring, every `period` (the plant's step).
+    """The run-time checks of the module docstring, every `period` (a multiple of the plant's step).
 
     .. pydrake_system::
 
@@ -198,16 +209,29 @@ class SafetyMonitor(LeafSystem):
         x = context.get_discrete_state(self._record).get_value().reshape(N_SIGNALS, len(RECORD_FIELDS))
         return {name: dict(zip(RECORD_FIELDS, map(float, row))) for (name, *_), row in zip(RUNTIME_SIGNALS, x)}
 
+    def new_plant_context(self):
+        """A context of the control model's plant, for `signals_at`."""
+        return self._plant.CreateDefaultContext()
+
+    def signals_at(self, plant_context, x, h, reference, out=None) -> np.ndarray:
+        """The RUNTIME_SIGNALS (into `out` (6) if given) at the station state x,
+        the wrist reading h (12) and the stacked reference: this system's
+        "signals" at those inputs, in `plant_context` (a control-model plant
+        context, `new_plant_context`, set here).  The system and app.simulation's
+        derivation of the logs both call it."""
+        out = np.zeros(N_SIGNALS) if out is None else out
+        q = x[:self._nq]
+        self._plant.SetPositions(plant_context, q)
+        X1 = self._G1.CalcPoseInWorld(plant_context)
+        X2 = self._G2.CalcPoseInWorld(plant_context)
+        runtime_signals(q, self._q_lower, self._q_upper, X1.translation(), X1.rotation().matrix(),
+                        X2.translation(), h, reference, _P_AD, _R_AD, _P_RD_A, self._p_G1G2, out)
+        return out
+
     def _calc_signals(self, context, value):
         s = value.get_mutable_value()
-        x = self._state.Eval(context)
-        pc = s.plant_context
-        self._plant.SetPositions(pc, x[:self._nq])
-        X1 = self._G1.CalcPoseInWorld(pc)
-        X2 = self._G2.CalcPoseInWorld(pc)
-        runtime_signals(x[:self._nq], self._q_lower, self._q_upper, X1.translation(), X1.rotation().matrix(),
-                        X2.translation(), self._h.Eval(context), self._reference.Eval(context), _P_AD, _R_AD,
-                        _P_RD_A, self._p_G1G2, s.values)
+        self.signals_at(s.plant_context, self._state.Eval(context), self._h.Eval(context),
+                        self._reference.Eval(context), s.values)
 
     def _update(self, context, state):
         t = context.get_time()
