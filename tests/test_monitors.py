@@ -83,14 +83,15 @@ def test_runtime_signals_match_independent_computations():
 
 
 def test_internal_force_trips_at_the_first_tick_above_the_limit():
-    loop, result = _run("squeeze", duration=0.3, max_internal_force=10.0)
+    loop, result = _run("squeeze", duration=0.3, max_internal_force=10.0, check_period=0.0)
     v = _by_name(result)["internal_force"]
     logs = result.logs
     f = np.linalg.norm(logs["h_int"][:, :3], axis=1)
     measured = logs["t"] >= logs["measured_from"][0]
     first_logged = logs["t"][measured][np.argmax(f[measured] > 10.0)]
     dt = loop.station.config.time_step
-    # The monitor sees every tick (the state before the step, as the controller does), the log every 5 ms.
+    # With check_period 0 the monitor sees every tick (the state before the step, as the controller does),
+    # the log every 5 ms.
     assert v["value"] > 10.0 and v["source"] == "tick"
     assert v["time_s"] <= first_logged + dt + 1e-12
     # Every logged sample is a ticked state, so the tick-exact worst is at least the logged maximum
@@ -101,6 +102,27 @@ def test_internal_force_trips_at_the_first_tick_above_the_limit():
     assert from_logs["internal_force"]["time_s"] <= v["time_s"] + loop.scenario.log_period
 
 
+def test_by_default_the_monitor_checks_at_the_log_samples():
+    """check_period None: one check per log sample, in the logger's context, so the
+    record's worst is the maximum of the logged signals and its first violation
+    the first logged sample above the limit."""
+    loop, result = _run("squeeze", duration=0.3, max_internal_force=10.0)
+    assert loop.scenario.monitors.check_period is None
+    logs, v = result.logs, _by_name(result)["internal_force"]
+    f = logs["monitor_signals"][:, 0]
+    np.testing.assert_array_equal(f, np.linalg.norm(logs["h_int"][:, :3], axis=1))
+    assert v["source"] == "tick" and v["time_s"] == logs["t"][np.argmax(f > 10.0)] and v["value"] == f[f > 10.0][0]
+    # The last sample (t = duration) is logged at the end of the run's last step; its check
+    # would come with the next step, which the run does not take.
+    checked = logs["monitor_signals"][:-1]
+    for i, (name, *_rest, sense) in enumerate(RUNTIME_SIGNALS):
+        worst = checked[:, i].max() if sense == "max" else checked[:, i].min()
+        assert result.metrics["monitor_worst"][name] == worst, name
+    # Every tick (check_period 0) sees the ticks between the samples too: a worse worst.
+    _, ticked = _run("squeeze", duration=0.3, max_internal_force=10.0, check_period=0.0)
+    assert ticked.metrics["monitor_worst"]["internal_force"] > result.metrics["monitor_worst"]["internal_force"]
+
+
 def test_internal_moment_trips():
     _, result = _run("squeeze", duration=0.2, max_internal_moment=0.2)
     v = _by_name(result)["internal_moment"]
@@ -108,7 +130,7 @@ def test_internal_moment_trips():
 
 
 def test_gap_trips_and_its_worst_bounds_the_chunked_maximum():
-    _, result = _run("transport", max_closed_chain_gap=1e-7)
+    _, result = _run("transport", max_closed_chain_gap=1e-7, check_period=0.0)
     v = _by_name(result)["closed_chain_gap"]
     assert v["value"] > 1e-7
     # run_closed_loop samples the gap every 50 ms (chunks): the per-tick worst cannot be smaller.
@@ -118,7 +140,7 @@ def test_gap_trips_and_its_worst_bounds_the_chunked_maximum():
 
 def test_task_position_error_trips_on_a_mass_estimate_error():
     """(3.52): m^ = m/2 lets the box sink about 1.5 mm (method.md, rows 6a, 6b)."""
-    _, result = _run("object_mass_error", max_task_position_error=0.001)
+    _, result = _run("object_mass_error", max_task_position_error=0.001, check_period=0.0)
     v = _by_name(result)["task_position_error"]
     trace = result.logs["absolute_position_error"]
     assert v["value"] > 0.001
@@ -209,7 +231,7 @@ def test_stop_on_violation_ends_the_run_there_and_the_cli_exits_3(tmp_path):
     path.write_text("name: stopper\nduration: 1.0\nchecks: warn\ncontroller:\n"
                     "  mode: filtered\n  force_loop: true\n  k_f: 1.5\n"
                     "  h_int_d: [20.0, 0.0, 0.0, 0.0, 0.0, 0.0]\n"
-                    "monitors:\n  stop_on_violation: true\n  max_internal_force: 60.0\n")
+                    "monitors:\n  stop_on_violation: true\n  check_period: 0\n  max_internal_force: 60.0\n")
     out = tmp_path / "out"
     code = main(["simulate", str(path), "--no-replay", "--out", str(out)])
     assert code == 3

@@ -1,8 +1,9 @@
 """The monitors' verdict on a run: the list of violations, from the run-time
-record of systems/safety_monitor.py (tick-exact) and from the logs (issue 11).
+record of systems/safety_monitor.py (per check: every log sample by default,
+every tick with monitors.check_period 0) and from the logs (issue 11).
 
   monitor                 limit (MonitorConfig)        from
-  internal_force          max_internal_force           run-time record (|f_int| of V# h, every tick)
+  internal_force          max_internal_force           run-time record (|f_int| of V# h, every check)
   internal_moment         max_internal_moment          run-time record
   closed_chain_gap        max_closed_chain_gap         run-time record
   task_position_error     max_task_position_error      run-time record (|p_a - p_ad|)

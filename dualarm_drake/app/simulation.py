@@ -7,8 +7,22 @@
 The loop is `dualarm_drake.diagram.loop.AddDualArmLoop` from the scenario's
 waypoints; this module adds the logging and the run.  The station is one
 sub-diagram (plant + scene graph + wrist wrench sensor), so the exported block
-diagram stays legible.  Every signal worth a plot is logged at the scenario's
-log period.
+diagram stays legible.  Every signal worth a plot is in the logs at the
+scenario's log period.
+
+The run logs raw signals only, the ones that are cheap to read (`logged_ports`:
+the station state, the plant's sampled accelerations and net actuation, the
+CLIK's and the controller's tick values, the reference, the faulted readings),
+and derives the other columns after the run (per flushed chunk, and for the
+rest at the end) with the systems' own functions (`LogDerivation`): h by the
+GraspWrenchSensor's `sensed_wrenches`, h_ext and h_int by the
+InternalForceEstimator's `split_at`, V and the dissipation by the
+LyapunovMonitor's `values_at`, the safety monitor's signals by its
+`signals_at`.  The estimator and the Lyapunov monitor stay in the diagram (the
+method's systems; nothing pulls their outputs during a run, so they cost
+nothing), and the derived columns equal their output ports at every sample.
+The safety monitor checks every monitors.check_period (by default at the log
+samples).
 """
 
 import signal
@@ -23,19 +37,16 @@ from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import Multiplexer, VectorLogSink
 
 from dualarm_drake.analysis.monitors import evaluate_monitors
+from dualarm_drake.app.derived_logs import CHANNEL_ORDER, RAW_ONLY, LogDerivation
 from dualarm_drake.app.scenario import Scenario, ScenarioError, check_run_limits, validate_scenario
 from dualarm_drake.diagram.faults import AddDualArmLoopWithFaults, Faults
 from dualarm_drake.diagram.loop import DualArmLoop, initial_task_state
 from dualarm_drake.math.cooperative import CooperativeState, grasp_poses_from_task
 from dualarm_drake.station.closed_chain_ik import UnreachableError, solve_grasp_configuration
 from dualarm_drake.station.station import MakeDualArmStation, closed_chain_gap
-from dualarm_drake.station.wrench_sensor import sensed_wrenches
 from dualarm_drake.systems.reference import TaskSpaceReference
 from dualarm_drake.systems.reference_ports import REFERENCE_SLICES
-from dualarm_drake.systems.safety_monitor import N_SIGNALS, SafetyMonitor
-
-#: Logged only to derive the columns of `LogDerivation` (not in the run's logs).
-RAW_ONLY = ("generalized_acceleration", "net_actuation")
+from dualarm_drake.systems.safety_monitor import SafetyMonitor
 
 
 def logged_ports(loop: DualArmLoop) -> list:
@@ -62,56 +73,6 @@ def logged_ports(loop: DualArmLoop) -> list:
         # gives each of its REFERENCE_SLICES its own log name.
         ("reference", loop.reference.get_reference_output_port()),
     ]
-
-
-#: The logs' channels in their order (before the reference's slices and the traces of
-#: compute_metrics); the derived ones among them come from `LogDerivation`.
-CHANNEL_ORDER = ("x", "h", "q_d", "qdot_d", "e", "sigma_min", "tau", "tau_commanded", "arm_sigma_min", "damped",
-                 "h_ext", "h_int", "V", "dissipation", "h_reading", "tau_sent", "tau_applied", "monitor_signals")
-
-
-class LogDerivation:
-    """The logs' columns that are functions of the logged raw signals, computed
-    after the run (or per flushed chunk) sample by sample with the systems' own
-    functions, so that the loop pays nothing for them:
-
-      h               GraspWrenchSensor's "h": wrench_sensor.sensed_wrenches(x, vdot, tau_net)
-      h_ext, h_int    InternalForceEstimator's: its split_at(q, h)
-      V, dissipation  LyapunovMonitor's: its values_at(x, q_d)
-      monitor_signals SafetyMonitor's "signals": its signals_at(x, h, reference) (with a monitor)
-
-    Each sample's value is what the system's output port gives in the running
-    diagram's context at that sample (tests/test_log_derivation.py).  Each
-    derivation holds scratch contexts of its own: one thread at a time."""
-
-    def __init__(self, loop: DualArmLoop, monitor=None):
-        sensor = loop.parts.diagram.GetSubsystemByName("grasp_wrench_sensor")
-        self._sensor = sensor.new_model()
-        self._estimator, self._lyapunov, self._monitor = loop.estimator, loop.lyapunov, monitor
-        self._n = loop.parts.control_model.nq
-        self._estimator_context = self._estimator.new_plant_context()
-        self._lyapunov_context = self._lyapunov.new_plant_context()
-        self._monitor_context = None if monitor is None else monitor.new_plant_context()
-
-    def __call__(self, raw: dict) -> dict:
-        """The derived columns (rows = samples) of the raw samples `raw` (log name -> rows)."""
-        x, vdot, tau_net, q_d = raw["x"], raw["generalized_acceleration"], raw["net_actuation"], raw["q_d"]
-        m = len(x)
-        h, split, lyapunov = np.zeros((m, 12)), np.zeros((m, 12)), np.zeros((m, 3))
-        n = self._n
-        for k in range(m):
-            h[k] = sensed_wrenches(self._sensor, x[k], vdot[k], tau_net[k])
-            split[k] = self._estimator.split_at(self._estimator_context, x[k, :n], h[k])
-            lyapunov[k] = self._lyapunov.values_at(self._lyapunov_context, x[k], q_d[k])
-        out = {"h": h, "h_ext": split[:, :6].copy(), "h_int": split[:, 6:].copy(), "V": lyapunov[:, :1].copy(),
-               "dissipation": lyapunov[:, 1:2].copy()}
-        if self._monitor is not None:
-            signals = np.zeros((m, N_SIGNALS))
-            reference = raw["reference"]
-            for k in range(m):
-                self._monitor.signals_at(self._monitor_context, x[k], h[k], reference[k], signals[k])
-            out["monitor_signals"] = signals
-        return out
 
 
 @dataclass
@@ -236,7 +197,7 @@ def monitor_metrics(loop: ClosedLoop, context, logs: dict, stopped: str | None =
     if record is None and "monitor_signals" not in logs:
         return {"violations": []}
     out = {"violations": evaluate_monitors(loop.scenario.monitors, logs, record)}
-    if record is not None:  # the worst value of each run-time signal, tick-exact
+    if record is not None:  # the worst value of each run-time signal over the checks (check_period)
         out["monitor_worst"] = {name: r["worst"] for name, r in record.items()}
     if stopped:
         out["stopped_on_violation"] = stopped

@@ -1,0 +1,65 @@
+"""The logs' columns derived after a run from the logged raw signals (app.simulation).
+
+The closed loop logs only signals that are cheap to read (app.simulation.logged_ports);
+the columns that would cost a system's work at every log sample are computed here,
+sample by sample, with the systems' own functions, so that each column equals its
+system's output port in the running diagram at that sample (tests/test_log_derivation.py).
+"""
+
+import numpy as np
+
+from dualarm_drake.station.wrench_sensor import sensed_wrenches
+from dualarm_drake.systems.safety_monitor import N_SIGNALS
+
+#: Logged only to derive the columns of `LogDerivation` (not in the run's logs).
+RAW_ONLY = ("generalized_acceleration", "net_actuation")
+
+#: The logs' channels in their order (before the reference's slices and the traces of
+#: compute_metrics); the derived ones among them come from `LogDerivation`.
+CHANNEL_ORDER = ("x", "h", "q_d", "qdot_d", "e", "sigma_min", "tau", "tau_commanded", "arm_sigma_min", "damped",
+                 "h_ext", "h_int", "V", "dissipation", "h_reading", "tau_sent", "tau_applied", "monitor_signals")
+
+
+class LogDerivation:
+    """The logs' columns that are functions of the logged raw signals, computed
+    after the run (or per flushed chunk) sample by sample with the systems' own
+    functions, so that the loop pays nothing for them:
+
+      h               GraspWrenchSensor's "h": wrench_sensor.sensed_wrenches(x, vdot, tau_net)
+      h_ext, h_int    InternalForceEstimator's: its split_at(q, h)
+      V, dissipation  LyapunovMonitor's: its values_at(x, q_d)
+      monitor_signals SafetyMonitor's "signals": its signals_at(x, h, reference) (with a monitor)
+
+    Each sample's value is what the system's output port gives in the running
+    diagram's context at that sample (tests/test_log_derivation.py).  Each
+    derivation holds scratch contexts of its own: one thread at a time."""
+
+    def __init__(self, loop, monitor=None):
+        """`loop`: the DualArmLoop (diagram.loop); `monitor`: its SafetyMonitor, if any."""
+        sensor = loop.parts.diagram.GetSubsystemByName("grasp_wrench_sensor")
+        self._sensor = sensor.new_model()
+        self._estimator, self._lyapunov, self._monitor = loop.estimator, loop.lyapunov, monitor
+        self._n = loop.parts.control_model.nq
+        self._estimator_context = self._estimator.new_plant_context()
+        self._lyapunov_context = self._lyapunov.new_plant_context()
+        self._monitor_context = None if monitor is None else monitor.new_plant_context()
+
+    def __call__(self, raw: dict) -> dict:
+        """The derived columns (rows = samples) of the raw samples `raw` (log name -> rows)."""
+        x, vdot, tau_net, q_d = raw["x"], raw["generalized_acceleration"], raw["net_actuation"], raw["q_d"]
+        m = len(x)
+        h, split, lyapunov = np.zeros((m, 12)), np.zeros((m, 12)), np.zeros((m, 3))
+        n = self._n
+        for k in range(m):
+            h[k] = sensed_wrenches(self._sensor, x[k], vdot[k], tau_net[k])
+            split[k] = self._estimator.split_at(self._estimator_context, x[k, :n], h[k])
+            lyapunov[k] = self._lyapunov.values_at(self._lyapunov_context, x[k], q_d[k])
+        out = {"h": h, "h_ext": split[:, :6].copy(), "h_int": split[:, 6:].copy(), "V": lyapunov[:, :1].copy(),
+               "dissipation": lyapunov[:, 1:2].copy()}
+        if self._monitor is not None:
+            signals = np.zeros((m, N_SIGNALS))
+            reference = raw["reference"]
+            for k in range(m):
+                self._monitor.signals_at(self._monitor_context, x[k], h[k], reference[k], signals[k])
+            out["monitor_signals"] = signals
+        return out

@@ -1,0 +1,96 @@
+"""The logged columns derived after the run (app.simulation.LogDerivation) are
+what the systems' own output ports give in the running diagram's context at
+each log sample: the station's "h" (GraspWrenchSensor), the estimator's h_ext
+and h_int, the LyapunovMonitor's V and dissipation and the SafetyMonitor's
+"signals".  A real Simulator run of shipped scenarios is paused at log sample
+times, the ports are evaluated there, and the derived rows of the logs must
+equal them; the flushed chunks carry the derived columns too."""
+
+import numpy as np
+import pytest
+from pydrake.systems.analysis import Simulator
+
+from dualarm_drake.app.scenario import load_scenario
+from dualarm_drake.app.simulation import build_closed_loop, collect_logs, run_closed_loop
+
+#: Log sample indices at which the run is paused (t = k log_period): the first
+#: measured one and later ones.  (Not 0: AdvanceTo(0) after Initialize takes the
+#: updates at t = 0, past the logger's first sample, which Initialize publishes.)
+SAMPLES = (1, 2, 9, 30, 59)
+
+
+def _scenario(name, **faults):
+    sc = load_scenario(name)
+    sc.replay = False
+    sc.duration = 0.3
+    for k, v in faults.items():
+        setattr(sc.faults, k, v)
+    return sc
+
+
+def _ports(loop):
+    """(log name, output port, its system's context getter) of each derived column."""
+    lp, parts = loop.loop, loop.station
+    est, lyap, mon = lp.estimator, lp.lyapunov, loop.safety_monitor
+    return [
+        ("h", parts.get_h_output_port(), parts.diagram),
+        ("h_ext", est.get_h_ext_output_port(), est),
+        ("h_int", est.get_h_int_output_port(), est),
+        ("V", lyap.get_V_output_port(), lyap),
+        ("dissipation", lyap.get_dissipation_output_port(), lyap),
+        ("monitor_signals", mon.get_signals_output_port(), mon),
+    ]
+
+
+def _assert_rows_equal(name, derived, expected):
+    scale = max(1.0, float(np.abs(expected).max()))
+    np.testing.assert_allclose(derived, expected, rtol=1e-12, atol=1e-12 * scale, err_msg=name)
+
+
+@pytest.mark.parametrize("name, faults", [
+    ("transport", {}),
+    ("squeeze", {}),  # the force loop reads h every tick
+    ("squeeze", {"wrist_bias": [1.0, -2.0, 0.5, 0.1, 0.0, -0.1] * 2}),  # the controller reads a faulted h
+])
+def test_derived_columns_equal_the_systems_ports_at_the_sample_times(name, faults):
+    loop = build_closed_loop(_scenario(name, **faults))
+    simulator = Simulator(loop.diagram)
+    simulator.Initialize()
+    root = simulator.get_context()
+    period = loop.scenario.log_period
+    seen = {}
+    for k in SAMPLES:
+        simulator.AdvanceTo(k * period)  # the logger's sample at k * period is the context here
+        seen[k] = {col: np.array(port.Eval(system.GetMyContextFromRoot(root)), copy=True)
+                   for col, port, system in _ports(loop)}
+        if faults:
+            wrist = loop.faults.wrist
+            seen[k]["h_reading"] = np.array(wrist.get_y_output_port().Eval(wrist.GetMyContextFromRoot(root)),
+                                            copy=True)
+    logs = collect_logs(loop, root)
+    assert len(logs["t"]) == SAMPLES[-1] + 1
+    assert ("h_reading" in logs) == bool(faults)
+    moving = 0
+    for k in SAMPLES:
+        np.testing.assert_allclose(logs["t"][k], k * period, rtol=0, atol=1e-12)
+        for col, expected in seen[k].items():
+            _assert_rows_equal(f"{col} at sample {k}", logs[col][k], expected)
+        moving += np.abs(seen[k]["h"]).max() > 1.0  # the comparison is not of zeros
+    assert np.abs(logs["h"][0]).max() == 0.0  # before the plant's first step h holds no sample
+    assert moving == len(SAMPLES)
+    if faults:  # the reading differs from the station's h by the bias, which the derived h does not hold
+        np.testing.assert_allclose(logs["h_reading"][-1] - logs["h"][-1], faults["wrist_bias"], atol=1e-9)
+
+
+def test_every_flushed_chunk_holds_the_derived_columns_and_they_join_to_the_logs():
+    loop = build_closed_loop(_scenario("transport"))
+    chunks = []
+    result = run_closed_loop(loop, flush=lambda chunk, status: chunks.append(chunk), flush_period=0.1)
+    assert len(chunks) >= 3
+    for chunk in chunks:
+        assert set(chunk) == set(result.logs) - {"measured_from", "absolute_position_error",
+                                                 "absolute_orientation_error", "relative_position_error",
+                                                 "relative_orientation_error", "p_a", "R_a", "p_r_a", "R_r1"}
+        assert not {"generalized_acceleration", "net_actuation", "reference"} & set(chunk)
+    for name in chunks[0]:
+        np.testing.assert_array_equal(np.concatenate([c[name] for c in chunks]), result.logs[name], err_msg=name)
