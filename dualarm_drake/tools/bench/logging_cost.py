@@ -17,6 +17,11 @@ paused in a running simulation:
   (a signal sharing a cache with an earlier one is charged only what is left),
   then the Multiplexer's copy and the VectorLogSink's publish (its append).
 
+The logger records raw signals only; the columns h, h_ext, h_int, V,
+dissipation and the safety monitor's signals are derived after the run
+(app.derived_logs).  `bench_derivation` times that derivation per column, on
+the raw samples of a run of the shipped loop, with the systems' own functions.
+
 A hot loop: Drake's caches are invalid but the CPU's are warm, so the sum is
 under the in-situ figure.  `bench_logging_in_situ` measures the same
 evaluations in the running loop, system by system: the loop without logging,
@@ -31,6 +36,20 @@ its event on top).
 import numpy as np
 
 from dualarm_drake.tools.bench.timing import CLOCK, summary, transport_scenario
+
+
+def no_logging_scenario(shipped):
+    """The shipped scenario without logging (one sample at each end) whose safety
+    monitor checks as often as the shipped one's (monitors.check_period defaults
+    to the log period): the loop against which logging is measured."""
+    import copy
+
+    scenario = copy.deepcopy(shipped)
+    check = shipped.monitors.check_period
+    scenario.monitors.check_period = shipped.log_period if check is None else check
+    scenario.log_period = shipped.duration
+    return scenario
+
 
 MUX_ROW = "Multiplexer (copies the signals into one vector)"
 SINK_ROW = "VectorLogSink (publish event: appends the sample)"
@@ -74,6 +93,7 @@ def bench_logging(pause_at, n, repeats, progress) -> dict:
     simulator.Initialize()
     simulator.AdvanceTo(pause_at)
     root = simulator.get_mutable_context()
+    derivation = bench_derivation(loop, root, repeats, progress)  # on the samples up to pause_at
     paused = root.Clone()
     signals, sinks = logged_signals(diagram)
     contexts = [system.GetMyContextFromRoot(root) for _, system, _ in signals]
@@ -124,7 +144,56 @@ def bench_logging(pause_at, n, repeats, progress) -> dict:
         "per_sample_us": per_sample,
         "total_per_sample_us": total,
         "total_per_tick_us": total * per_tick_factor,
+        "derivation": derivation,
     }
+
+
+def bench_derivation(loop, root, repeats, progress) -> dict:
+    """Per-sample cost (us) of deriving the logs' columns after the run
+    (app.derived_logs.LogDerivation), from the raw samples of the run of `loop`
+    in `root` (its context): each column by its system's own function, and
+    collect_logs whole (raw copies, derivation, joins), over `repeats`
+    repetitions."""
+    from dualarm_drake.app.simulation import collect_logs
+    from dualarm_drake.station.wrench_sensor import sensed_wrenches
+
+    log = loop.loggers["all"].FindLog(root)
+    data = log.data()
+    raw = {name: np.ascontiguousarray(data[rows].T) for name, rows in loop.log_slices.items()}
+    m = len(log.sample_times())
+    x, q_d, ref = raw["x"], raw["q_d"], raw["reference"]
+    lp, monitor = loop.loop, loop.safety_monitor
+    sensor = loop.station.diagram.GetSubsystemByName("grasp_wrench_sensor").new_model()
+    n = loop.station.control_model.nq
+    h = np.array([sensed_wrenches(sensor, x[k], raw["generalized_acceleration"][k], raw["net_actuation"][k])
+                  for k in range(m)])
+    c_est, c_lyap = lp.estimator.new_plant_context(), lp.lyapunov.new_plant_context()
+    out = np.zeros(6)
+    columns = {
+        "h (GraspWrenchSensor: sensed_wrenches)": lambda k: sensed_wrenches(
+            sensor, x[k], raw["generalized_acceleration"][k], raw["net_actuation"][k]),
+        "h_ext, h_int (InternalForceEstimator.split_at)": lambda k: lp.estimator.split_at(c_est, x[k, :n], h[k]),
+        "V, dissipation (LyapunovMonitor.values_at)": lambda k: lp.lyapunov.values_at(c_lyap, x[k], q_d[k]),
+    }
+    if monitor is not None:
+        c_mon = monitor.new_plant_context()
+        columns["monitor_signals (SafetyMonitor.signals_at)"] = lambda k: monitor.signals_at(
+            c_mon, x[k], h[k], ref[k], out)
+    times = {name: [] for name in (*columns, "collect_logs (all of it)")}
+    for _ in range(repeats):
+        for name, f in columns.items():
+            t0 = CLOCK()
+            for k in range(m):
+                f(k)
+            times[name].append(1e6 * (CLOCK() - t0) / m)
+        t0 = CLOCK()
+        collect_logs(loop, root)
+        times["collect_logs (all of it)"].append(1e6 * (CLOCK() - t0) / m)
+    per_sample = {name: summary(v) for name, v in times.items()}
+    whole = per_sample["collect_logs (all of it)"]["median"]
+    progress(f"  derivation after the run: {whole:.0f} us per log sample ({m} samples): "
+             + ", ".join(f"{k.split(' (')[0]} {v['median']:.0f}" for k, v in per_sample.items()))
+    return {"samples": m, "per_sample_us": per_sample, "total_per_sample_us": whole}
 
 
 def _signal_groups(names):
@@ -186,7 +255,7 @@ def bench_logging_in_situ(duration, repeats, progress, warmup=0.25) -> dict:
     shipped = transport_scenario(warmup + duration)
     signals, _ = logged_signals(build_closed_loop(shipped).diagram)
     groups = _signal_groups([name for name, _, _ in signals])
-    no_log = transport_scenario(warmup + duration, log_period=warmup + duration)
+    no_log = no_logging_scenario(shipped)
     variants = {"no monitor": None, "monitor, no signals": []}
     for k, (system_name, _) in enumerate(groups):
         variants["+ " + system_name] = groups[: k + 1]

@@ -2,10 +2,12 @@
 
 - `bench_closed_loop`: the shipped transport loop (`build_closed_loop`'s
   diagram, logging at the scenario's period) against, in the same
-  interleaved repetitions, the bare plant, the same loop without logging, the
-  Drake built-ins loop (`drake_peer`) and the force-loop (squeeze) scenario
-  over the same horizon, each simulated from Initialize and timed the same
-  way (CPU time, `timing.time_diagram`).  The headline ratios come from here;
+  interleaved repetitions, the bare plant, the same loop without logging (its
+  safety monitor checking as often as the shipped one's), the Drake built-ins
+  loop (`drake_peer`) and the force-loop (squeeze) scenario over the same
+  horizon, each simulated from Initialize and timed the same way (CPU time,
+  `timing.time_diagram`); the logging share counts the post-run derivation of
+  the logged columns (`collect_logs` on the same run) with the logger.  The headline ratios come from here;
   one `run_closed_loop` afterwards gives the metrics and its own timings.
 - `bench_build_up`: the per-tick cost of the loop built up one system at a
   time, in the running simulation, and of the skeletons of `skeleton`.
@@ -17,7 +19,9 @@ import gc
 
 import numpy as np
 
+from dualarm_drake.tools.bench.logging_cost import no_logging_scenario
 from dualarm_drake.tools.bench.timing import (
+    CLOCK,
     build_bare_plant,
     load_bench_scenario,
     per_call_us,
@@ -33,6 +37,7 @@ LOOP = "closed loop"
 NO_LOG = "closed loop without logging"
 PEER = "Drake built-ins loop"
 FORCE = "force-loop scenario"
+DERIVE = "derivation of the logged columns after the run"
 
 # Rows of bench_build_up.
 PLANT = "plant"
@@ -71,21 +76,27 @@ def bench_closed_loop(duration, repeats, progress) -> dict:
     """The transport loop against the bare plant, itself without logging, the
     Drake built-ins loop and the force-loop scenario: one run of each per
     repetition, in alternating order, over the same horizon."""
-    from dualarm_drake.app.simulation import build_closed_loop
+    from dualarm_drake.app.simulation import build_closed_loop, collect_logs
     from dualarm_drake.tools.bench.drake_peer import peer_tracking
 
     scenario = transport_scenario(duration)
     T = scenario.duration
-    no_log = transport_scenario(T, log_period=T)  # one sample at each end
+    no_log = no_logging_scenario(scenario)  # one sample at each end, the same safety-monitor checks
     squeeze = force_loop_scenario(T)
     times = {name: [] for name in (BARE, LOOP, NO_LOG, PEER, FORCE)}
+    derivation = []  # CPU s of collect_logs after each LOOP run: the derived columns (app.derived_logs)
+    samples = 0
     peer_run = None
     for r in range(repeats):
         for which in (list(times) if r % 2 == 0 else list(reversed(times))):
             if which == BARE:
                 times[BARE].append(time_diagram(build_bare_plant(scenario), T))
             elif which == LOOP:
-                times[LOOP].append(time_diagram(build_closed_loop(scenario).diagram, T))
+                loop, kept = build_closed_loop(scenario), []
+                times[LOOP].append(time_diagram(loop.diagram, T, keep=kept))
+                t0 = CLOCK()  # the logs as the run makes them: raw samples copied, the columns derived
+                samples = len(collect_logs(loop, kept[0].get_context())["t"])
+                derivation.append(CLOCK() - t0)
             elif which == NO_LOG:
                 times[NO_LOG].append(time_diagram(build_closed_loop(no_log).diagram, T))
             elif which == FORCE:
@@ -107,6 +118,8 @@ def bench_closed_loop(duration, repeats, progress) -> dict:
     ticks = round(T / scenario.station.time_step)
 
     reps = [dict(zip(times, row)) for row in zip(*times.values())]  # one {row: time} per repetition
+    for w, d in zip(reps, derivation):
+        w[DERIVE] = d
 
     def per_rep(f):
         return summary([f(w) for w in reps])
@@ -119,9 +132,19 @@ def bench_closed_loop(duration, repeats, progress) -> dict:
         "ratio_peer": per_rep(lambda w: w[LOOP] / w[PEER]),
         "peer_to_bare": per_rep(lambda w: w[PEER] / w[BARE]),
         "no_log_to_bare": per_rep(lambda w: w[NO_LOG] / w[BARE]),
-        "logging_share": per_rep(lambda w: (w[LOOP] - w[NO_LOG]) / w[LOOP]),
-        "logging_share_beyond_plant": per_rep(lambda w: (w[LOOP] - w[NO_LOG]) / (w[LOOP] - w[BARE])),
-        "logging_us_per_tick": per_rep(lambda w: 1e6 * (w[LOOP] - w[NO_LOG]) / ticks),
+        # Logging's cost: the loop with its logger plus the post-run derivation of the same run's
+        # logs, against the loop without logger.
+        "logging_share": per_rep(lambda w: (w[LOOP] + w[DERIVE] - w[NO_LOG]) / (w[LOOP] + w[DERIVE])),
+        "logging_share_in_loop": per_rep(lambda w: (w[LOOP] - w[NO_LOG]) / w[LOOP]),
+        "logging_share_beyond_plant": per_rep(
+            lambda w: (w[LOOP] + w[DERIVE] - w[NO_LOG]) / (w[LOOP] + w[DERIVE] - w[BARE])),
+        "logging_us_per_tick": per_rep(lambda w: 1e6 * (w[LOOP] + w[DERIVE] - w[NO_LOG]) / ticks),
+        "logging_in_loop_us_per_tick": per_rep(lambda w: 1e6 * (w[LOOP] - w[NO_LOG]) / ticks),
+        "derivation_s": summary(derivation),
+        "derivation_us_per_tick": 1e6 * float(np.median(derivation)) / ticks,
+        "derivation_us_per_sample": 1e6 * float(np.median(derivation)) / max(samples, 1),
+        "log_samples": samples,
+        "no_log_check_period_s": no_log.monitors.check_period,
         "force_to_loop": per_rep(lambda w: w[FORCE] / w[LOOP]),
         "force_to_bare": per_rep(lambda w: w[FORCE] / w[BARE]),
         "loop_s": summary(times[LOOP]),
@@ -186,7 +209,7 @@ def bench_build_up(duration, repeats, progress) -> dict:
 
     total = BUILD_UP_WARMUP + duration
     scenario = transport_scenario(total)
-    no_logging = transport_scenario(total, log_period=total)
+    no_logging = no_logging_scenario(scenario)
     squeeze = force_loop_scenario(total)
 
     def peer():

@@ -24,8 +24,9 @@ HEADLINES = {
                     "over the same station driven by Drake's own systems (two DifferentialInverseKinematicsIntegrator "
                     "+ JointStiffnessController, section 1)"),
     HEADLINE_LOGGING: (("closed_loop", "logging_share"), 0.10,
-                       "share of the shipped loop's time that its logging takes (with vs without the logger, "
-                       "log period 5 ms)"),
+                       "share of the shipped loop's time that its logging takes: the loop with its logger plus the "
+                       "post-run derivation of the logged columns, against the loop without logger (the same "
+                       "safety-monitor checks), log period 5 ms"),
     HEADLINE_FORCE: (("closed_loop", "force_to_loop"), 1.15,
                      "the squeeze scenario (force loop (3.61): the wrist sensor every tick) over the transport loop, "
                      "same horizon"),
@@ -83,6 +84,13 @@ def _before_after_rows(results, before):
     for name, value in cl.get("us_per_tick", {}).items():
         if name not in ("closed loop", "bare plant"):
             rows.append((f"{name}, us per tick", _lookup(bcl, ("us_per_tick", name)), value, 0))
+    for name, key in (("logging in the loop (without the derivation), us per tick", "logging_in_loop_us_per_tick"),
+                      ("logging incl. the derivation, us per tick", "logging_us_per_tick")):
+        if key in cl:
+            rows.append((name, _lookup(bcl, (key, "median")), cl[key]["median"], 0))
+    if "derivation_us_per_sample" in cl:
+        rows.append(("derivation of the logged columns after the run, us per log sample",
+                     bcl.get("derivation_us_per_sample"), cl["derivation_us_per_sample"], 0))
     lg, blg = results.get("logging", {}), before.get("logging", {})
     if lg:
         rows.append(("logging, us per log sample (hot loop, all signals)", blg.get("total_per_sample_us"),

@@ -100,10 +100,18 @@ def _logging(results, targets) -> list:
     ticks = cl["ticks"]
     in_situ_tick = cl["logging_us_per_tick"]["median"]
     L = ["### Logging", ""]
-    L.append(f"In the running loop logging takes {share:.0%} of the shipped loop's time (target <= "
+    L.append(f"Logging takes {share:.0%} of the shipped loop's time (target <= "
              f"{targets['logging / closed loop']:.0%}): {in_situ_tick:.0f} us per 1 ms tick, the loop with its logger "
-             f"against the same loop whose logger records one sample at each end ({ticks} ticks, same repetitions); "
-             f"{cl['logging_share_beyond_plant']['median']:.0%} of what the loop costs beyond the bare plant.")
+             "plus the derivation of the logged columns after the same run, against the same loop whose logger "
+             f"records one sample at each end and whose safety monitor checks as often ({ticks} ticks, same "
+             f"repetitions); {cl['logging_share_beyond_plant']['median']:.0%} of what the loop costs beyond the bare "
+             "plant.")
+    if "derivation_us_per_tick" in cl:
+        L.append(f"The logger records raw signals only (in the loop: {cl['logging_in_loop_us_per_tick']['median']:.0f} "
+                 f"us per tick, {cl['logging_share_in_loop']['median']:.0%}); h, h_ext, h_int, V, dissipation and the "
+                 "safety monitor's signals are derived from them after the run with the systems' own functions "
+                 f"(app.derived_logs): {cl['derivation_us_per_sample']:.0f} us per log sample, "
+                 f"{cl['derivation_us_per_tick']:.0f} us per tick of the run.")
     if lg:
         per_tick = lg["samples_per_tick"]
         in_situ_sample = in_situ_tick / per_tick if per_tick > 0 else float("nan")
@@ -124,6 +132,17 @@ def _logging(results, targets) -> list:
             L.append(f"| {name} | {spread(s, 1)} | {tick:.1f} | {tick / loop_tick:.1%} |")
         total_tick = lg["total_per_tick_us"]
         L.append(f"| all | {lg['total_per_sample_us']:.0f} | {total_tick:.0f} | {total_tick / loop_tick:.1%} |")
+        der = lg.get("derivation")
+        if der:
+            L.append("")
+            L.append(f"The derivation after the run, per derived column, on the raw samples of the run up to "
+                     f"t = {lg['paused_at_s']} s ({der['samples']} samples):")
+            L.append("")
+            L.append("| derived column (function) | us per sample | us per tick | share of the loop |")
+            L.append("| --- | ---: | ---: | ---: |")
+            for name, s in der["per_sample_us"].items():
+                tick = s["median"] * per_tick
+                L.append(f"| {name} | {spread(s, 1)} | {tick:.1f} | {tick / loop_tick:.1%} |")
         situ = lg.get("in_situ")
         if situ:
             f = situ["samples_per_tick"]
