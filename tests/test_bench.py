@@ -69,17 +69,29 @@ def test_headline_ratios_are_within_the_bounds_of_their_runs(quick_run):
                             ("force_to_loop", "force_s", "loop_s")):
         r, a, b = cl[ratio], cl[num], cl[den]
         assert a["min"] / b["max"] - 1e-12 <= r["min"] <= r["median"] <= r["max"] <= a["max"] / b["min"] + 1e-12
-    share, a, b = cl["logging_share"], cl["loop_s"], cl["no_log_s"]
+    share, a, b = cl["logging_share_in_loop"], cl["loop_s"], cl["no_log_s"]
     assert 1 - b["max"] / a["min"] - 1e-12 <= share["min"] <= share["max"] <= 1 - b["min"] / a["max"] + 1e-12
+    # the headline share counts the derivation after each loop run with the loop: (a + d - b) / (a + d)
+    share, d = cl["logging_share"], cl["derivation_s"]
+    assert d["n"] == n and d["min"] > 0
+    assert 1 - b["max"] / (a["min"] + d["min"]) - 1e-12 <= share["min"]
+    assert share["max"] <= 1 - b["min"] / (a["max"] + d["max"]) + 1e-12
 
 
 def test_logging_breakdown_names_every_logged_signal(quick_run):
     _, results, _ = quick_run
     lg = results["logging"]
     names = list(lg["per_sample_us"])
-    for signal in ("station.state", "station.h", "clik.q_d", "controller.actuation", "estimator.h_int",
-                   "lyapunov.V"):
+    for signal in ("station.state", "station.generalized_acceleration", "station.net_actuation", "clik.q_d",
+                   "controller.actuation"):
         assert signal in names
+    # h, h_ext, h_int, V, dissipation and the monitor's signals are derived after the run, not logged
+    assert not [name for name in names if name == "station.h" or name.split(".")[0] in
+                ("estimator", "lyapunov", "safety_monitor")]
+    derived = lg["derivation"]["per_sample_us"]
+    assert [name.split(" (")[0] for name in derived] == ["h", "h_ext, h_int", "V, dissipation", "monitor_signals",
+                                                          "collect_logs"]
+    assert lg["derivation"]["samples"] >= 2 and all(s["median"] > 0 for s in derived.values())
     assert any(name.startswith("reference.") for name in names)
     # the signals found cover what the logger records, entry by entry
     assert sum(lg["signal_sizes"].values()) == lg["logged_size"] > 100
