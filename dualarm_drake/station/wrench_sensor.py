@@ -43,8 +43,12 @@ singular direction reaches the joints only through sigma_min(J_WGi), so the
 rounding of (**) grows as eps |r_i| / sigma_min^2; a joint that the plant holds
 at its limit (SAP's limit constraint) would add that constraint's torque to r_i.
 
-The sensor keeps one scratch context of the arms' model, set whole by every
-sample: one sensor serves one simulation thread at a time.
+The formula is `sensed_wrenches(model, x, vdot, tau)` on a WrenchSensorModel
+(the arms' plant, its grasp frames, the plant's step and damping, and one
+scratch context of the arms' model, set whole by every sample): the
+GraspWrenchSensor's "h" calls it, and so does app.derived_logs on the logged x,
+vdot and tau after a run (`GraspWrenchSensor.new_model` gives a model with
+scratch of its own).  One model serves one thread at a time.
 
   input  "state"                     [q; v] (2n, n = n1 + n2): the plant's state, rad, rad/s
   input  "generalized_acceleration"  vdot (n): the plant's accelerations, rad/s^2
