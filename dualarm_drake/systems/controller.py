@@ -85,11 +85,12 @@ from dataclasses import dataclass, field
 
 import numpy as np
 from pydrake.common.value import AbstractValue
-from pydrake.multibody.tree import JacobianWrtVariable
+from pydrake.multibody.tree import JacobianWrtVariable, JointIndex, MultibodyForces
 from pydrake.systems.framework import BasicVector, LeafSystem, ValueProducer
 
 from dualarm_drake.station.control_model import ControlModel
 from dualarm_drake.station.station import ObjectEstimate
+from dualarm_drake.systems import controller_law
 from dualarm_drake.systems.controller_law import (
     PROJECTORS,
     ControllerLaw,
@@ -275,10 +276,19 @@ class KinetostaticFilterController(LeafSystem):
         self._q_d = self.DeclareVectorInputPort("q_d", n)
         self._qdot_d = self.DeclareVectorInputPort("qdot_d", n)
         self._h = self.DeclareVectorInputPort("h", 12)
-        self._plant = control_model.plant
-        self._W = self._plant.world_frame()
+        plant = self._plant = control_model.plant
+        self._W = plant.world_frame()
         self._G1, self._G2 = control_model.G1, control_model.G2
         self._need_M = self._dynamic or config.inertia_feedforward
+        # The tick's Drake queries, bound once (the tick is the 1 kHz hot path).
+        self._jacobian = plant.CalcJacobianSpatialVelocity
+        self._X_WG1, self._X_WG2 = self._G1.CalcPoseInWorld, self._G2.CalcPoseInWorld
+        # With the feed-forward and g^ = g (arm_gravity_factor 1), C(q, qdot_d) qdot_d - tau_g
+        # is one inverse dynamics at qdot_d with the model's force elements applied and zero
+        # acceleration, in place of CalcBiasTerm and CalcGravityGeneralizedForces; only if
+        # gravity is the model's one force (no other element, no joint damping).
+        self._bias_with_gravity = (config.inertia_feedforward and config.arm_gravity_factor == 1.0
+                                   and _gravity_is_the_only_force(plant))
         self._qdot_prev = None
         if config.inertia_feedforward:
             # [qdot_d at the previous tick (n); valid (1)]
@@ -292,29 +302,27 @@ class KinetostaticFilterController(LeafSystem):
             self._force_state = self.DeclareDiscreteState(BasicVector(x0))
             # Unrestricted, like the plant's own step with sampled output ports (docs/method.md section 7).
             self.DeclarePeriodicUnrestrictedUpdateEvent(config.period, 0.0, self._update_force_state)
+        # The groups as plain ints for the hot path (a DiscreteStateIndex argument costs a conversion).
+        self._qdot_prev_i = None if self._qdot_prev is None else int(self._qdot_prev)
+        self._force_i = None if self._force_state is None else int(self._force_state)
         # One tick: the control model at q (J_WG1, J_WG2, poses, g, M, C(q, qdot_d) qdot_d),
         # h_f and [tau_commanded; actuation], computed once per context change and
         # shared by the outputs and the updates; a plant context per system context.
         self._tick = self.DeclareCacheEntry(
             description="controller tick",
             value_producer=ValueProducer(
-                allocate=lambda: AbstractValue.Make(_ControllerScratch(control_model.CreateDefaultContext(), n)),
+                allocate=lambda: AbstractValue.Make(_ControllerScratch(control_model.CreateDefaultContext(), plant, n)),
                 calc=self._calc_tick,
             ),
             prerequisites_of_calc={self.all_input_ports_ticket(), self.xd_ticket()},
         )
-        self.DeclareVectorOutputPort("actuation", n, lambda c, out: out.SetFromVector(self._tick.Eval(c).out[1]))
+        tick = self._tick.Eval
+        self.DeclareVectorOutputPort("actuation", n, lambda c, out: out.set_value(tick(c).out[1]))
+        self.DeclareVectorOutputPort("tau_commanded", n, lambda c, out: out.set_value(tick(c).out[0]))
         self.DeclareVectorOutputPort(
-            "tau_commanded", n, lambda c, out: out.SetFromVector(self._tick.Eval(c).out[0])
-        )
-        self.DeclareVectorOutputPort(
-            "saturated", n,
-            lambda c, out: out.SetFromVector((np.abs(self._tick.Eval(c).out[0]) > self._limits).astype(float)),
-        )
+            "saturated", n, lambda c, out: out.set_value((np.abs(tick(c).out[0]) > self._limits).astype(float)))
         self.DeclareVectorOutputPort("sigma_min", 2, self._output_sigma_min)
-        self.DeclareVectorOutputPort(
-            "damped", 2, lambda c, out: out.SetFromVector((self._tick.Eval(c).lambda2 > 0.0).astype(float))
-        )
+        self.DeclareVectorOutputPort("damped", 2, lambda c, out: out.set_value((tick(c).lambda2 > 0.0).astype(float)))
 
     # Port accessors (Drake's style), so wiring code names no port by string or index.
     def get_state_input_port(self):
@@ -369,20 +377,18 @@ class KinetostaticFilterController(LeafSystem):
         context.SetDiscreteState(self._force_state, x)
 
     def _update_force_state(self, context, state):
-        xd = context.get_discrete_state(self._force_state).get_value()
+        i = self._force_i
+        z = context.get_discrete_state(i).value()[_Z]
         h_f = self._tick.Eval(context).h_f
-        x = np.empty(FORCE_LOOP_STATE_SIZE)
+        x = state.get_mutable_discrete_state(i).get_mutable_value()
         x[_HF] = h_f
-        x[_Z] = xd[_Z] + self._config.period * (self._h_int_d - h_f)
+        x[_Z] = z + self._config.period * (self._h_int_d - h_f)
         x[_PRIMED] = 1.0
-        state.get_mutable_discrete_state(self._force_state).SetFromVector(x)
 
     def _update_qdot_prev(self, context, discrete_state):
-        n = self._n
-        x = np.empty(n + 1)
-        x[:n] = self._qdot_d.Eval(context)
-        x[n] = 1.0
-        discrete_state.get_mutable_vector(self._qdot_prev).SetFromVector(x)
+        x = discrete_state.get_mutable_value(self._qdot_prev_i)
+        x[:self._n] = self._qdot_d.Eval(context)
+        x[self._n] = 1.0
 
     def _output_sigma_min(self, context, out):
         k = self._tick.Eval(context)  # the tick's Jacobians at the measured q
@@ -393,26 +399,37 @@ class KinetostaticFilterController(LeafSystem):
         """The control model at q (J_WG1, J_WG2 as Drake returns them, the grasp
         poses, Drake's gravity force, M and, with the feed-forward, C(q, qdot_d)
         qdot_d), h_f, and [tau_commanded; actuation] (2 x n) from
-        controller_law.ControllerLaw.torque, in this context's scratch."""
+        controller_law.joint_torque, in this context's scratch."""
         k = value.get_mutable_value()
-        plant, pc, W, cfg = self._plant, k.plant_context, self._W, self._config
+        plant, pc, W, n = self._plant, k.plant_context, self._W, self._n
         x = self._state.Eval(context)
         qdot_d = self._qdot_d.Eval(context)
-        plant.SetPositions(pc, x[:self._n])
-        if self._qdot_prev is not None:
-            plant.SetVelocities(pc, qdot_d)
-            k.bias = plant.CalcBiasTerm(pc)  # C(q, qdot_d) qdot_d
+        if self._qdot_prev_i is None:
+            plant.SetPositions(pc, x[:n])
+            k.tau_g = plant.CalcGravityGeneralizedForces(pc)
+        else:
+            qv = k.q_qdot_d
+            qv[:n] = x[:n]
+            qv[n:] = qdot_d
+            plant.SetPositionsAndVelocities(pc, qv)  # velocities qdot_d: C(q, qdot_d) qdot_d
+            if self._bias_with_gravity:
+                plant.CalcForceElementsContribution(pc, k.forces)  # gravity at q
+                k.bias = plant.CalcInverseDynamics(pc, k.zero_vdot, k.forces)  # C(q, qdot_d) qdot_d - tau_g
+                k.tau_g = k.zero_vdot  # already in the bias: the law's -1 * tau_g adds nothing
+            else:
+                k.bias = plant.CalcBiasTerm(pc)  # C(q, qdot_d) qdot_d
+                k.tau_g = plant.CalcGravityGeneralizedForces(pc)
         kV = JacobianWrtVariable.kV
-        k.Jd1 = plant.CalcJacobianSpatialVelocity(pc, kV, self._G1, _ORIGIN, W, W)
-        k.Jd2 = plant.CalcJacobianSpatialVelocity(pc, kV, self._G2, _ORIGIN, W, W)
-        k.X_WG1 = self._G1.CalcPoseInWorld(pc).GetAsMatrix34()
-        k.X_WG2 = self._G2.CalcPoseInWorld(pc).GetAsMatrix34()
-        k.tau_g = plant.CalcGravityGeneralizedForces(pc)
+        k.Jd1 = self._jacobian(pc, kV, self._G1, _ORIGIN, W, W)
+        k.Jd2 = self._jacobian(pc, kV, self._G2, _ORIGIN, W, W)
+        k.X_WG1 = self._X_WG1(pc).GetAsMatrix34()
+        k.X_WG2 = self._X_WG2(pc).GetAsMatrix34()
         if self._need_M:
             k.M = plant.CalcMassMatrix(pc)
         h_int_command = None
-        if self._force_state is not None:
-            xd = context.get_discrete_state(self._force_state).get_value()
+        if self._force_i is not None:
+            cfg = self._config
+            xd = context.get_discrete_state(self._force_i).value()
             if xd[_PRIMED] == 0.0:
                 k.h_f = xd[_HF].copy()  # no measurement yet: the stored initial value
             else:
@@ -420,16 +437,13 @@ class KinetostaticFilterController(LeafSystem):
                                                 cfg.force_filter_a)  # a h_f[k-1] + (1 - a) V# h  (3.60)
             h_int_command = internal_force_command(self._h_int_d, k.h_f, xd[_Z], cfg.k_f, cfg.integral_gain)  # (3.61)
         qdot_d_previous, has_previous = k.bias, False  # (unused without the feed-forward)
-        if self._qdot_prev is not None:
-            xq = context.get_discrete_state(self._qdot_prev).get_value()
-            qdot_d_previous, has_previous = xq[:self._n], xq[self._n] != 0.0
+        if self._qdot_prev_i is not None:
+            xq = context.get_discrete_state(self._qdot_prev_i).value()
+            qdot_d_previous, has_previous = xq[:n], xq[n] != 0.0
         try:
-            k.out = self._law.torque(
-                state=x, q_d=self._q_d.Eval(context), qdot_d=qdot_d, Jd_WG1=k.Jd1, Jd_WG2=k.Jd2,
-                X_WG1=k.X_WG1, X_WG2=k.X_WG2, tau_g=k.tau_g, M=k.M, h_int_command=h_int_command,
-                C_qdot_d=k.bias, qdot_d_previous=qdot_d_previous, has_previous=has_previous,
-                lambda2_out=k.lambda2,
-            )
+            controller_law.joint_torque(x, self._q_d.Eval(context), qdot_d, k.Jd1, k.Jd2, k.X_WG1, k.X_WG2, k.tau_g,
+                                        k.M, h_int_command, k.bias, qdot_d_previous, has_previous, self._law.record,
+                                        k.lambda2, k.out)
         except np.linalg.LinAlgError as e:
             raise RuntimeError(
                 f"controller at t = {context.get_time():.6g} s: "
@@ -442,18 +456,32 @@ class KinetostaticFilterController(LeafSystem):
 class _ControllerScratch:
     """Per-context scratch of the controller (the value of its "controller
     tick" cache entry): a control-model plant context and what one tick
-    computes (see `_calc_tick`)."""
+    computes (see `_calc_tick`; with the feed-forward's one inverse dynamics,
+    bias holds C(q, qdot_d) qdot_d - tau_g and tau_g zeros), with the buffers
+    the tick fills in place ([q; qdot_d], the force elements' forces)."""
 
-    __slots__ = ("plant_context", "Jd1", "Jd2", "X_WG1", "X_WG2", "tau_g", "M", "bias", "h_f", "out", "lambda2")
+    __slots__ = ("plant_context", "Jd1", "Jd2", "X_WG1", "X_WG2", "tau_g", "M", "bias", "h_f", "out", "lambda2",
+                 "q_qdot_d", "forces", "zero_vdot")
 
-    def __init__(self, plant_context, n):
+    def __init__(self, plant_context, plant, n):
         self.plant_context = plant_context
         self.Jd1 = self.Jd2 = self.X_WG1 = self.X_WG2 = self.tau_g = None
         self.M = _frozen(np.zeros((n, n)))
         self.bias = _frozen(np.zeros(n))
         self.h_f = np.zeros(6)
-        self.out = np.zeros((2, n))
+        self.out = np.zeros((2, n))  # [tau_commanded; actuation], written by controller_law.joint_torque
         self.lambda2 = np.zeros(2)  # each arm's lambda_i^2 of (J^T)#
+        self.q_qdot_d = np.zeros(2 * n)
+        self.forces = MultibodyForces(plant)
+        self.zero_vdot = _frozen(np.zeros(n))
+
+
+def _gravity_is_the_only_force(plant) -> bool:
+    """The plant's only force element is its gravity field and no joint has damping
+    (its default): its force elements' generalized force is then tau_g alone."""
+    if plant.num_force_elements() != 1:
+        return False
+    return all(not np.any(plant.get_joint(JointIndex(i)).default_damping_vector()) for i in range(plant.num_joints()))
 
 
 def _frozen(a):

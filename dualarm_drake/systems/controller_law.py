@@ -39,8 +39,16 @@ limits, switches); its `torque` evaluates the law at one tick from the control
 model's quantities.  The arithmetic is compiled (dualarm_drake.math.compiled):
 `joint_torque` and the force-loop helpers.  A singular J_i J_i^T (or J_i M_i^-1
 J_i^T) raises numpy.linalg.LinAlgError only without damping (lambda_max = 0).
+
+Per-tick cost.  `joint_torque` takes the law's constants as one read-only
+record (`ControllerLaw.record`, `controller_law_dtype`), not as fifteen
+arguments: numba's dispatcher types and unboxes every argument of every call
+(about 0.08 us an array, 0.05 us a bool), and one record costs about 0.3 us
+against 1.1 us for the fifteen.  It writes [tau_commanded; actuation] into a
+caller's array (`out`), so the controller's tick allocates nothing for it.
 """
 
+import functools
 from dataclasses import dataclass
 
 import numpy as np
@@ -157,53 +165,79 @@ def internal_force_command(h_int_d, h_f, z, k_f, k_i):
     return h_int_d + k_f * (h_int_d - h_f) + k_i * z
 
 
+_F = np.float64
+
+
+@functools.cache
+def controller_law_dtype(n: int) -> np.dtype:
+    """The record of one controller's constants (`ControllerLaw.record`, read by
+    `joint_torque`) for n = n1 + n2 joints; the fields are `ControllerLaw`'s."""
+    return np.dtype([
+        ("kp", _F, (n,)),
+        ("kd", _F, (n,)),
+        ("p_G1Ocm_G1", _F, (3,)),
+        ("g_o_hat", _F, (6,)),
+        ("arm_gravity_factor", _F),
+        ("effort_limits", _F, (n,)),
+        ("filtered", np.bool_),
+        ("dynamically_consistent", np.bool_),
+        ("null_space_term", np.bool_),
+        ("filter_damping", np.bool_),
+        ("feedforward", np.bool_),
+        ("period", _F),
+        ("n1", np.int64),
+        ("sigma_threshold", _F),
+        ("lambda_max", _F),
+    ], align=True)
+
+
 @compiled
 def joint_torque(state, q_d, qdot_d, Jd_WG1, Jd_WG2, X_WG1, X_WG2, tau_g, M, h_int_command, C_qdot_d,
-                 qdot_d_previous, has_previous, kp, kd, p_G1Ocm_G1, g_o_hat, arm_gravity_factor, effort_limits,
-                 filtered, dynamically_consistent, null_space_term, filter_damping, feedforward, period, n1,
-                 sigma_threshold, lambda_max, lambda2):
+                 qdot_d_previous, has_previous, law, lambda2, out):
     """[tau_commanded; tau limited to +-effort_limits] (2 x n) of the module
-    docstring.  The arguments are those of `ControllerLaw.torque`, then the
-    fields of `ControllerLaw` (which calls this); arm 1 has the first n1 joints.
-    lambda2 (2) receives each arm's lambda_i^2 of (J^T)# (0 in pd mode)."""
-    n = q_d.shape[0]
+    docstring, written into `out` (2 x n) and returned.  The arguments before
+    `law` are those of `ControllerLaw.torque`; `law` is the constants' record
+    (`ControllerLaw.record`); arm 1 has the first law.n1 joints.  lambda2 (2)
+    receives each arm's lambda_i^2 of (J^T)# (0 in pd mode)."""
+    law = law[()]
+    n, n1 = q_d.shape[0], law.n1
     q, v = state[:n], state[n:]
-    stiffness = kp * (q_d - q)  # Kp q~
-    damping = kd * (qdot_d - v)  # Kd (qdot_d - qdot)
+    stiffness = law.kp * (q_d - q)  # Kp q~
+    damping = law.kd * (qdot_d - v)  # Kd (qdot_d - qdot)
     J_WG1, J_WG2 = arm_jacobian(Jd_WG1, 0, n1), arm_jacobian(Jd_WG2, 1, n1)
     p_W1, p_W2 = X_WG1[:, 3], X_WG2[:, 3]
-    p_Wo = centre_of_mass_in_world(X_WG1, p_G1Ocm_G1)
+    p_Wo = centre_of_mass_in_world(X_WG1, law.p_G1Ocm_G1)
     # tau = tau_joint + J^T w: the joint-space terms, and the hand wrenches w (12) that act through J^T.
     lambda2[0] = lambda2[1] = 0.0
-    if filtered:
-        tau_j = stiffness + damping if filter_damping else stiffness
-        if lambda_max > 0.0:  # damped least squares below sigma_threshold, as the CLIK's J#
-            lambda2[0] = arm_damping_lambda2(J_WG1, sigma_threshold, lambda_max)
-            lambda2[1] = arm_damping_lambda2(J_WG2, sigma_threshold, lambda_max)
-        y = transpose_pinv_per_arm(J_WG1, J_WG2, M, tau_j, dynamically_consistent, lambda2)  # (J^T)# tau_j
+    if law.filtered:
+        tau_j = stiffness + damping if law.filter_damping else stiffness
+        if law.lambda_max > 0.0:  # damped least squares below sigma_threshold, as the CLIK's J#
+            lambda2[0] = arm_damping_lambda2(J_WG1, law.sigma_threshold, law.lambda_max)
+            lambda2[1] = arm_damping_lambda2(J_WG2, law.sigma_threshold, law.lambda_max)
+        y = transpose_pinv_per_arm(J_WG1, J_WG2, M, tau_j, law.dynamically_consistent, lambda2)  # (J^T)# tau_j
         # (3.40) kinetostatic filtering J^T W# W y, with the object weight J^T W# g^_o.
-        w = W_pinv_times(p_W1, p_W2, p_Wo, W_times(p_W1, p_W2, p_Wo, y) + g_o_hat)
+        w = W_pinv_times(p_W1, p_W2, p_Wo, W_times(p_W1, p_W2, p_Wo, y) + law.g_o_hat)
         tau_joint = np.zeros(n)
-        if null_space_term:  # + N tau_j = tau_j - J^T (J^T)# tau_j, per arm with more than 6 joints
+        if law.null_space_term:  # + N tau_j = tau_j - J^T (J^T)# tau_j, per arm with more than 6 joints
             if n1 > 6:
                 tau_joint[:n1] = tau_j[:n1]
                 w[:6] -= y[:6]
             if n - n1 > 6:
                 tau_joint[n1:] = tau_j[n1:]
                 w[6:] -= y[6:]
-        if not filter_damping:
+        if not law.filter_damping:
             tau_joint += damping
     else:
-        w = W_pinv_times(p_W1, p_W2, p_Wo, g_o_hat)  # J^T W# g^_o
+        w = W_pinv_times(p_W1, p_W2, p_Wo, law.g_o_hat)  # J^T W# g^_o
         tau_joint = stiffness + damping  # (3.38)
     if h_int_command is not None:
         w += V_times(p_W1, p_W2, h_int_command)  # (3.61) J^T V x
-    tau = tau_joint + blockdiag_transpose_times(J_WG1, J_WG2, w) - arm_gravity_factor * tau_g  # g^ = -factor tau_g
-    if feedforward:
-        tau += inertia_feedforward(M, C_qdot_d, qdot_d, qdot_d_previous, has_previous, period)
-    out = np.empty((2, n))
-    out[0] = tau
-    out[1] = np.minimum(np.maximum(tau, -effort_limits), effort_limits)  # effort limits
+    tau = out[0]
+    tau[:] = tau_joint + blockdiag_transpose_times(J_WG1, J_WG2, w) - law.arm_gravity_factor * tau_g  # g^ = -f tau_g
+    if law.feedforward:
+        tau += inertia_feedforward(M, C_qdot_d, qdot_d, qdot_d_previous, has_previous, law.period)
+    limits = law.effort_limits
+    out[1] = np.minimum(np.maximum(tau, -limits), limits)  # effort limits
     return out
 
 
@@ -221,7 +255,8 @@ class ControllerLaw:
     and null_space_term (projector other than "none"; it acts on an arm only
     if that arm has more than 6 joints).  nq_arms = (n1, n2): the joints of each
     arm (default (7, 7), two iiwa arms).  sigma_threshold, lambda_max: the damping of
-    (J^T)# (module docstring; lambda_max = 0: undamped).
+    (J^T)# (module docstring; lambda_max = 0: undamped).  record: all of these as
+    one read-only `controller_law_dtype(n1 + n2)` record, what `joint_torque` reads.
     """
 
     kp: np.ndarray
@@ -266,9 +301,14 @@ class ControllerLaw:
         zero = np.zeros(n)
         zero.flags.writeable = False
         object.__setattr__(self, "_zero", zero)
+        record = np.zeros((), dtype=controller_law_dtype(n))
+        for name in record.dtype.names:
+            record[name] = n1 if name == "n1" else getattr(self, name)
+        record.flags.writeable = False
+        object.__setattr__(self, "record", record)
 
     def torque(self, *, state, q_d, qdot_d, Jd_WG1, Jd_WG2, X_WG1, X_WG2, tau_g, M, h_int_command=None,
-               C_qdot_d=None, qdot_d_previous=None, has_previous=False, lambda2_out=None):
+               C_qdot_d=None, qdot_d_previous=None, has_previous=False, lambda2_out=None, out=None):
         """[tau_commanded; tau limited] (2 x n, N m) at one tick.
 
         state = [q; v] (2n, rad, rad/s); q_d, qdot_d: desired (n each); Jd_WG1,
@@ -280,9 +320,12 @@ class ControllerLaw:
         None without the force loop.  With the feed-forward: C_qdot_d = C(q,
         qdot_d) qdot_d, qdot_d_previous (n) and has_previous (a previous tick
         exists).  lambda2_out: an optional array (2) that receives each arm's lambda_i^2
-        of (J^T)# (0 above sigma_threshold and in pd mode)."""
+        of (J^T)# (0 above sigma_threshold and in pd mode); out: an optional
+        array (2 x n) that receives the result (a new one by default)."""
         if lambda2_out is None:
             lambda2_out = np.empty(2)
+        if out is None:
+            out = np.empty((2, self.kp.size))
         if C_qdot_d is None:
             if self.feedforward:
                 raise ValueError("ControllerLaw.torque: the feed-forward needs C_qdot_d, qdot_d_previous and "
@@ -290,7 +333,4 @@ class ControllerLaw:
             C_qdot_d = qdot_d_previous = self._zero
         # Positional: through numba's dispatcher keyword arguments cost about a microsecond per call.
         return joint_torque(state, q_d, qdot_d, Jd_WG1, Jd_WG2, X_WG1, X_WG2, tau_g, M, h_int_command, C_qdot_d,
-                            qdot_d_previous, has_previous, self.kp, self.kd, self.p_G1Ocm_G1, self.g_o_hat,
-                            self.arm_gravity_factor, self.effort_limits, self.filtered, self.dynamically_consistent,
-                            self.null_space_term, self.filter_damping, self.feedforward, self.period,
-                            self.nq_arms[0], self.sigma_threshold, self.lambda_max, lambda2_out)
+                            qdot_d_previous, has_previous, self.record, lambda2_out, out)
