@@ -174,14 +174,16 @@ def independent_dynamics(model, q, qdot):
     return plant.CalcMassMatrix(ctx), plant.CalcBiasTerm(ctx)
 
 
-@pytest.mark.parametrize("mode", ["pd", "filtered"])
-def test_inertia_feedforward_over_consecutive_ticks(parts, mode):
+@pytest.mark.parametrize("mode,arm_gravity_factor", [("pd", 1.0), ("filtered", 1.0), ("filtered", 0.9)])
+def test_inertia_feedforward_over_consecutive_ticks(parts, mode, arm_gravity_factor):
     """tau = law + M(q) qddot_d + C(q, qdot_d) qdot_d with qddot_d = (qdot_d - qdot_d[k-1]) / T,
     qdot_d[k-1] the desired velocity the previous tick's update stored (0 before the first
     update).  The measured v differs from every qdot_d: differencing against v, or evaluating
-    C at v, gives a torque far outside the tolerance (checked below)."""
+    C at v, gives a torque far outside the tolerance (checked below).  With g^ = g the
+    controller takes C(q, qdot_d) qdot_d - tau_g from one inverse dynamics, otherwise
+    C qdot_d and tau_g apart: both are checked."""
     T = 0.002
-    cfg = ControllerConfig(mode=mode, inertia_feedforward=True, period=T)
+    cfg = ControllerConfig(mode=mode, inertia_feedforward=True, period=T, arm_gravity_factor=arm_gravity_factor)
     q, v, q_d, _, h = random_inputs(parts, 5)
     rng = np.random.default_rng(55)
     history = [rng.normal(scale=0.3, size=14) for _ in range(3)]  # qdot_d at the ticks t = 0, T, 2T

@@ -153,6 +153,19 @@ def test_each_term_is_visible(case):
         assert np.abs(expected_torque(c, *args) - base).max() > 1e-3 * np.abs(base).max(), args
 
 
+def test_torque_written_into_out(case):
+    """With `out` the law writes [tau_commanded; actuation] there and returns that array
+    (the controller's tick allocates nothing for it); the values are the law's."""
+    c = case
+    law = c.law("filtered", "dynamic", False, True)
+    out = np.full((2, 14), np.nan)
+    result = law.torque(**c.inputs(True, True, True), out=out)
+    assert result is out
+    tau = expected_torque(c, "filtered", "dynamic", False, True, True, True)
+    np.testing.assert_allclose(out[0], tau, rtol=0, atol=1e-10 * np.abs(tau).max())
+    np.testing.assert_array_equal(out, law.torque(**c.inputs(True, True, True)))
+
+
 def test_feedforward_needs_its_inputs(case):
     with pytest.raises(ValueError, match="C_qdot_d"):
         case.law("filtered", "dynamic", False, True).torque(**case.inputs(False, False, False))

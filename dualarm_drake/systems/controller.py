@@ -69,6 +69,21 @@ and the updates.  With lambda_max = 0 (undamped), a grasp Jacobian that loses
 rank at the measured q makes (J^T)# undefined: the evaluation raises
 RuntimeError saying so.
 
+Per-tick cost (the tick runs at 1 kHz inside the plant's step).  The tick
+makes only the Drake queries its configuration needs (M only with the dynamic
+projector or the feed-forward; velocities set only for the feed-forward, with
+one SetPositionsAndVelocities), calls the compiled law once with its
+constants as one record, writing the torques into the scratch in place, and
+binds its pybind methods once.  With the feed-forward and g^ = g
+(arm_gravity_factor 1) it takes C(q, qdot_d) qdot_d - tau_g from one inverse
+dynamics at qdot_d with gravity applied (CalcForceElementsContribution, then
+CalcInverseDynamics at zero acceleration) instead of CalcBiasTerm and
+CalcGravityGeneralizedForces, when gravity is the control model's only force
+(no other force element, no joint damping); the torque is then the same to
+rounding (about 1e-16 relative).  The feed-forward's history keeps its own
+periodic discrete update (it must sample qdot_d after the plant's
+unrestricted step, as before), written in place.
+
 Discrete state (only with force_loop = True): one group of 13 numbers
   [h_f (6); z (6); primed (1)]   (primed = 0 until the first update);
 see `SetForceLoopState`.  With inertia_feedforward: one group of n + 1 numbers,
@@ -265,6 +280,7 @@ class KinetostaticFilterController(LeafSystem):
             nq_arms=control_model.nq_arms, sigma_threshold=config.sigma_threshold, lambda_max=config.lambda_max,
         )
         self._dynamic = self._law.dynamically_consistent
+        self._law_record = self._law.record  # joint_torque's constants
         if self._dynamic:
             # The per-arm (J_i^T)# (controller_law.transpose_pinv_per_arm) needs M block-diagonal:
             # the arms share no body (structural, so one configuration tells).
@@ -280,9 +296,19 @@ class KinetostaticFilterController(LeafSystem):
         self._W = plant.world_frame()
         self._G1, self._G2 = control_model.G1, control_model.G2
         self._need_M = self._dynamic or config.inertia_feedforward
-        # The tick's Drake queries, bound once (the tick is the 1 kHz hot path).
+        # The tick's Drake queries and input reads, bound once (the tick is the 1 kHz hot path; a
+        # bound pybind method called again costs about 0.2 us less than looked up each time).
         self._jacobian = plant.CalcJacobianSpatialVelocity
         self._X_WG1, self._X_WG2 = self._G1.CalcPoseInWorld, self._G2.CalcPoseInWorld
+        self._set_q = plant.SetPositions
+        self._set_q_v = plant.SetPositionsAndVelocities
+        self._gravity = plant.CalcGravityGeneralizedForces
+        self._bias_term = plant.CalcBiasTerm
+        self._force_elements = plant.CalcForceElementsContribution
+        self._inverse_dynamics = plant.CalcInverseDynamics
+        self._mass_matrix = plant.CalcMassMatrix
+        self._eval_state, self._eval_q_d = self._state.Eval, self._q_d.Eval
+        self._eval_qdot_d, self._eval_h = self._qdot_d.Eval, self._h.Eval
         # With the feed-forward and g^ = g (arm_gravity_factor 1), C(q, qdot_d) qdot_d - tau_g
         # is one inverse dynamics at qdot_d with the model's force elements applied and zero
         # acceleration, in place of CalcBiasTerm and CalcGravityGeneralizedForces; only if
@@ -378,7 +404,7 @@ class KinetostaticFilterController(LeafSystem):
 
     def _update_force_state(self, context, state):
         i = self._force_i
-        z = context.get_discrete_state(i).value()[_Z]
+        z = context.get_discrete_state(i).get_value()[_Z]
         h_f = self._tick.Eval(context).h_f
         x = state.get_mutable_discrete_state(i).get_mutable_value()
         x[_HF] = h_f
@@ -387,7 +413,7 @@ class KinetostaticFilterController(LeafSystem):
 
     def _update_qdot_prev(self, context, discrete_state):
         x = discrete_state.get_mutable_value(self._qdot_prev_i)
-        x[:self._n] = self._qdot_d.Eval(context)
+        x[:self._n] = self._eval_qdot_d(context)
         x[self._n] = 1.0
 
     def _output_sigma_min(self, context, out):
@@ -401,48 +427,48 @@ class KinetostaticFilterController(LeafSystem):
         qdot_d), h_f, and [tau_commanded; actuation] (2 x n) from
         controller_law.joint_torque, in this context's scratch."""
         k = value.get_mutable_value()
-        plant, pc, W, n = self._plant, k.plant_context, self._W, self._n
-        x = self._state.Eval(context)
-        qdot_d = self._qdot_d.Eval(context)
+        pc, W, n = k.plant_context, self._W, self._n
+        x = self._eval_state(context)
+        qdot_d = self._eval_qdot_d(context)
         if self._qdot_prev_i is None:
-            plant.SetPositions(pc, x[:n])
-            k.tau_g = plant.CalcGravityGeneralizedForces(pc)
+            self._set_q(pc, x[:n])
+            k.tau_g = self._gravity(pc)
         else:
             qv = k.q_qdot_d
             qv[:n] = x[:n]
             qv[n:] = qdot_d
-            plant.SetPositionsAndVelocities(pc, qv)  # velocities qdot_d: C(q, qdot_d) qdot_d
+            self._set_q_v(pc, qv)  # velocities qdot_d: C(q, qdot_d) qdot_d
             if self._bias_with_gravity:
-                plant.CalcForceElementsContribution(pc, k.forces)  # gravity at q
-                k.bias = plant.CalcInverseDynamics(pc, k.zero_vdot, k.forces)  # C(q, qdot_d) qdot_d - tau_g
+                self._force_elements(pc, k.forces)  # gravity at q
+                k.bias = self._inverse_dynamics(pc, k.zero_vdot, k.forces)  # C(q, qdot_d) qdot_d - tau_g
                 k.tau_g = k.zero_vdot  # already in the bias: the law's -1 * tau_g adds nothing
             else:
-                k.bias = plant.CalcBiasTerm(pc)  # C(q, qdot_d) qdot_d
-                k.tau_g = plant.CalcGravityGeneralizedForces(pc)
-        kV = JacobianWrtVariable.kV
+                k.bias = self._bias_term(pc)  # C(q, qdot_d) qdot_d
+                k.tau_g = self._gravity(pc)
+        kV = _KV
         k.Jd1 = self._jacobian(pc, kV, self._G1, _ORIGIN, W, W)
         k.Jd2 = self._jacobian(pc, kV, self._G2, _ORIGIN, W, W)
         k.X_WG1 = self._X_WG1(pc).GetAsMatrix34()
         k.X_WG2 = self._X_WG2(pc).GetAsMatrix34()
         if self._need_M:
-            k.M = plant.CalcMassMatrix(pc)
+            k.M = self._mass_matrix(pc)
         h_int_command = None
         if self._force_i is not None:
             cfg = self._config
-            xd = context.get_discrete_state(self._force_i).value()
+            xd = context.get_discrete_state(self._force_i).get_value()
             if xd[_PRIMED] == 0.0:
                 k.h_f = xd[_HF].copy()  # no measurement yet: the stored initial value
             else:
-                k.h_f = filtered_internal_force(xd[_HF], self._h.Eval(context), k.X_WG1, k.X_WG2,
+                k.h_f = filtered_internal_force(xd[_HF], self._eval_h(context), k.X_WG1, k.X_WG2,
                                                 cfg.force_filter_a)  # a h_f[k-1] + (1 - a) V# h  (3.60)
             h_int_command = internal_force_command(self._h_int_d, k.h_f, xd[_Z], cfg.k_f, cfg.integral_gain)  # (3.61)
         qdot_d_previous, has_previous = k.bias, False  # (unused without the feed-forward)
         if self._qdot_prev_i is not None:
-            xq = context.get_discrete_state(self._qdot_prev_i).value()
+            xq = context.get_discrete_state(self._qdot_prev_i).get_value()
             qdot_d_previous, has_previous = xq[:n], xq[n] != 0.0
         try:
-            controller_law.joint_torque(x, self._q_d.Eval(context), qdot_d, k.Jd1, k.Jd2, k.X_WG1, k.X_WG2, k.tau_g,
-                                        k.M, h_int_command, k.bias, qdot_d_previous, has_previous, self._law.record,
+            controller_law.joint_torque(x, self._eval_q_d(context), qdot_d, k.Jd1, k.Jd2, k.X_WG1, k.X_WG2, k.tau_g,
+                                        k.M, h_int_command, k.bias, qdot_d_previous, has_previous, self._law_record,
                                         k.lambda2, k.out)
         except np.linalg.LinAlgError as e:
             raise RuntimeError(
@@ -490,6 +516,7 @@ def _frozen(a):
 
 
 _ORIGIN = _frozen(np.zeros(3))
+_KV = JacobianWrtVariable.kV
 
 
 def AddKinetostaticFilterController(
