@@ -109,8 +109,7 @@ from dualarm_drake.systems import controller_law
 from dualarm_drake.systems.controller_law import (
     PROJECTORS,
     ControllerLaw,
-    arm_jacobian,
-    arm_sigma_min,
+    arm_sigma_mins,
     filtered_internal_force,
     internal_force_command,
 )
@@ -342,13 +341,16 @@ class KinetostaticFilterController(LeafSystem):
             ),
             prerequisites_of_calc={self.all_input_ports_ticket(), self.xd_ticket()},
         )
-        tick = self._tick.Eval
-        self.DeclareVectorOutputPort("actuation", n, lambda c, out: out.set_value(tick(c).out[1]))
-        self.DeclareVectorOutputPort("tau_commanded", n, lambda c, out: out.set_value(tick(c).out[0]))
-        self.DeclareVectorOutputPort(
-            "saturated", n, lambda c, out: out.set_value((np.abs(tick(c).out[0]) > self._limits).astype(float)))
-        self.DeclareVectorOutputPort("sigma_min", 2, self._output_sigma_min)
-        self.DeclareVectorOutputPort("damped", 2, lambda c, out: out.set_value((tick(c).lambda2 > 0.0).astype(float)))
+        # The outputs read the tick alone (so they depend on its ticket, not on all sources).
+        tick, on_tick = self._tick.Eval, {self._tick.ticket()}
+        for name, size, calc in (
+            ("actuation", n, lambda c, out: out.set_value(tick(c).out[1])),
+            ("tau_commanded", n, lambda c, out: out.set_value(tick(c).out[0])),
+            ("saturated", n, lambda c, out: out.set_value((np.abs(tick(c).out[0]) > self._limits).astype(float))),
+            ("sigma_min", 2, self._output_sigma_min),
+            ("damped", 2, lambda c, out: out.set_value((tick(c).lambda2 > 0.0).astype(float))),
+        ):
+            self.DeclareVectorOutputPort(name, size, calc, prerequisites_of_calc=on_tick)
 
     # Port accessors (Drake's style), so wiring code names no port by string or index.
     def get_state_input_port(self):
@@ -418,8 +420,7 @@ class KinetostaticFilterController(LeafSystem):
 
     def _output_sigma_min(self, context, out):
         k = self._tick.Eval(context)  # the tick's Jacobians at the measured q
-        n1 = self._model.nq_arms[0]
-        out.SetFromVector([arm_sigma_min(arm_jacobian(k.Jd1, 0, n1)), arm_sigma_min(arm_jacobian(k.Jd2, 1, n1))])
+        out.set_value(arm_sigma_mins(k.Jd1, k.Jd2, self._model.nq_arms[0]))
 
     def _calc_tick(self, context, value):
         """The control model at q (J_WG1, J_WG2 as Drake returns them, the grasp

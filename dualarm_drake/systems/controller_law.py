@@ -107,6 +107,16 @@ def arm_sigma_min(J):
 
 
 @compiled
+def arm_sigma_mins(Jd_WG1, Jd_WG2, n1):
+    """[sigma_min(J_WG1), sigma_min(J_WG2)] (`arm_sigma_min` of each `arm_jacobian`) from the
+    grasp frames' Jacobians as Drake returns them; arm 1 has the first n1 joints."""
+    out = np.empty(2)
+    out[0] = arm_sigma_min(arm_jacobian(Jd_WG1, 0, n1))
+    out[1] = arm_sigma_min(arm_jacobian(Jd_WG2, 1, n1))
+    return out
+
+
+@compiled
 def exceeds_on_diagonal_shift(G, s2):
     """G - s2 I is positive definite (G symmetric, lower triangle read): grasp's
     Cholesky of the shifted matrix runs to the end.  For G = J J^T this says
