@@ -69,20 +69,14 @@ and the updates.  With lambda_max = 0 (undamped), a grasp Jacobian that loses
 rank at the measured q makes (J^T)# undefined: the evaluation raises
 RuntimeError saying so.
 
-Per-tick cost (the tick runs at 1 kHz inside the plant's step).  The tick
-makes only the Drake queries its configuration needs (M only with the dynamic
-projector or the feed-forward; velocities set only for the feed-forward, with
-one SetPositionsAndVelocities), calls the compiled law once with its
-constants as one record, writing the torques into the scratch in place, and
-binds its pybind methods once.  With the feed-forward and g^ = g
-(arm_gravity_factor 1) it takes C(q, qdot_d) qdot_d - tau_g from one inverse
-dynamics at qdot_d with gravity applied (CalcForceElementsContribution, then
-CalcInverseDynamics at zero acceleration) instead of CalcBiasTerm and
-CalcGravityGeneralizedForces, when gravity is the control model's only force
-(no other force element, no joint damping); the torque is then the same to
-rounding (about 1e-16 relative).  The feed-forward's history keeps its own
-periodic discrete update (it must sample qdot_d after the plant's
-unrestricted step, as before), written in place.
+Per-tick cost (1 kHz, inside the plant's step): only the queries the
+configuration needs (M for the dynamic projector or the feed-forward, one
+SetPositionsAndVelocities), pybind methods bound once, the compiled law called
+once (constants as one record, torques written in place).  With the
+feed-forward and g^ = g, C(q, qdot_d) qdot_d - tau_g is one inverse dynamics at
+qdot_d and zero acceleration with gravity applied (CalcForceElementsContribution)
+in place of CalcBiasTerm + CalcGravityGeneralizedForces, if gravity is the
+control model's only force: the same torque to rounding (~1e-16 relative).
 
 Discrete state (only with force_loop = True): one group of 13 numbers
   [h_f (6); z (6); primed (1)]   (primed = 0 until the first update);
@@ -263,16 +257,13 @@ class KinetostaticFilterController(LeafSystem):
             raise ValueError(f"object_estimate.p_G1Ocm_G1 must be 3 finite numbers, got {object_estimate.p_G1Ocm_G1}")
         if not np.isfinite(object_estimate.mass):
             raise ValueError(f"object_estimate.mass must be finite, got {object_estimate.mass}")
-        self._kp = np.asarray(config.kp, dtype=float)
-        self._kd = np.asarray(config.kd, dtype=float)
-        self._p_G1Ocm = p_G1Ocm
         # g^_o = [-m^ g_vec; 0] (3.30), (3.52): up for a resting object.
         g_vec = np.asarray(control_model.plant.gravity_field().gravity_vector(), dtype=float)
-        self._g_o_hat = np.r_[-config.object_mass_factor * object_estimate.mass * g_vec, np.zeros(3)]
+        g_o_hat = np.r_[-config.object_mass_factor * object_estimate.mass * g_vec, np.zeros(3)]
         self._h_int_d = np.asarray(config.h_int_d, dtype=float)
         self._limits = np.asarray(control_model.effort_limits, dtype=float)
         self._law = ControllerLaw(
-            kp=self._kp, kd=self._kd, p_G1Ocm_G1=self._p_G1Ocm, g_o_hat=self._g_o_hat,
+            kp=config.kp, kd=config.kd, p_G1Ocm_G1=p_G1Ocm, g_o_hat=g_o_hat,
             arm_gravity_factor=config.arm_gravity_factor, effort_limits=self._limits,
             filtered=config.mode == "filtered", projector=config.null_space_projector,
             filter_damping=config.filter_damping, feedforward=config.inertia_feedforward, period=config.period,
@@ -291,27 +282,19 @@ class KinetostaticFilterController(LeafSystem):
         self._q_d = self.DeclareVectorInputPort("q_d", n)
         self._qdot_d = self.DeclareVectorInputPort("qdot_d", n)
         self._h = self.DeclareVectorInputPort("h", 12)
-        plant = self._plant = control_model.plant
+        plant = control_model.plant
         self._W = plant.world_frame()
         self._G1, self._G2 = control_model.G1, control_model.G2
         self._need_M = self._dynamic or config.inertia_feedforward
-        # The tick's Drake queries and input reads, bound once (the tick is the 1 kHz hot path; a
-        # bound pybind method called again costs about 0.2 us less than looked up each time).
-        self._jacobian = plant.CalcJacobianSpatialVelocity
+        # The tick's queries and reads, bound once (a bound pybind method costs ~0.2 us less a call).
+        self._jacobian, self._mass_matrix = plant.CalcJacobianSpatialVelocity, plant.CalcMassMatrix
         self._X_WG1, self._X_WG2 = self._G1.CalcPoseInWorld, self._G2.CalcPoseInWorld
-        self._set_q = plant.SetPositions
-        self._set_q_v = plant.SetPositionsAndVelocities
-        self._gravity = plant.CalcGravityGeneralizedForces
-        self._bias_term = plant.CalcBiasTerm
-        self._force_elements = plant.CalcForceElementsContribution
-        self._inverse_dynamics = plant.CalcInverseDynamics
-        self._mass_matrix = plant.CalcMassMatrix
+        self._set_q, self._set_q_v = plant.SetPositions, plant.SetPositionsAndVelocities
+        self._gravity, self._bias_term = plant.CalcGravityGeneralizedForces, plant.CalcBiasTerm
+        self._force_elements, self._inverse_dynamics = plant.CalcForceElementsContribution, plant.CalcInverseDynamics
         self._eval_state, self._eval_q_d = self._state.Eval, self._q_d.Eval
         self._eval_qdot_d, self._eval_h = self._qdot_d.Eval, self._h.Eval
-        # With the feed-forward and g^ = g (arm_gravity_factor 1), C(q, qdot_d) qdot_d - tau_g
-        # is one inverse dynamics at qdot_d with the model's force elements applied and zero
-        # acceleration, in place of CalcBiasTerm and CalcGravityGeneralizedForces; only if
-        # gravity is the model's one force (no other element, no joint damping).
+        # C(q, qdot_d) qdot_d - tau_g as one inverse dynamics (module docstring, "Per-tick cost")
         self._bias_with_gravity = (config.inertia_feedforward and config.arm_gravity_factor == 1.0
                                    and _gravity_is_the_only_force(plant))
         self._qdot_prev = None
@@ -327,12 +310,11 @@ class KinetostaticFilterController(LeafSystem):
             self._force_state = self.DeclareDiscreteState(BasicVector(x0))
             # Unrestricted, like the plant's own step with sampled output ports (docs/method.md section 7).
             self.DeclarePeriodicUnrestrictedUpdateEvent(config.period, 0.0, self._update_force_state)
-        # The groups as plain ints for the hot path (a DiscreteStateIndex argument costs a conversion).
+        # as plain ints for the hot path (a DiscreteStateIndex argument costs a conversion)
         self._qdot_prev_i = None if self._qdot_prev is None else int(self._qdot_prev)
         self._force_i = None if self._force_state is None else int(self._force_state)
-        # One tick: the control model at q (J_WG1, J_WG2, poses, g, M, C(q, qdot_d) qdot_d),
-        # h_f and [tau_commanded; actuation], computed once per context change and
-        # shared by the outputs and the updates; a plant context per system context.
+        # One tick (`_ControllerScratch`), computed once per context change and shared by the
+        # outputs and the updates; a plant context per system context.
         self._tick = self.DeclareCacheEntry(
             description="controller tick",
             value_producer=ValueProducer(
@@ -341,7 +323,7 @@ class KinetostaticFilterController(LeafSystem):
             ),
             prerequisites_of_calc={self.all_input_ports_ticket(), self.xd_ticket()},
         )
-        # The outputs read the tick alone (so they depend on its ticket, not on all sources).
+        # The outputs read the tick alone (its ticket, not all sources).
         tick, on_tick = self._tick.Eval, {self._tick.ticket()}
         for name, size, calc in (
             ("actuation", n, lambda c, out: out.set_value(tick(c).out[1])),
@@ -405,39 +387,30 @@ class KinetostaticFilterController(LeafSystem):
         context.SetDiscreteState(self._force_state, x)
 
     def _update_force_state(self, context, state):
-        i = self._force_i
-        z = context.get_discrete_state(i).get_value()[_Z]
-        h_f = self._tick.Eval(context).h_f
-        x = state.get_mutable_discrete_state(i).get_mutable_value()
-        x[_HF] = h_f
-        x[_Z] = z + self._config.period * (self._h_int_d - h_f)
-        x[_PRIMED] = 1.0
+        z, h_f = context.get_discrete_state(self._force_i).get_value()[_Z], self._tick.Eval(context).h_f
+        x = state.get_mutable_discrete_state(self._force_i).get_mutable_value()  # written in place
+        x[_HF], x[_Z], x[_PRIMED] = h_f, z + self._config.period * (self._h_int_d - h_f), 1.0
 
     def _update_qdot_prev(self, context, discrete_state):
-        x = discrete_state.get_mutable_value(self._qdot_prev_i)
-        x[:self._n] = self._eval_qdot_d(context)
-        x[self._n] = 1.0
+        x = discrete_state.get_mutable_value(self._qdot_prev_i)  # written in place
+        x[:self._n], x[self._n] = self._eval_qdot_d(context), 1.0
 
     def _output_sigma_min(self, context, out):
         k = self._tick.Eval(context)  # the tick's Jacobians at the measured q
         out.set_value(arm_sigma_mins(k.Jd1, k.Jd2, self._model.nq_arms[0]))
 
     def _calc_tick(self, context, value):
-        """The control model at q (J_WG1, J_WG2 as Drake returns them, the grasp
-        poses, Drake's gravity force, M and, with the feed-forward, C(q, qdot_d)
-        qdot_d), h_f, and [tau_commanded; actuation] (2 x n) from
-        controller_law.joint_torque, in this context's scratch."""
+        """The control model's quantities at q (`_ControllerScratch`), h_f and
+        [tau_commanded; actuation] (controller_law.joint_torque) in this context's scratch."""
         k = value.get_mutable_value()
         pc, W, n = k.plant_context, self._W, self._n
-        x = self._eval_state(context)
-        qdot_d = self._eval_qdot_d(context)
+        x, qdot_d = self._eval_state(context), self._eval_qdot_d(context)
         if self._qdot_prev_i is None:
             self._set_q(pc, x[:n])
             k.tau_g = self._gravity(pc)
         else:
             qv = k.q_qdot_d
-            qv[:n] = x[:n]
-            qv[n:] = qdot_d
+            qv[:n], qv[n:] = x[:n], qdot_d
             self._set_q_v(pc, qv)  # velocities qdot_d: C(q, qdot_d) qdot_d
             if self._bias_with_gravity:
                 self._force_elements(pc, k.forces)  # gravity at q
@@ -446,11 +419,9 @@ class KinetostaticFilterController(LeafSystem):
             else:
                 k.bias = self._bias_term(pc)  # C(q, qdot_d) qdot_d
                 k.tau_g = self._gravity(pc)
-        kV = _KV
-        k.Jd1 = self._jacobian(pc, kV, self._G1, _ORIGIN, W, W)
-        k.Jd2 = self._jacobian(pc, kV, self._G2, _ORIGIN, W, W)
-        k.X_WG1 = self._X_WG1(pc).GetAsMatrix34()
-        k.X_WG2 = self._X_WG2(pc).GetAsMatrix34()
+        k.Jd1 = self._jacobian(pc, _KV, self._G1, _ORIGIN, W, W)
+        k.Jd2 = self._jacobian(pc, _KV, self._G2, _ORIGIN, W, W)
+        k.X_WG1, k.X_WG2 = self._X_WG1(pc).GetAsMatrix34(), self._X_WG2(pc).GetAsMatrix34()
         if self._need_M:
             k.M = self._mass_matrix(pc)
         h_int_command = None
@@ -481,34 +452,26 @@ class KinetostaticFilterController(LeafSystem):
 
 
 class _ControllerScratch:
-    """Per-context scratch of the controller (the value of its "controller
-    tick" cache entry): a control-model plant context and what one tick
-    computes (see `_calc_tick`; with the feed-forward's one inverse dynamics,
-    bias holds C(q, qdot_d) qdot_d - tau_g and tau_g zeros), with the buffers
-    the tick fills in place ([q; qdot_d], the force elements' forces)."""
+    """The value of the "controller tick" cache entry, per context: a control-model plant context and
+    what one tick computes at q: J_WG1, J_WG2 as Drake returns them, the grasp poses, tau_g, M, bias =
+    C(q, qdot_d) qdot_d (with the one inverse dynamics: C qdot_d - tau_g, and tau_g zeros), h_f, the
+    torques, lambda_i^2; and the buffers it fills in place ([q; qdot_d], the force elements' forces)."""
 
     __slots__ = ("plant_context", "Jd1", "Jd2", "X_WG1", "X_WG2", "tau_g", "M", "bias", "h_f", "out", "lambda2",
                  "q_qdot_d", "forces", "zero_vdot")
 
     def __init__(self, plant_context, plant, n):
-        self.plant_context = plant_context
+        self.plant_context, self.forces = plant_context, MultibodyForces(plant)
         self.Jd1 = self.Jd2 = self.X_WG1 = self.X_WG2 = self.tau_g = None
-        self.M = _frozen(np.zeros((n, n)))
-        self.bias = _frozen(np.zeros(n))
-        self.h_f = np.zeros(6)
+        self.M, self.bias, self.zero_vdot = _frozen(np.zeros((n, n))), _frozen(np.zeros(n)), _frozen(np.zeros(n))
+        self.h_f, self.lambda2, self.q_qdot_d = np.zeros(6), np.zeros(2), np.zeros(2 * n)
         self.out = np.zeros((2, n))  # [tau_commanded; actuation], written by controller_law.joint_torque
-        self.lambda2 = np.zeros(2)  # each arm's lambda_i^2 of (J^T)#
-        self.q_qdot_d = np.zeros(2 * n)
-        self.forces = MultibodyForces(plant)
-        self.zero_vdot = _frozen(np.zeros(n))
 
 
 def _gravity_is_the_only_force(plant) -> bool:
-    """The plant's only force element is its gravity field and no joint has damping
-    (its default): its force elements' generalized force is then tau_g alone."""
-    if plant.num_force_elements() != 1:
-        return False
-    return all(not np.any(plant.get_joint(JointIndex(i)).default_damping_vector()) for i in range(plant.num_joints()))
+    """The plant's one force element is gravity and no joint is damped: then its force elements give tau_g alone."""
+    return plant.num_force_elements() == 1 and not any(
+        np.any(plant.get_joint(JointIndex(i)).default_damping_vector()) for i in range(plant.num_joints()))
 
 
 def _frozen(a):
@@ -524,11 +487,10 @@ def AddKinetostaticFilterController(
     builder, control_model: ControlModel, config: ControllerConfig, object_estimate: ObjectEstimate,
     station=None, name: str = "controller",
 ) -> KinetostaticFilterController:
-    """Adds a KinetostaticFilterController to `builder`.  If `station` (a system
-    already in `builder` with the station's ports "state", "h", "actuation") is
-    given, connects station "state" and "h" to the controller and the
-    controller's "actuation" to the station.  "q_d" and "qdot_d" are left to
-    the caller.  config.period should equal the station's time step."""
+    """Adds a KinetostaticFilterController to `builder`.  If `station` (a system already in `builder` with
+    the station's ports "state", "h", "actuation") is given, connects station "state" and "h" to the
+    controller and the controller's "actuation" to the station.  "q_d" and "qdot_d" are left to the
+    caller.  config.period should equal the station's time step."""
     controller = builder.AddSystem(KinetostaticFilterController(control_model, config, object_estimate))
     controller.set_name(name)
     if station is not None:
