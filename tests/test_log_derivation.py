@@ -23,6 +23,7 @@ def _scenario(name, **faults):
     sc = load_scenario(name)
     sc.replay = False
     sc.duration = 0.3
+    sc.monitors.check_period = sc.log_period  # a run-time SafetyMonitor in the diagram, whose port is compared
     for k, v in faults.items():
         setattr(sc.faults, k, v)
     return sc

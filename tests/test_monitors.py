@@ -52,6 +52,7 @@ def test_runtime_signals_match_independent_computations():
     p_r against the reference from CooperativeState, the joint margin from the limits."""
     sc = load_scenario("transport")
     sc.replay = False
+    sc.monitors.check_period = 0.0  # the run-time monitor in the diagram
     loop = build_closed_loop(sc)
     sim = Simulator(loop.diagram)
     sim.AdvanceTo(1.2)
@@ -102,22 +103,36 @@ def test_internal_force_trips_at_the_first_tick_above_the_limit():
     assert from_logs["internal_force"]["time_s"] <= v["time_s"] + loop.scenario.log_period
 
 
-def test_by_default_the_monitor_checks_at_the_log_samples():
-    """check_period None: one check per log sample, in the logger's context, so the
-    record's worst is the maximum of the logged signals and its first violation
-    the first logged sample above the limit."""
+def test_by_default_the_verdict_comes_from_the_logs():
+    """check_period None, no stop_on_violation: no run-time monitor in the diagram;
+    the verdict and the worst values come from the monitor signals derived at the
+    log samples, and equal the run-time record of a monitor that checks at the log
+    period (the same samples, the same function), while checks at every tick see
+    the ticks between the samples too."""
     loop, result = _run("squeeze", duration=0.3, max_internal_force=10.0)
-    assert loop.scenario.monitors.check_period is None
+    assert loop.scenario.monitors.check_period is None and loop.safety_monitor is None
+    assert "safety_monitor" not in loop.systems
     logs, v = result.logs, _by_name(result)["internal_force"]
     f = logs["monitor_signals"][:, 0]
     np.testing.assert_array_equal(f, np.linalg.norm(logs["h_int"][:, :3], axis=1))
-    assert v["source"] == "tick" and v["time_s"] == logs["t"][np.argmax(f > 10.0)] and v["value"] == f[f > 10.0][0]
-    # The last sample (t = duration) is logged at the end of the run's last step; its check
-    # would come with the next step, which the run does not take.
-    checked = logs["monitor_signals"][:-1]
+    assert v["source"] == "log" and v["time_s"] == logs["t"][np.argmax(f > 10.0)] and v["value"] == f[f > 10.0][0]
     for i, (name, *_rest, sense) in enumerate(RUNTIME_SIGNALS):
-        worst = checked[:, i].max() if sense == "max" else checked[:, i].min()
+        f_i = logs["monitor_signals"][:, i]
+        worst = f_i.max() if sense == "max" else f_i.min()
         assert result.metrics["monitor_worst"][name] == worst, name
+
+    # A run-time monitor checking at the log period: the same first violation, and its
+    # worst over its checks (every sample but the last: the sample at t = duration is
+    # logged at the end of the last step, whose check would come with the next step).
+    checked_loop, checked = _run("squeeze", duration=0.3, max_internal_force=10.0,
+                                 check_period=loop.scenario.log_period)
+    assert checked_loop.safety_monitor is not None
+    w = _by_name(checked)["internal_force"]
+    assert w["source"] == "tick" and (w["time_s"], w["value"]) == (v["time_s"], v["value"])
+    np.testing.assert_array_equal(checked.logs["monitor_signals"], logs["monitor_signals"])
+    for i, (name, *_rest, sense) in enumerate(RUNTIME_SIGNALS):
+        s_i = logs["monitor_signals"][:-1, i]
+        assert checked.metrics["monitor_worst"][name] == (s_i.max() if sense == "max" else s_i.min()), name
     # Every tick (check_period 0) sees the ticks between the samples too: a worse worst.
     _, ticked = _run("squeeze", duration=0.3, max_internal_force=10.0, check_period=0.0)
     assert ticked.metrics["monitor_worst"]["internal_force"] > result.metrics["monitor_worst"]["internal_force"]

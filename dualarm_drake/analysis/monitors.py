@@ -43,16 +43,23 @@ def _runtime_from_record(config, record):
     return out
 
 
-def _runtime_from_logs(config, t, signals):
+#: The run-time signals computed from the wrist reading, which is no measurement
+#: before the plant's first step (logs["measured_from"]); the others are of the state.
+WRENCH_SIGNALS = ("internal_force", "internal_moment")
+
+
+def _runtime_from_logs(config, t, signals, measured):
     out = []
     limits = runtime_limits(config)
     bad = np.array([violated(row, limits) for row in signals]) if len(signals) else np.zeros((0, len(limits)), bool)
     for i, (name, field, unit, sense) in enumerate(RUNTIME_SIGNALS):
-        hits = np.flatnonzero(bad[:, i])
+        rows = measured if name in WRENCH_SIGNALS else np.ones(len(t), bool)
+        ti, si = t[rows], signals[rows, i]
+        hits = np.flatnonzero(bad[rows, i])
         if len(hits):
             k = hits[0]
-            w = int(np.argmin(signals[:, i]) if sense == "min" else np.argmax(signals[:, i]))
-            out.append(_violation(name, t[k], signals[k, i], getattr(config, field), signals[w, i], t[w], unit, "log"))
+            w = int(np.argmin(si) if sense == "min" else np.argmax(si))
+            out.append(_violation(name, ti[k], si[k], getattr(config, field), si[w], ti[w], unit, "log"))
     return out
 
 
@@ -104,7 +111,7 @@ def evaluate_monitors(config: MonitorConfig, logs: dict, record: dict | None = N
     if record is not None:
         out = _runtime_from_record(config, record)
     elif "monitor_signals" in logs:
-        out = _runtime_from_logs(config, t[measured], logs["monitor_signals"][measured])
+        out = _runtime_from_logs(config, t, logs["monitor_signals"], measured)
     else:
         raise ValueError("evaluate_monitors: give the safety monitor's record or logs with 'monitor_signals'")
     # Orientation errors (compute_metrics' traces).

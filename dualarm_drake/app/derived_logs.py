@@ -44,6 +44,11 @@ class LogDerivation:
         self._lyapunov_context = self._lyapunov.new_plant_context()
         self._monitor_context = None if monitor is None else monitor.new_plant_context()
 
+    @property
+    def monitor(self):
+        """The SafetyMonitor whose signals_at derives "monitor_signals" (None: no monitor)."""
+        return self._monitor
+
     def __call__(self, raw: dict) -> dict:
         """The derived columns (rows = samples) of the raw samples `raw` (log name -> rows)."""
         x, vdot, tau_net, q_d = raw["x"], raw["generalized_acceleration"], raw["net_actuation"], raw["q_d"]

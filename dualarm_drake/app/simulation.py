@@ -21,10 +21,15 @@ LyapunovMonitor's `values_at`, the safety monitor's signals by its
 `signals_at`.  The estimator and the Lyapunov monitor stay in the diagram (the
 method's systems; nothing pulls their outputs during a run, so they cost
 nothing), and the derived columns equal their output ports at every sample.
-The safety monitor checks every monitors.check_period (by default at the log
-samples).
+The safety monitor runs in the diagram when it can do more than the logs:
+with monitors.stop_on_violation (it ends the run at the first violation) or
+an explicit monitors.check_period (0: every plant step; a period).  By
+default (no check_period) its checks would fall on the log samples, whose
+signals the derivation gives exactly (the same function on the same state):
+the verdict then comes from the logs alone, and the run pays nothing for it.
 """
 
+import math
 import signal
 import sys
 import threading
@@ -46,7 +51,7 @@ from dualarm_drake.station.closed_chain_ik import UnreachableError, solve_grasp_
 from dualarm_drake.station.station import MakeDualArmStation, closed_chain_gap
 from dualarm_drake.systems.reference import TaskSpaceReference
 from dualarm_drake.systems.reference_ports import REFERENCE_SLICES
-from dualarm_drake.systems.safety_monitor import SafetyMonitor
+from dualarm_drake.systems.safety_monitor import RUNTIME_SIGNALS, SafetyMonitor
 
 
 def logged_ports(loop: DualArmLoop) -> list:
@@ -88,7 +93,7 @@ class ClosedLoop:
     log_slices: dict = None  # raw log name -> rows of loggers["all"]'s samples
     loop: DualArmLoop = None  # the systems of the loop (diagram.loop.AddDualArmLoop)
     faults: Faults = None  # the fault systems (diagram.faults), none for a fault-free scenario
-    safety_monitor: SafetyMonitor = None  # None when scenario.monitors.enabled is false
+    safety_monitor: SafetyMonitor = None  # the run-time monitor in the diagram (`runtime_checks`), else None
     derivation: LogDerivation = None  # the derived columns of the logs (from the raw samples)
 
 
@@ -122,14 +127,16 @@ def build_closed_loop(scenario: Scenario, meshcat=None) -> ClosedLoop:
                                             clik_config=scenario.clik, waypoints=scenario.waypoints, initial_state=x0)
     check_waypoints_reachable(loop.reference, scenario, station)
     systems = {**loop.systems(), **faults.systems()}
-    monitor = add_safety_monitor(builder, scenario, loop)
-    if monitor is not None:
+    monitor = make_safety_monitor(scenario, loop)  # its signals_at derives the logged signals
+    runtime_monitor = None
+    if monitor is not None and runtime_checks(scenario.monitors):
+        runtime_monitor = connect_safety_monitor(builder, monitor, loop)
         systems["safety_monitor"] = monitor
 
     # One logger for all the logged signals, through a Multiplexer: one publish
     # event per log sample instead of one per signal (the signals evaluated are
     # the same); `log_slices` says where each signal sits in the stacked sample.
-    logged = logged_ports(loop) + fault_and_monitor_ports(loop, faults, monitor)
+    logged = logged_ports(loop) + fault_ports(loop, faults)
     mux = builder.AddSystem(Multiplexer([port.size() for _, port in logged]))
     mux.set_name("log_signals")
     log_slices, start = {}, 0
@@ -155,20 +162,32 @@ def build_closed_loop(scenario: Scenario, meshcat=None) -> ClosedLoop:
     diagram = builder.Build()
     diagram.set_name(f"dualarm_{scenario.name}")
     return ClosedLoop(scenario, diagram, station, systems, loggers, x0, meshcat, visualizer, log_slices, loop, faults,
-                      monitor, LogDerivation(loop, monitor))
+                      runtime_monitor, LogDerivation(loop, monitor))
 
 
-def add_safety_monitor(builder, scenario: Scenario, loop: DualArmLoop):
-    """The run-time SafetyMonitor on the station's state and wrist reading and the
-    reference (None when scenario.monitors.enabled is false)."""
+def runtime_checks(config) -> bool:
+    """Whether the SafetyMonitor must run in the diagram (module docstring): to stop
+    the run at a violation, or to check at a period of its own."""
+    return config.enabled and (config.stop_on_violation or config.check_period is not None)
+
+
+def make_safety_monitor(scenario: Scenario, loop: DualArmLoop):
+    """The scenario's SafetyMonitor (not yet in a diagram), or None when
+    scenario.monitors.enabled is false."""
     if not scenario.monitors.enabled:
         return None
     parts = loop.parts
     # None: one check per log sample; 0: every plant step (MonitorConfig.check_period).
     check_period = scenario.monitors.check_period
     period = scenario.log_period if check_period is None else check_period or parts.config.time_step
-    monitor = builder.AddSystem(SafetyMonitor(parts.control_model, parts.X_OG1.inverse() @ parts.X_OG2,
-                                              scenario.monitors, period))
+    return SafetyMonitor(parts.control_model, parts.X_OG1.inverse() @ parts.X_OG2, scenario.monitors, period)
+
+
+def connect_safety_monitor(builder, monitor, loop: DualArmLoop):
+    """Adds `monitor` to the diagram on the station's state and wrist reading and
+    the reference; returns it."""
+    parts = loop.parts
+    builder.AddSystem(monitor)
     monitor.set_name("safety_monitor")
     builder.Connect(parts.get_state_output_port(), monitor.get_state_input_port())
     builder.Connect(parts.get_h_output_port(), monitor.get_h_input_port())
@@ -176,7 +195,7 @@ def add_safety_monitor(builder, scenario: Scenario, loop: DualArmLoop):
     return monitor
 
 
-def fault_and_monitor_ports(loop: DualArmLoop, faults: Faults, monitor) -> list:
+def fault_ports(loop: DualArmLoop, faults: Faults) -> list:
     """(log name, port) of the faulted readings the controller sees (the monitor's
     signals are derived after the run: `LogDerivation`)."""
     ports = []
@@ -199,6 +218,11 @@ def monitor_metrics(loop: ClosedLoop, context, logs: dict, stopped: str | None =
     out = {"violations": evaluate_monitors(loop.scenario.monitors, logs, record)}
     if record is not None:  # the worst value of each run-time signal over the checks (check_period)
         out["monitor_worst"] = {name: r["worst"] for name, r in record.items()}
+    else:  # over the logged samples
+        signals = logs["monitor_signals"]
+        out["monitor_worst"] = {
+            name: float(signals[:, i].min() if sense == "min" else signals[:, i].max()) if len(signals) else math.nan
+            for i, (name, _, _, sense) in enumerate(RUNTIME_SIGNALS)}
     if stopped:
         out["stopped_on_violation"] = stopped
     return out

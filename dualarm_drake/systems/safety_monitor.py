@@ -1,7 +1,9 @@
 """Run-time safety monitor: the cheap limit checks of a run, evaluated every
 `monitors.check_period` (issue 11; the scenario's `monitors:` section,
 `MonitorConfig`): by default at the scenario's log period, with 0 every control
-tick.
+tick.  app.simulation puts it in the diagram only when it can do more than the
+logs (stop_on_violation, or a check_period of its own); otherwise the same
+signals come from `signals_at` on the logged samples after the run.
 
 At every check the monitor computes, from the station's state and wrist reading
 and the reference,
@@ -60,10 +62,11 @@ class MonitorConfig:
     # End the run at the first violation of a run-time check (everything up to it is kept).
     stop_on_violation: bool = False
     # Period (s) of the run-time checks.  None (the default): the scenario's log period, so
-    # the record holds one check per log sample; 0: every plant step (tick-exact); a positive
-    # number: that period.  Each check costs about 60 us of a ~450 us tick, plus the wrist
-    # sensor (~70 us) when the controller does not read it already: every tick that is ~30 %
-    # of the transport loop, at the 5 ms log period a fifth of it.
+    # the record holds one check per log sample, and without stop_on_violation the monitor is
+    # not in the diagram at all (the verdict comes from its signals on the logged samples,
+    # the same values); 0: every plant step (tick-exact); a positive number: that period.
+    # Each check costs about 60 us, plus the wrist sensor (~70 us) when the controller does
+    # not read it already: every tick that is ~30 % of the transport loop.
     check_period: typing.Optional[float] = None
     # Grasp limits on the internal wrench h_int = V# h (3.60).
     max_internal_force: float = 150.0  # N

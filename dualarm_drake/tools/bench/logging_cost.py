@@ -39,14 +39,18 @@ from dualarm_drake.tools.bench.timing import CLOCK, summary, transport_scenario
 
 
 def no_logging_scenario(shipped):
-    """The shipped scenario without logging (one sample at each end) whose safety
-    monitor checks as often as the shipped one's (monitors.check_period defaults
-    to the log period): the loop against which logging is measured."""
+    """The shipped scenario without logging (one sample at each end) with the same
+    run-time safety monitor as the shipped one's (app.simulation.runtime_checks):
+    none by default (the verdict then comes from the logs, whose derivation is
+    charged to logging); with stop_on_violation and no check_period, checks at
+    the shipped log period.  The loop against which logging is measured."""
     import copy
 
+    from dualarm_drake.app.simulation import runtime_checks
+
     scenario = copy.deepcopy(shipped)
-    check = shipped.monitors.check_period
-    scenario.monitors.check_period = shipped.log_period if check is None else check
+    if runtime_checks(shipped.monitors) and shipped.monitors.check_period is None:
+        scenario.monitors.check_period = shipped.log_period
     scenario.log_period = shipped.duration
     return scenario
 
@@ -162,7 +166,7 @@ def bench_derivation(loop, root, repeats, progress) -> dict:
     raw = {name: np.ascontiguousarray(data[rows].T) for name, rows in loop.log_slices.items()}
     m = len(log.sample_times())
     x, q_d, ref = raw["x"], raw["q_d"], raw["reference"]
-    lp, monitor = loop.loop, loop.safety_monitor
+    lp, monitor = loop.loop, loop.derivation.monitor
     sensor = loop.station.diagram.GetSubsystemByName("grasp_wrench_sensor").new_model()
     n = loop.station.control_model.nq
     h = np.array([sensed_wrenches(sensor, x[k], raw["generalized_acceleration"][k], raw["net_actuation"][k])
