@@ -130,6 +130,9 @@ def bench_closed_loop(duration, repeats, progress) -> dict:
         "log_period_s": scenario.log_period,
         "ratio": per_rep(lambda w: w[LOOP] / w[BARE]),
         "ratio_peer": per_rep(lambda w: w[LOOP] / w[PEER]),
+        # The same with the post-run derivation of the shipped run's logs charged to it (the peer logs
+        # the state alone and derives nothing).
+        "ratio_peer_with_derivation": per_rep(lambda w: (w[LOOP] + w[DERIVE]) / w[PEER]),
         "peer_to_bare": per_rep(lambda w: w[PEER] / w[BARE]),
         "no_log_to_bare": per_rep(lambda w: w[NO_LOG] / w[BARE]),
         # Logging's cost: the loop with its logger plus the post-run derivation of the same run's

@@ -45,6 +45,8 @@ def _closed_loop(results, targets) -> list:
     rows = [
         ("closed loop / bare plant", spread(cl["ratio"])),
         ("closed loop / Drake built-ins loop", spread(cl["ratio_peer"])),
+        ("closed loop incl. the post-run derivation of its logs / Drake built-ins loop",
+         spread(cl["ratio_peer_with_derivation"]) if "ratio_peer_with_derivation" in cl else "n/a"),
         ("Drake built-ins loop / bare plant", spread(cl["peer_to_bare"])),
         ("closed loop without logging / bare plant", spread(cl["no_log_to_bare"])),
         ("logging / closed loop (1 - without / with)", spread(cl["logging_share"])),
