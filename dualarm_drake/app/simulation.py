@@ -180,7 +180,9 @@ def make_safety_monitor(scenario: Scenario, loop: DualArmLoop):
     # None: one check per log sample; 0: every plant step (MonitorConfig.check_period).
     check_period = scenario.monitors.check_period
     period = scenario.log_period if check_period is None else check_period or parts.config.time_step
-    return SafetyMonitor(parts.control_model, parts.X_OG1.inverse() @ parts.X_OG2, scenario.monitors, period)
+    monitor = SafetyMonitor(parts.control_model, parts.X_OG1.inverse() @ parts.X_OG2, scenario.monitors, period)
+    monitor.set_name("safety_monitor")
+    return monitor
 
 
 def connect_safety_monitor(builder, monitor, loop: DualArmLoop):
@@ -188,7 +190,6 @@ def connect_safety_monitor(builder, monitor, loop: DualArmLoop):
     the reference; returns it."""
     parts = loop.parts
     builder.AddSystem(monitor)
-    monitor.set_name("safety_monitor")
     builder.Connect(parts.get_state_output_port(), monitor.get_state_input_port())
     builder.Connect(parts.get_h_output_port(), monitor.get_h_input_port())
     builder.Connect(loop.reference.get_reference_output_port(), monitor.get_reference_input_port())
