@@ -215,7 +215,7 @@ def export_diagrams(out_dir, scenario="transport"):
     out_dir = Path(out_dir)
     files = write_block_diagram(loop.diagram, out_dir / "closed_loop")
     files += write_block_diagram(loop.systems["station"], out_dir / "station")
-    # The safety monitor's block also when the run leaves it out of the loop (app.simulation.runtime_checks).
+    # The safety monitor's block also when the run leaves it out of the loop (app.monitoring.runtime_checks).
     systems = {**loop.systems, "safety_monitor": loop.derivation.monitor}
     for name in ("reference", "clik", "controller", "estimator", "lyapunov", "safety_monitor"):
         files += write_block_diagram(systems[name], out_dir / name)

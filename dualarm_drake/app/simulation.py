@@ -21,15 +21,10 @@ LyapunovMonitor's `values_at`, the safety monitor's signals by its
 `signals_at`.  The estimator and the Lyapunov monitor stay in the diagram (the
 method's systems; nothing pulls their outputs during a run, so they cost
 nothing), and the derived columns equal their output ports at every sample.
-The safety monitor runs in the diagram when it can do more than the logs:
-with monitors.stop_on_violation (it ends the run at the first violation) or
-an explicit monitors.check_period (0: every plant step; a period).  By
-default (no check_period) its checks would fall on the log samples, whose
-signals the derivation gives exactly (the same function on the same state):
-the verdict then comes from the logs alone, and the run pays nothing for it.
+The safety monitor runs in the diagram only when it can do more than the logs
+(app.monitoring); by default its verdict comes from the derived signals.
 """
 
-import math
 import signal
 import sys
 import threading
@@ -41,8 +36,8 @@ from pydrake.systems.analysis import Simulator, SimulatorStatus
 from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import Multiplexer, VectorLogSink
 
-from dualarm_drake.analysis.monitors import evaluate_monitors
 from dualarm_drake.app.derived_logs import CHANNEL_ORDER, RAW_ONLY, LogDerivation
+from dualarm_drake.app.monitoring import connect_safety_monitor, make_safety_monitor, monitor_metrics, runtime_checks
 from dualarm_drake.app.scenario import Scenario, ScenarioError, check_run_limits, validate_scenario
 from dualarm_drake.diagram.faults import AddDualArmLoopWithFaults, Faults
 from dualarm_drake.diagram.loop import DualArmLoop, initial_task_state
@@ -51,7 +46,7 @@ from dualarm_drake.station.closed_chain_ik import UnreachableError, solve_grasp_
 from dualarm_drake.station.station import MakeDualArmStation, closed_chain_gap
 from dualarm_drake.systems.reference import TaskSpaceReference
 from dualarm_drake.systems.reference_ports import REFERENCE_SLICES
-from dualarm_drake.systems.safety_monitor import RUNTIME_SIGNALS, SafetyMonitor
+from dualarm_drake.systems.safety_monitor import SafetyMonitor
 
 
 def logged_ports(loop: DualArmLoop) -> list:
@@ -93,7 +88,7 @@ class ClosedLoop:
     log_slices: dict = None  # raw log name -> rows of loggers["all"]'s samples
     loop: DualArmLoop = None  # the systems of the loop (diagram.loop.AddDualArmLoop)
     faults: Faults = None  # the fault systems (diagram.faults), none for a fault-free scenario
-    safety_monitor: SafetyMonitor = None  # the run-time monitor in the diagram (`runtime_checks`), else None
+    safety_monitor: SafetyMonitor = None  # the run-time monitor in the diagram (`monitoring.runtime_checks`), else None
     derivation: LogDerivation = None  # the derived columns of the logs (from the raw samples)
 
 
@@ -165,37 +160,6 @@ def build_closed_loop(scenario: Scenario, meshcat=None) -> ClosedLoop:
                       runtime_monitor, LogDerivation(loop, monitor))
 
 
-def runtime_checks(config) -> bool:
-    """Whether the SafetyMonitor must run in the diagram (module docstring): to stop
-    the run at a violation, or to check at a period of its own."""
-    return config.enabled and (config.stop_on_violation or config.check_period is not None)
-
-
-def make_safety_monitor(scenario: Scenario, loop: DualArmLoop):
-    """The scenario's SafetyMonitor (not yet in a diagram), or None when
-    scenario.monitors.enabled is false."""
-    if not scenario.monitors.enabled:
-        return None
-    parts = loop.parts
-    # None: one check per log sample; 0: every plant step (MonitorConfig.check_period).
-    check_period = scenario.monitors.check_period
-    period = scenario.log_period if check_period is None else check_period or parts.config.time_step
-    monitor = SafetyMonitor(parts.control_model, parts.X_OG1.inverse() @ parts.X_OG2, scenario.monitors, period)
-    monitor.set_name("safety_monitor")
-    return monitor
-
-
-def connect_safety_monitor(builder, monitor, loop: DualArmLoop):
-    """Adds `monitor` to the diagram on the station's state and wrist reading and
-    the reference; returns it."""
-    parts = loop.parts
-    builder.AddSystem(monitor)
-    builder.Connect(parts.get_state_output_port(), monitor.get_state_input_port())
-    builder.Connect(parts.get_h_output_port(), monitor.get_h_input_port())
-    builder.Connect(loop.reference.get_reference_output_port(), monitor.get_reference_input_port())
-    return monitor
-
-
 def fault_ports(loop: DualArmLoop, faults: Faults) -> list:
     """(log name, port) of the faulted readings the controller sees (the monitor's
     signals are derived after the run: `LogDerivation`)."""
@@ -208,25 +172,6 @@ def fault_ports(loop: DualArmLoop, faults: Faults) -> list:
                       else loop.controller.get_actuation_output_port()))
         ports.append(("tau_applied", faults.torque_limit.get_output_port()))
     return ports
-
-
-def monitor_metrics(loop: ClosedLoop, context, logs: dict, stopped: str | None = None) -> dict:
-    """metrics.json's `violations` (analysis.monitors.evaluate_monitors with the run-time
-    record), and `stopped_on_violation` (the monitor's message) when the run was ended by one."""
-    record = loop.safety_monitor.record(context) if loop.safety_monitor is not None else None
-    if record is None and "monitor_signals" not in logs:
-        return {"violations": []}
-    out = {"violations": evaluate_monitors(loop.scenario.monitors, logs, record)}
-    if record is not None:  # the worst value of each run-time signal over the checks (check_period)
-        out["monitor_worst"] = {name: r["worst"] for name, r in record.items()}
-    else:  # over the logged samples
-        signals = logs["monitor_signals"]
-        out["monitor_worst"] = {
-            name: float(signals[:, i].min() if sense == "min" else signals[:, i].max()) if len(signals) else math.nan
-            for i, (name, _, _, sense) in enumerate(RUNTIME_SIGNALS)}
-    if stopped:
-        out["stopped_on_violation"] = stopped
-    return out
 
 
 @dataclass

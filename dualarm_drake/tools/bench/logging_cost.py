@@ -40,13 +40,13 @@ from dualarm_drake.tools.bench.timing import CLOCK, summary, transport_scenario
 
 def no_logging_scenario(shipped):
     """The shipped scenario without logging (one sample at each end) with the same
-    run-time safety monitor as the shipped one's (app.simulation.runtime_checks):
+    run-time safety monitor as the shipped one's (app.monitoring.runtime_checks):
     none by default (the verdict then comes from the logs, whose derivation is
     charged to logging); with stop_on_violation and no check_period, checks at
     the shipped log period.  The loop against which logging is measured."""
     import copy
 
-    from dualarm_drake.app.simulation import runtime_checks
+    from dualarm_drake.app.monitoring import runtime_checks
 
     scenario = copy.deepcopy(shipped)
     if runtime_checks(shipped.monitors) and shipped.monitors.check_period is None:
