@@ -79,7 +79,8 @@ def test_pre_step_state_undoes_the_discrete_step():
     q, v, vdot, dt = rng.standard_normal(14), rng.standard_normal(14), 5 * rng.standard_normal(14), 1e-3
     v_next = v + dt * vdot
     x_next = np.r_[q + dt * v_next, v_next]
-    np.testing.assert_allclose(pre_step_state(x_next, vdot, dt), np.r_[q, v], rtol=0, atol=1e-15)
+    for fn in (pre_step_state, pre_step_state.py_func):
+        np.testing.assert_allclose(fn(x_next, vdot, dt, np.empty(28)), np.r_[q, v], rtol=0, atol=1e-15)
 
 
 # ----------------------------------------------------------------------------

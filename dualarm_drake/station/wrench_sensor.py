@@ -62,31 +62,47 @@ from pydrake.multibody.tree import JacobianWrtVariable, MultibodyForces, Prismat
 from pydrake.systems.framework import LeafSystem
 
 from dualarm_drake.math.compiled import compiled
+from dualarm_drake.math.grasp import cholesky_factor_shifted, cholesky_solve_in_place
 from dualarm_drake.math.spatial import LINEAR_FIRST_ROWS
 
 
-def pre_step_state(x, vdot, dt, out=None):
-    """x_n = [q_n; v_n] = x - dt [v_{n+1}; vdot], from the state x = [q_{n+1};
-    v_{n+1}] after a discrete step of dt with accelerations vdot: v_n = v_{n+1}
-    - dt vdot and q_n = q_{n+1} - dt v_{n+1} (q advances by dt v: revolute and
-    prismatic joints).  In place into `out` if given (no temporaries: this runs
-    every tick)."""
+@compiled
+def pre_step_state(x, vdot, dt, out):
+    """x_n = [q_n; v_n] = x - dt [v_{n+1}; vdot] into `out` (2n), from the state
+    x = [q_{n+1}; v_{n+1}] after a discrete step of dt with accelerations vdot:
+    v_n = v_{n+1} - dt vdot and q_n = q_{n+1} - dt v_{n+1} (q advances by dt v:
+    revolute and prismatic joints); returns out."""
     nv = vdot.shape[0]
-    out = np.empty(2 * nv) if out is None else out
-    out[:nv] = x[nv:]
-    out[nv:] = vdot
-    out *= -dt
-    out += x
+    for i in range(nv):
+        out[i] = x[i] + x[nv + i] * -dt
+        out[nv + i] = x[nv + i] + vdot[i] * -dt
     return out
+
+
+@compiled
+def has_stepped(vdot, tau):
+    """Whether the plant's sampled accelerations or net actuation hold a sample:
+    before the plant's first step both read exactly zero."""
+    for i in range(vdot.shape[0]):
+        if vdot[i] != 0.0 or tau[i] != 0.0:
+            return True
+    return False
 
 
 @compiled
 def hand_wrench(J_WG, r):
     """h = (J J^T)^-1 J r (**): the wrench [f; mu] (6) at the grasp point whose
     generalized force J^T h is the arm's joint residual r (n_i) of (*).  `J_WG`
-    is the 6 x n_i Jacobian of the grasp frame in Drake's row order [w; v]."""
+    is the 6 x n_i Jacobian of the grasp frame in Drake's row order [w; v].
+    J J^T is solved by its Cholesky factor; raises numpy.linalg.LinAlgError
+    where it is not positive definite (J_WG has lost rank: a singular arm)."""
     J = np.ascontiguousarray(J_WG[LINEAR_FIRST_ROWS])  # rows [v; w]: J^T [f; mu] is the joint torque
-    return np.linalg.solve(J @ J.T, J @ r)
+    h = J @ r
+    L = np.zeros((6, 6))
+    if not cholesky_factor_shifted(J @ J.T, 0.0, L):
+        raise np.linalg.LinAlgError("J_WG J_WG^T is not positive definite: the arm is at a singular configuration")
+    cholesky_solve_in_place(L, h)
+    return h
 
 
 @compiled
@@ -98,6 +114,16 @@ def hand_wrenches(J_WG1, J_WG2, r, n1):
     h[:6] = hand_wrench(J_WG1[:, :n1], r[:n1])
     h[6:] = hand_wrench(J_WG2[:, n1:], r[n1:])
     return h
+
+
+@compiled
+def joint_residual(tau, inverse_dynamics, damping_dt, vdot):
+    """r = tau - ID - D dt vdot of (*), with D dt the joints' damping times the
+    step (empty: no damping; SAP takes the damping at v_{n+1})."""
+    r = tau - inverse_dynamics
+    if damping_dt.shape[0] > 0:
+        r -= damping_dt * vdot  # D (v_{n+1} - v_n) = D dt vdot
+    return r
 
 
 def _joint_damping(plant) -> np.ndarray:
@@ -196,7 +222,7 @@ class WrenchSensorModel:
         self.dt = plant.time_step()  # 0 for a continuous plant
         # SAP takes joint damping implicitly, -D v_{n+1}; the force elements give -D v_n.
         damping = _joint_damping(arms_plant)
-        self.damping_dt = damping * self.dt if np.any(damping) and self.dt > 0 else None
+        self.damping_dt = damping * self.dt if np.any(damping) and self.dt > 0 else np.zeros(0)
 
     def copy(self) -> "WrenchSensorModel":
         """The same model with scratch of its own."""
@@ -207,16 +233,14 @@ def sensed_wrenches(model: WrenchSensorModel, x, vdot, tau) -> np.ndarray:
     """h = [h1; h2] (12) from the plant's state x (2n), accelerations vdot (n) and
     net actuation tau (n) by (*), (**) (module docstring): the GraspWrenchSensor's
     "h", also applied to logged samples after a run."""
-    if model.sampled and not vdot.any() and not tau.any():
+    if model.sampled and not has_stepped(vdot, tau):
         return np.zeros(12)  # the plant has not stepped: no sample
     plant, pc = model.arms_plant, model.context
     # The state of the sample: the last step's initial state (sampled ports) or the current one.
     plant.SetPositionsAndVelocities(pc, pre_step_state(x, vdot, model.dt, model.x_n) if model.sampled else x)
     # (*) r = tau - (M vdot + C v - tau_g + D v): force elements are gravity and joint damping.
     plant.CalcForceElementsContribution(pc, model.forces)
-    r = tau - plant.CalcInverseDynamics(pc, vdot, model.forces)
-    if model.damping_dt is not None:
-        r -= model.damping_dt * vdot  # D (v_{n+1} - v_n) = D dt vdot
+    r = joint_residual(tau, plant.CalcInverseDynamics(pc, vdot, model.forces), model.damping_dt, vdot)
     kV, W = JacobianWrtVariable.kV, model.world
     J_WG1 = plant.CalcJacobianSpatialVelocity(pc, kV, model.G1, model.origin, W, W)
     J_WG2 = plant.CalcJacobianSpatialVelocity(pc, kV, model.G2, model.origin, W, W)
