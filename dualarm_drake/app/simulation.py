@@ -20,7 +20,8 @@ InternalForceEstimator's `split_at`, V and the dissipation by the
 LyapunovMonitor's `values_at`, the safety monitor's signals by its
 `signals_at`.  The estimator and the Lyapunov monitor stay in the diagram (the
 method's systems; nothing pulls their outputs during a run, so each costs
-only pydrake's per-step query of a Python system, about 1 us per tick), and the derived columns equal their output ports at every sample.
+only pydrake's per-step query of a Python system, about 1 us per tick), and the
+derived columns equal their output ports at every sample.
 The safety monitor runs in the diagram only when it can do more than the logs
 (app.monitoring); by default its verdict comes from the derived signals.
 """
