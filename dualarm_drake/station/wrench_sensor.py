@@ -272,7 +272,7 @@ class GraspWrenchSensor(LeafSystem):
     def new_model(self) -> "WrenchSensorModel":
         """A WrenchSensorModel of this sensor's plant and arms with scratch of its
         own: `sensed_wrenches(model, x, vdot, tau)` is then this sensor's "h" at
-        those inputs (app.simulation derives the logged h with it after a run)."""
+        those inputs (app.derived_logs derives the logged h with it after a run)."""
         return self._sensor.copy()
 
     def get_state_input_port(self):

@@ -119,7 +119,7 @@ class InternalForceEstimator(LeafSystem):
         """[h_ext; h_int] (12) at joint positions q (n) and hand wrenches h (12):
         this system's outputs at those inputs, in `plant_context` (a context of
         the control model's plant, `new_plant_context`, set here).  The system
-        and app.simulation's derivation of the logs both call it."""
+        and app.derived_logs' derivation of the logs both call it."""
         self._plant.SetPositions(plant_context, q)
         return split_measured_wrench(  # (3.31), (3.60)
             self._G1.CalcPoseInWorld(plant_context).GetAsMatrix34(),

@@ -187,7 +187,7 @@ class LyapunovMonitor(LeafSystem):
         """[V, dissipation, V_o] at the state x (2n) and set point q_d (n): this
         system's outputs at those inputs (V_o NaN without an object estimate), in
         `plant_context` (a station plant context, `new_plant_context`, set here).
-        The system and app.simulation's derivation of the logs both call it."""
+        The system and app.derived_logs' derivation of the logs both call it."""
         return lyapunov_values(self._plant, plant_context, x, q_d, self._kp, self._kd, self._correction)
 
     def _calc(self, context, value):

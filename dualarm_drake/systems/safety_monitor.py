@@ -1,7 +1,7 @@
 """Run-time safety monitor: the cheap limit checks of a run, evaluated every
 `monitors.check_period` (issue 11; the scenario's `monitors:` section,
 `MonitorConfig`): by default at the scenario's log period, with 0 every control
-tick.  app.simulation puts it in the diagram only when it can do more than the
+tick.  app.monitoring puts it in the diagram only when it can do more than the
 logs (stop_on_violation, or a check_period of its own); otherwise the same
 signals come from `signals_at` on the logged samples after the run.
 
@@ -220,7 +220,7 @@ class SafetyMonitor(LeafSystem):
         """The RUNTIME_SIGNALS (into `out` (6) if given) at the station state x,
         the wrist reading h (12) and the stacked reference: this system's
         "signals" at those inputs, in `plant_context` (a control-model plant
-        context, `new_plant_context`, set here).  The system and app.simulation's
+        context, `new_plant_context`, set here).  The system and app.derived_logs'
         derivation of the logs both call it."""
         out = np.zeros(N_SIGNALS) if out is None else out
         q = x[:self._nq]
