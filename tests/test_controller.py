@@ -1,6 +1,7 @@
 """KinetostaticFilterController: the torque against an independent numpy
 evaluation of (3.38), (3.40) + null-space extension, (3.61) and the inertia
-feed-forward over consecutive ticks; the filtering identities of docs/method.md
+feed-forward over consecutive ticks (its history
+through AddQdotDHistory's C++ hold); the filtering identities of docs/method.md
 section 5; saturation; the force loop on the station."""
 
 import dataclasses
@@ -9,7 +10,7 @@ import numpy as np
 import pytest
 from independent_algebra import grasp_algebra, jt_pinv
 from pydrake.systems.analysis import Simulator
-from pydrake.systems.framework import DiagramBuilder
+from pydrake.systems.framework import DiagramBuilder, LeafSystem
 from pydrake.systems.primitives import ConstantVectorSource, VectorLogSink
 
 from dualarm_drake.station.station import MakeDualArmStation
@@ -73,13 +74,17 @@ def random_inputs(parts, seed, dq=0.05):
 EST = ObjectEstimate(4.0, np.array([0.12, 0.03, -0.02]))  # off-centre, in G1
 
 
-def eval_controller(parts, cfg, est, q, v, q_d, qdot_d, h, force_state=None):
+def eval_controller(parts, cfg, est, q, v, q_d, qdot_d, h, force_state=None, qdot_d_previous=None):
+    """With the feed-forward, "qdot_d_previous" is [qdot_d_previous; 1], or zeros (no previous tick) if None."""
     ctrl = KinetostaticFilterController(parts.control_model, cfg, est)
     ctx = ctrl.CreateDefaultContext()
     ctrl.GetInputPort("state").FixValue(ctx, np.r_[q, v])
     ctrl.GetInputPort("q_d").FixValue(ctx, q_d)
     ctrl.GetInputPort("qdot_d").FixValue(ctx, qdot_d)
     ctrl.GetInputPort("h").FixValue(ctx, h)
+    if cfg.inertia_feedforward:
+        previous = np.zeros(15) if qdot_d_previous is None else np.r_[qdot_d_previous, 1.0]
+        ctrl.get_qdot_d_previous_input_port().FixValue(ctx, previous)
     if force_state is not None:
         ctrl.SetForceLoopState(ctx, **force_state)
     out = {n: ctrl.GetOutputPort(n).Eval(ctx) for n in ("tau_commanded", "actuation", "saturated")}
@@ -174,39 +179,92 @@ def independent_dynamics(model, q, qdot):
     return plant.CalcMassMatrix(ctx), plant.CalcBiasTerm(ctx)
 
 
-@pytest.mark.parametrize("mode,arm_gravity_factor", [("pd", 1.0), ("filtered", 1.0), ("filtered", 0.9)])
-def test_inertia_feedforward_over_consecutive_ticks(parts, mode, arm_gravity_factor):
+FEEDFORWARD_CASES = [("pd", "dynamic", 1.0), ("filtered", "dynamic", 1.0), ("filtered", "dynamic", 0.9),
+                     ("filtered", "euclidean", 1.0), ("filtered", "none", 0.9)]
+
+
+def _feedforward_config(mode, projector, arm_gravity_factor, T):
+    return ControllerConfig(mode=mode, null_space_projector=projector, inertia_feedforward=True, period=T,
+                            arm_gravity_factor=arm_gravity_factor)
+
+
+@pytest.mark.parametrize("mode,projector,arm_gravity_factor", FEEDFORWARD_CASES)
+def test_inertia_feedforward_from_its_input(parts, mode, projector, arm_gravity_factor):
     """tau = law + M(q) qddot_d + C(q, qdot_d) qdot_d with qddot_d = (qdot_d - qdot_d[k-1]) / T,
-    qdot_d[k-1] the desired velocity the previous tick's update stored (0 before the first
-    update).  The measured v differs from every qdot_d: differencing against v, or evaluating
-    C at v, gives a torque far outside the tolerance (checked below).  With g^ = g the
-    controller takes C(q, qdot_d) qdot_d - tau_g from one inverse dynamics, otherwise
-    C qdot_d and tau_g apart: both are checked."""
+    qdot_d[k-1] what "qdot_d_previous" = [qdot_d[k-1]; valid] says (qddot_d = 0 while valid is 0).
+    The measured v differs from every qdot_d: differencing against v, or evaluating C at v,
+    gives a torque far outside the tolerance (checked below).  With g^ = g the controller takes
+    C(q, qdot_d) qdot_d - tau_g from one inverse dynamics, otherwise C qdot_d and tau_g apart,
+    and without the dynamic projector (pd mode, "euclidean", "none") M qddot_d from that same
+    inverse dynamics instead of CalcMassMatrix: all are checked."""
     T = 0.002
-    cfg = ControllerConfig(mode=mode, inertia_feedforward=True, period=T, arm_gravity_factor=arm_gravity_factor)
+    cfg = _feedforward_config(mode, projector, arm_gravity_factor, T)
     q, v, q_d, _, h = random_inputs(parts, 5)
     rng = np.random.default_rng(55)
-    history = [rng.normal(scale=0.3, size=14) for _ in range(3)]  # qdot_d at the ticks t = 0, T, 2T
+    qdot_d, previous = rng.normal(scale=0.3, size=14), rng.normal(scale=0.3, size=14)
     model = parts.control_model
-    ctrl, ctx, out = eval_controller(parts, cfg, EST, q, v, q_d, history[0], h)
-    M, C = independent_dynamics(model, q, history[0])
-    expected = reference_tau(model, cfg, EST, q, v, q_d, history[0], h) + C  # first tick: qddot_d = 0
+    M, C = independent_dynamics(model, q, qdot_d)
+    without = reference_tau(model, cfg, EST, q, v, q_d, qdot_d, h)
+    _, _, out = eval_controller(parts, cfg, EST, q, v, q_d, qdot_d, h)  # valid = 0: qddot_d = 0
+    np.testing.assert_allclose(out["tau_commanded"], without + C, rtol=1e-9, atol=1e-8)
+    _, _, out = eval_controller(parts, cfg, EST, q, v, q_d, qdot_d, h, qdot_d_previous=previous)
+    expected = without + M @ (qdot_d - previous) / T + C
     np.testing.assert_allclose(out["tau_commanded"], expected, rtol=1e-9, atol=1e-8)
-    simulator = Simulator(ctrl, ctx)
-    for k in (1, 2):
-        simulator.AdvanceTo((k - 0.5) * T)  # the update at t = (k - 1) T stores history[k - 1]
-        ctrl.get_qdot_d_input_port().FixValue(ctx, history[k])
-        tau = ctrl.get_tau_commanded_output_port().Eval(ctx)
-        _, C = independent_dynamics(model, q, history[k])
+    # The wrong histories and velocities are far outside that tolerance:
+    _, C_at_v = independent_dynamics(model, q, v)
+    for wrong in (without + M @ (qdot_d - v) / T + C,  # differenced against the measured v
+                  without + C,  # the previous tick ignored
+                  without + M @ (qdot_d - previous) / T + C_at_v):  # C at v
+        assert np.abs(wrong - expected).max() > 1e3 * (1e-8 + 1e-9 * np.abs(expected).max())
+
+
+class _TickSource(LeafSystem):
+    """Outputs values[k] during tick k (t in [k T, (k + 1) T)), as a CLIK's qdot_d changes once a tick."""
+
+    def __init__(self, values, T):
+        super().__init__()
+        self._values, self._T = np.asarray(values), T
+        self.DeclareVectorOutputPort("y", self._values.shape[1], self._calc, prerequisites_of_calc={self.time_ticket()})
+
+    def _calc(self, context, out):
+        out.SetFromVector(self._values[min(int(np.floor(context.get_time() / self._T + 0.5)), len(self._values) - 1)])
+
+
+@pytest.mark.parametrize("mode,projector,arm_gravity_factor", FEEDFORWARD_CASES)
+def test_inertia_feedforward_over_consecutive_ticks(parts, mode, projector, arm_gravity_factor):
+    """In a diagram, "qdot_d_previous" fed by AddQdotDHistory (Drake's C++ ZeroOrderHold of
+    [qdot_d; 1]): at tick k the torque is law + M (qdot_d[k] - qdot_d[k-1]) / T + C(q, qdot_d[k])
+    qdot_d[k], qddot_d = 0 at tick 0, against the hand-stepped finite difference of the qdot_d the
+    source gave (the semantics of the controller's former update event, kept).  A hold one tick
+    late (DiscreteTimeDelay of one step: qdot_d[k-2]) is far outside the tolerance."""
+    T, ticks = 0.002, 5
+    cfg = _feedforward_config(mode, projector, arm_gravity_factor, T)
+    q, v, q_d, _, h = random_inputs(parts, 5)
+    history = np.random.default_rng(56).normal(scale=0.3, size=(ticks, 14))  # qdot_d at t = 0, T, ...
+    model = parts.control_model
+    builder = DiagramBuilder()
+    source = builder.AddSystem(_TickSource(history, T))
+    ctrl = AddKinetostaticFilterController(builder, model, cfg, EST, qdot_d=source.get_output_port())
+    for port, value in ((ctrl.get_state_input_port(), np.r_[q, v]), (ctrl.get_q_d_input_port(), q_d),
+                        (ctrl.get_h_input_port(), h)):
+        builder.Connect(builder.AddSystem(ConstantVectorSource(value)).get_output_port(), port)
+    log = builder.AddSystem(VectorLogSink(14, T))
+    builder.Connect(ctrl.get_tau_commanded_output_port(), log.get_input_port())
+    names = {builder.GetSystems()[i].get_name() for i in range(len(builder.GetSystems()))}
+    assert {"controller_qdot_d_mux", "controller_qdot_d_valid", "controller_qdot_d_history"} <= names
+    simulator = Simulator(builder.Build())
+    simulator.AdvanceTo((ticks - 0.5) * T)
+    tau = log.FindLog(simulator.get_context()).data().T  # at t = 0, T, ...: what the plant's step at t reads
+    assert tau.shape == (ticks, 14)
+    for k in range(ticks):
+        M, C = independent_dynamics(model, q, history[k])
         without = reference_tau(model, cfg, EST, q, v, q_d, history[k], h)
-        expected = without + M @ (history[k] - history[k - 1]) / T + C
-        np.testing.assert_allclose(tau, expected, rtol=1e-9, atol=1e-8)
-        # The wrong histories and velocities are far outside that tolerance:
-        _, C_at_v = independent_dynamics(model, q, v)
-        for wrong in (without + M @ (history[k] - v) / T + C,  # differenced against the measured v
-                      without + M @ (history[k] - history[0 if k == 2 else 1]) / T + C,  # not the previous tick
-                      without + M @ (history[k] - history[k - 1]) / T + C_at_v):  # C at v
-            assert np.abs(wrong - expected).max() > 1e3 * (1e-8 + 1e-9 * np.abs(expected).max())
+        qddot_d = np.zeros(14) if k == 0 else (history[k] - history[k - 1]) / T
+        expected = without + M @ qddot_d + C
+        np.testing.assert_allclose(tau[k], expected, rtol=1e-9, atol=1e-8)
+        if k >= 1:
+            late = without + (M @ (history[k] - history[k - 2]) / T if k >= 2 else 0.0) + C
+            assert np.abs(late - expected).max() > 1e3 * (1e-8 + 1e-9 * np.abs(expected).max())
 
 
 @pytest.mark.parametrize("mode", ["pd", "filtered"])
@@ -219,14 +277,26 @@ def test_inertia_feedforward_vanishes_for_a_constant_set_point(parts, mode):
     tau = {}
     for feedforward in (False, True):
         cfg = ControllerConfig(mode=mode, inertia_feedforward=feedforward, period=T)
-        ctrl, ctx, _ = eval_controller(parts, cfg, EST, q, v, q_d, zero, h)
-        Simulator(ctrl, ctx).AdvanceTo(2.5 * T)  # updates at t = 0, T, 2T stored qdot_d = 0
-        tau[feedforward] = ctrl.get_tau_commanded_output_port().Eval(ctx)
+        _, _, out = eval_controller(parts, cfg, EST, q, v, q_d, zero, h, qdot_d_previous=zero)
+        tau[feedforward] = out["tau_commanded"]
     scale = np.abs(tau[False]).max()
     np.testing.assert_allclose(tau[True], tau[False], rtol=0, atol=1e-12 * scale)
     M, C_at_v = independent_dynamics(parts.control_model, q, v)
     assert np.abs(C_at_v).max() > 1e-6 * scale  # C evaluated at v would show
     assert np.abs(M @ v / T).max() > scale  # so would differencing against v
+
+
+def test_qdot_d_previous_only_with_the_feedforward(parts):
+    """The port exists only with inertia_feedforward; the controller then has no discrete
+    state of its own for it (the history is the C++ hold's)."""
+    without = KinetostaticFilterController(parts.control_model, ControllerConfig(), EST)
+    assert not without.HasInputPort("qdot_d_previous")
+    with pytest.raises(ValueError, match="inertia_feedforward"):
+        without.get_qdot_d_previous_input_port()
+    ctrl = KinetostaticFilterController(parts.control_model, ControllerConfig(inertia_feedforward=True), EST)
+    assert ctrl.get_qdot_d_previous_input_port().size() == 15
+    assert ctrl.CreateDefaultContext().num_discrete_state_groups() == 0
+    assert ctrl.GetUniquePeriodicDiscreteUpdateAttribute() is None
 
 
 def _stiffness_part(parts, cfg, q, q_d):

@@ -16,6 +16,7 @@ from dualarm_drake.station.control_model import ControlModel
 from dualarm_drake.station.station import MakeDualArmStation
 from dualarm_drake.systems.controller_law import (
     ControllerLaw,
+    desired_acceleration,
     filtered_internal_force,
     inertia_feedforward,
     internal_force_command,
@@ -167,8 +168,30 @@ def test_torque_written_into_out(case):
 
 
 def test_feedforward_needs_its_inputs(case):
-    with pytest.raises(ValueError, match="C_qdot_d"):
+    with pytest.raises(ValueError, match="tau_ff, or C_qdot_d"):
         case.law("filtered", "dynamic", False, True).torque(**case.inputs(False, False, False))
+
+
+@pytest.mark.parametrize("mode,projector", [("pd", "dynamic"), ("filtered", "euclidean"), ("filtered", "none"),
+                                            ("filtered", "dynamic")])
+@pytest.mark.parametrize("has_previous", [False, True])
+def test_precomputed_feedforward(case, mode, projector, has_previous):
+    """tau_ff given whole (the controller's one inverse dynamics, M qddot_d + C qdot_d): the law
+    adds it as it is and reads M only for the dynamic projector (a zero M elsewhere changes nothing)."""
+    c = case
+    tau = expected_torque(c, mode, projector, False, True, has_previous, True)
+    tau_ff = c.C_qdot_d + (c.M @ (c.qdot_d - c.qdot_d_previous) / PERIOD if has_previous else 0.0)
+    M = c.M if mode == "filtered" and projector == "dynamic" else np.zeros((14, 14))
+    out = c.law(mode, projector, False, True).torque(**c.inputs(True, False, False, M=M), tau_ff=tau_ff)
+    np.testing.assert_allclose(out[0], tau, rtol=0, atol=1e-10 * np.abs(tau).max())
+
+
+def test_desired_acceleration(case):
+    """qddot_d = (qdot_d - qdot_d_previous) / T, and exactly 0 without a previous tick."""
+    c = case
+    np.testing.assert_array_equal(desired_acceleration(c.qdot_d, c.qdot_d_previous, False, PERIOD), np.zeros(14))
+    np.testing.assert_allclose(desired_acceleration(c.qdot_d, c.qdot_d_previous, True, PERIOD),
+                               (c.qdot_d - c.qdot_d_previous) / PERIOD, rtol=1e-15, atol=0)
 
 
 @pytest.mark.parametrize("projector", ["dynamic", "euclidean", "none"])

@@ -13,9 +13,13 @@ y collects all the state that carries over a step:
 
   "plant"       x = [q; v] (2n, n = n1 + n2; 28 for two iiwa), the plant's discrete state;
   "controller"  the controller's discrete state (the force loop's h_f (6), its
-                integral z (6) when K_I > 0, the feed-forward's previous qdot_d
-                (n)); the force loop's "primed" flag (constant 1 after the first
-                tick) and z with K_I = 0 (it feeds nothing back) are left out;
+                integral z (6) when K_I > 0) and the feed-forward's previous
+                qdot_d (n), block "controller:qdot_prev": held outside the
+                controller by the C++ ZeroOrderHold of AddDualArmLoop
+                (DualArmLoop.qdot_d_history), perturbed through its discrete
+                state; the force loop's "primed" flag (constant 1 after the first
+                tick), the hold's "valid" flag (likewise) and z with K_I = 0 (it
+                feeds nothing back) are carried, not perturbed;
   "measurement" h (12), the wrist reading the controller will see: with sampled
                 output ports it is part of the plant's (abstract) state, the
                 sample taken during the previous step.  It is perturbed through
@@ -85,19 +89,21 @@ class _StepMap:
         self.simulator = Simulator(loop.diagram)
         self.context = self.simulator.get_mutable_context()
         cfg = loop.config
-        # Controller discrete state groups: which entries carry over (see the module docstring).
-        self.ctrl_groups = []  # (group index, entry indices, eps, name)
+        # The controller's discrete state groups and the feed-forward's history: which entries
+        # carry over (see the module docstring).
+        self.ctrl_groups = []  # (system, group index, entry indices, eps, name)
         sub = ctrl.GetMyContextFromRoot(self.saved)
         nq = self.nq = loop.parts.nq
-        force, feedforward = ctrl.force_loop_state_index(), ctrl.feedforward_state_index()
+        hold = loop.systems.qdot_d_history
+        if hold is not None:  # [qdot_d prev (n); valid], the hold's one group (first, as when it was the controller's)
+            self.ctrl_groups.append((hold, 0, np.arange(nq), _EPS["qdot_prev"], "qdot_prev"))
+        force = ctrl.force_loop_state_index()
         for i in range(sub.num_discrete_state_groups()):
             size = sub.get_discrete_state(i).size()
             if force is not None and i == int(force):  # the force loop: [h_f (6); z (6); primed]
-                self.ctrl_groups.append((i, np.arange(6), _EPS["h_f"], "h_f"))
+                self.ctrl_groups.append((ctrl, i, np.arange(6), _EPS["h_f"], "h_f"))
                 if cfg.integral_gain > 0:
-                    self.ctrl_groups.append((i, np.arange(6, 12), _EPS["z"], "z"))
-            elif feedforward is not None and i == int(feedforward):  # [qdot_d prev (n); valid]
-                self.ctrl_groups.append((i, np.arange(nq), _EPS["qdot_prev"], "qdot_prev"))
+                    self.ctrl_groups.append((ctrl, i, np.arange(6, 12), _EPS["z"], "z"))
             else:
                 raise ValueError(f"linearize: unknown controller state group {i} of size {size}")
         blocks, eps, n = [], [], 0
@@ -105,7 +111,7 @@ class _StepMap:
             blocks.append((name, slice(n, n + size)))
             eps.append(e)
             n += size
-        for _, idx, e, name in self.ctrl_groups:
+        for _, _, idx, e, name in self.ctrl_groups:
             blocks.append((f"controller:{name}", slice(n, n + len(idx))))
             eps.append(np.full(len(idx), e))
             n += len(idx)
@@ -118,9 +124,8 @@ class _StepMap:
     def read(self, context) -> np.ndarray:
         loop = self.loop
         y = [loop.plant.GetPositionsAndVelocities(loop.plant.GetMyContextFromRoot(context))]
-        sub = loop.controller.GetMyContextFromRoot(context)
-        for i, idx, _, _ in self.ctrl_groups:
-            y.append(sub.get_discrete_state(i).get_value()[idx])
+        for system, i, idx, _, _ in self.ctrl_groups:
+            y.append(system.GetMyContextFromRoot(context).get_discrete_state(i).get_value()[idx])
         y.append(loop.parts.get_h_output_port().Eval(loop.station.GetMyContextFromRoot(context)))
         return np.concatenate(y)
 
@@ -129,8 +134,8 @@ class _StepMap:
         ctx.SetTimeStateAndParametersFrom(self.saved)
         k = 2 * self.nq
         loop.plant.SetPositionsAndVelocities(loop.plant.GetMyMutableContextFromRoot(ctx), y[:k])
-        sub = loop.controller.GetMyMutableContextFromRoot(ctx)
-        for i, idx, _, _ in self.ctrl_groups:
+        for system, i, idx, _, _ in self.ctrl_groups:
+            sub = system.GetMyMutableContextFromRoot(ctx)
             value = sub.get_discrete_state(i).get_value().copy()
             value[idx] = y[k:k + len(idx)]
             sub.SetDiscreteState(i, value)

@@ -2,6 +2,7 @@
 
   reference --(reference 36)--> ClikIntegrator --(q_d, qdot_d)--> KinetostaticFilterController
   KinetostaticFilterController --(actuation)--> station --(state, h)--> controller
+  [qdot_d; 1] --ZeroOrderHold--> controller "qdot_d_previous"   (inertia_feedforward only)
   station --(state, h)--> InternalForceEstimator (h_ext, h_int)
   station state, q_d --> LyapunovMonitor (V, dissipation[, V_o])
 
@@ -24,18 +25,25 @@ visualiser, disturbances):
 The plant, the CLIK and the controller run at one time step: the builder
 rejects a clik_config.period or a controller_config.period other than the
 station's time_step.
+
+With the inertia feed-forward the controller's qdot_d[k-1] is held by Drake
+C++ systems (systems.controller.AddQdotDHistory: a Multiplexer of qdot_d and a
+constant 1, a ZeroOrderHold at the time step), recorded as
+`DualArmLoop.qdot_d_history` (the hold), `qdot_d_mux` and `qdot_d_valid`; they
+replace the controller's Python update event (the same values; the hold's
+C++ event costs the loop about what that event did).
 """
 
 from dataclasses import dataclass
 
 import numpy as np
 from pydrake.systems.framework import OutputPort
-from pydrake.systems.primitives import Adder, ConstantVectorSource
+from pydrake.systems.primitives import Adder, ConstantVectorSource, Multiplexer, ZeroOrderHold
 
 from dualarm_drake.math.cooperative import CooperativeState
 from dualarm_drake.station.station import ObjectEstimate, StationParts, object_estimate_from_station
 from dualarm_drake.systems.clik import ClikConfig, ClikIntegrator
-from dualarm_drake.systems.controller import ControllerConfig, KinetostaticFilterController
+from dualarm_drake.systems.controller import AddQdotDHistory, ControllerConfig, KinetostaticFilterController
 from dualarm_drake.systems.estimator import InternalForceEstimator
 from dualarm_drake.systems.lyapunov import LyapunovMonitor
 from dualarm_drake.systems.reference import TaskSpaceReference
@@ -62,11 +70,15 @@ class DualArmLoop:
     lyapunov: LyapunovMonitor | None = None
     h_offset: ConstantVectorSource | None = None  # measurement_offset: the offset (12) ...
     h_reading: Adder | None = None  # ... and station "h" + offset
+    # inertia_feedforward: the controller's "qdot_d_previous" = the hold of [qdot_d; 1] (AddQdotDHistory)
+    qdot_d_history: ZeroOrderHold | None = None
+    qdot_d_mux: Multiplexer | None = None
+    qdot_d_valid: ConstantVectorSource | None = None
 
     def systems(self) -> dict:
         """name -> system, for the systems of the loop that are present."""
-        names = ("station", "reference", "clik", "q_d_source", "qdot_d_source", "controller", "estimator",
-                 "lyapunov", "h_offset", "h_reading")
+        names = ("station", "reference", "clik", "q_d_source", "qdot_d_source", "controller", "qdot_d_mux",
+                 "qdot_d_valid", "qdot_d_history", "estimator", "lyapunov", "h_offset", "h_reading")
         return {name: getattr(self, name) for name in names if getattr(self, name) is not None}
 
 
@@ -215,6 +227,9 @@ def AddDualArmLoop(
     controller.set_name("controller")
     builder.Connect(q_d_port, controller.get_q_d_input_port())
     builder.Connect(qdot_d_port, controller.get_qdot_d_input_port())
+    if controller.config.inertia_feedforward:
+        history = AddQdotDHistory(builder, controller, qdot_d_port)
+        record.update(qdot_d_mux=history.mux, qdot_d_valid=history.valid, qdot_d_history=history.hold)
     state_port = station.get_state_output_port() if state_source is None else state_source
     builder.Connect(state_port, controller.get_state_input_port())
     h_port = station.get_h_output_port() if h_source is None else h_source

@@ -15,7 +15,8 @@ two arms, docs/method.md section 4), q~ = q_d - q.
              tau += J^T V (h_int,d + K_F (h_int,d - h_f) + K_I z)              (3.61)
   feed-forward (optional, inertia_feedforward):                       [extension]
              tau += M(q) qddot_d + C(q, qdot_d) qdot_d,
-             qddot_d = (qdot_d - qdot_d[k-1]) / period  (0 at the first tick)
+             qddot_d = (qdot_d - qdot_d[k-1]) / period  (0 at the first tick),
+             qdot_d[k-1] read from the input "qdot_d_previous"
 
 The damping acts on the velocity error qdot_d - qdot; for a constant set point
 (qdot_d = 0, the case of the stability results (3.48)) it is the chapter's
@@ -70,18 +71,32 @@ rank at the measured q makes (J^T)# undefined: the evaluation raises
 RuntimeError saying so.
 
 Per-tick cost (1 kHz, inside the plant's step): only the queries the
-configuration needs (M for the dynamic projector or the feed-forward, one
+configuration needs (M only for the dynamic projector, one
 SetPositionsAndVelocities), pybind methods bound once, the compiled law called
 once (constants as one record, torques written in place).  With the
 feed-forward and g^ = g, C(q, qdot_d) qdot_d - tau_g is one inverse dynamics at
-qdot_d and zero acceleration with gravity applied (CalcForceElementsContribution)
-in place of CalcBiasTerm + CalcGravityGeneralizedForces, if gravity is the
-control model's only force: the same torque to rounding (~1e-16 relative).
+qdot_d with gravity applied (CalcForceElementsContribution) in place of
+CalcBiasTerm + CalcGravityGeneralizedForces, if gravity is the control model's
+only force: the same torque to rounding (~1e-16 relative).  Without the dynamic
+projector that inverse dynamics is taken at vdot = qddot_d, so that it gives
+M qddot_d + C qdot_d (- tau_g) and no CalcMassMatrix is made (a few us a tick;
+the transport scenario's dynamic projector needs M anyway); with it, at
+vdot = 0 and M qddot_d in the law (M is there).
+
+Feed-forward history.  qdot_d[k-1] is not the controller's state: the input
+"qdot_d_previous" = [qdot_d[k-1]; valid] comes from Drake C++ systems
+(`AddQdotDHistory`: a ZeroOrderHold of [qdot_d; 1] at `period`, zeros before
+its first sample), which AddDualArmLoop wires: the same values, tick for tick
+(the transport loop's torques bit for bit), as the Python update event the
+controller had.  Measured in the transport loop (interleaved, same process):
+without that event the loop is ~2.5 % cheaper, but the hold's own periodic
+event costs about as much (~2 %, Drake's per-event work, not the Python
+callback), so the loop's cost is unchanged within the measurement's ~1.5 %.
 
 Discrete state (only with force_loop = True): one group of 13 numbers
   [h_f (6); z (6); primed (1)]   (primed = 0 until the first update);
-see `SetForceLoopState`.  With inertia_feedforward: one group of n + 1 numbers,
-[qdot_d at the previous tick (n); valid (1)], updated every `period`.
+see `SetForceLoopState`.  The config (`ControllerConfig`, `MODES`, `NULL_SPACE`)
+lives in systems/controller_config.py and is importable from here.
 
 Sizes.  kp and kd are n numbers (n1 + n2, the scene's joints; the defaults
 are two iiwa arms' 14): `validate(nq)` checks them against the arms, and the
@@ -90,115 +105,33 @@ controller does so with its control model.
 
 import copy
 import typing
-from dataclasses import dataclass, field
 
 import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.multibody.tree import JacobianWrtVariable, JointIndex, MultibodyForces
 from pydrake.systems.framework import BasicVector, LeafSystem, ValueProducer
+from pydrake.systems.primitives import ConstantVectorSource, Multiplexer, ZeroOrderHold
 
 from dualarm_drake.station.control_model import ControlModel
 from dualarm_drake.station.station import ObjectEstimate
 from dualarm_drake.systems import controller_law
+from dualarm_drake.systems.controller_config import MODES, NULL_SPACE, ControllerConfig
 from dualarm_drake.systems.controller_law import (
-    PROJECTORS,
     ControllerLaw,
     arm_sigma_mins,
+    desired_acceleration,
     filtered_internal_force,
     internal_force_command,
 )
 
-MODES = ("pd", "filtered")
-NULL_SPACE = PROJECTORS  # which (J^T)# and null-space projector (controller_law)
+__all__ = ["MODES", "NULL_SPACE", "FORCE_LOOP_STATE_SIZE", "ControllerConfig", "KinetostaticFilterController",
+           "ObjectEstimate", "QdotDHistory", "AddQdotDHistory", "AddKinetostaticFilterController"]
 
 # Layout of the force-loop discrete state.
 _HF = slice(0, 6)
 _Z = slice(6, 12)
 _PRIMED = 12
 FORCE_LOOP_STATE_SIZE = 13
-
-
-@dataclass
-class ControllerConfig:
-    mode: str = "filtered"
-    kp: list[float] = field(default_factory=lambda: [800.0, 800.0, 600.0, 600.0, 300.0, 200.0, 100.0] * 2)
-    kd: list[float] = field(default_factory=lambda: [100.0, 100.0, 60.0, 60.0, 30.0, 20.0, 10.0] * 2)
-    # Which (J^T)# and null-space projector the filtered law uses.
-    null_space_projector: str = "dynamic"
-    # [extension] Filter the damping torque Kd (qdot_d - qdot) like Kp q~ (filtered mode).
-    # Along closed-chain motions qdot^T P = qdot^T for the filter P, so the
-    # dissipation qdot^T Kd qdot of (3.48) is unchanged; the damping then builds
-    # no internal force during motion.  False is the chapter's (3.40).
-    filter_damping: bool = False
-    # [extension] Feed forward the arms' own dynamics along the desired motion,
-    # M(q) qddot_d + C(q, qdot_d) qdot_d (control model, qddot_d the backward
-    # difference of qdot_d over `period`).  It vanishes for a constant set point,
-    # so the equilibria and (3.48) are unchanged; during motion it keeps the arms'
-    # inertia from being carried through the object (which the kinetostatic
-    # filter, a static result, does not prevent).
-    inertia_feedforward: bool = False
-    # Estimates: g^_o = object_mass_factor * m g;  g^ = arm_gravity_factor * g.
-    object_mass_factor: float = 1.0
-    arm_gravity_factor: float = 1.0
-    # Internal-force loop (3.61): enabled when force_loop is true.
-    force_loop: bool = False
-    k_f: float = 0.0
-    h_int_d: list[float] = field(default_factory=lambda: [0.0] * 6)
-    # Low-pass on the measured internal force, h_f <- a h_f + (1 - a) V# h (0 <= a < 1; 0 = none).
-    force_filter_a: float = 0.0
-    # Integral gain K_I (1/s) on the force error h_int,d - h_f [extension].
-    integral_gain: float = 0.0
-    # Period (s) of the force loop's state update: the plant's time step.
-    period: float = 0.001
-    # h_f at the first tick (the wrist reading is no measurement then); None: h_int_d.
-    initial_h_int: typing.Optional[list[float]] = None
-    # Damped (J^T)# of the filtered law, per arm, as the CLIK's J# (clik.sigma_threshold, clik.lambda_max):
-    # lambda_i^2 = (1 - (sigma_min(J_i)/sigma_threshold)^2) lambda_max^2 below the threshold, 0 above it
-    # (lambda_max = 0: undamped, and a singular J_i raises).
-    sigma_threshold: float = 0.05
-    lambda_max: float = 0.1
-
-    def validate(self, nq: int | None = None):
-        """Raises ValueError naming the offending field; returns self.  With
-        `nq` (n1 + n2), kp and kd must have nq entries."""
-        if self.mode not in MODES:
-            raise ValueError(f"controller.mode must be one of {MODES}, got '{self.mode}'")
-        if self.null_space_projector not in NULL_SPACE:
-            raise ValueError(f"controller.null_space_projector must be one of {NULL_SPACE}, "
-                             f"got '{self.null_space_projector}'")
-        for name in ("kp", "kd"):
-            v = np.asarray(getattr(self, name), dtype=float)
-            if v.ndim != 1 or not np.all(np.isfinite(v)) or np.any(v < 0):
-                raise ValueError(f"controller.{name} must be non-negative numbers (one per joint), "
-                                 f"got {getattr(self, name)}")
-            if nq is not None and v.shape != (nq,):
-                raise ValueError(f"controller.{name} must have {nq} entries (one per joint of the scene's arms), "
-                                 f"got {v.size}")
-        for name in ("object_mass_factor", "arm_gravity_factor", "k_f"):
-            v = getattr(self, name)
-            if not np.isfinite(v):
-                raise ValueError(f"controller.{name} must be finite, got {v}")
-            if v < 0:  # a negative estimate or gain reverses the term it scales
-                raise ValueError(f"controller.{name} must be non-negative, got {v}")
-        h = np.asarray(self.h_int_d, dtype=float)
-        if h.shape != (6,) or not np.all(np.isfinite(h)):
-            raise ValueError(f"controller.h_int_d must be 6 finite numbers, got {self.h_int_d}")
-        a = self.force_filter_a
-        if not (np.isfinite(a) and 0.0 <= a < 1.0):
-            raise ValueError(f"controller.force_filter_a must lie in [0, 1), got {a}")
-        if not (np.isfinite(self.integral_gain) and self.integral_gain >= 0.0):
-            raise ValueError(f"controller.integral_gain must be a non-negative number, got {self.integral_gain}")
-        if not (np.isfinite(self.period) and self.period > 0.0):
-            raise ValueError(f"controller.period must be a positive number of seconds, got {self.period}")
-        for name in ("sigma_threshold", "lambda_max"):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or not (np.isfinite(v) and v >= 0.0):
-                raise ValueError(f"controller.{name} must be a non-negative number, got {v!r}")
-        if self.initial_h_int is not None:
-            h0 = np.asarray(self.initial_h_int, dtype=float)
-            if h0.shape != (6,) or not np.all(np.isfinite(h0)):
-                raise ValueError(f"controller.initial_h_int must be 6 finite numbers or None, got {self.initial_h_int}")
-        return self
 
 
 class KinetostaticFilterController(LeafSystem):
@@ -213,6 +146,7 @@ class KinetostaticFilterController(LeafSystem):
         - q_d
         - qdot_d
         - h
+        - qdot_d_previous
         output_ports:
         - actuation
         - tau_commanded
@@ -231,6 +165,10 @@ class KinetostaticFilterController(LeafSystem):
     h (in)         12   measured hand wrenches [f1; mu1; f2; mu2] the hands  W     N, N m
                         exert on the object, at the grasp points; read only
                         by the force loop
+    qdot_d_        n+1  [qdot_d at the previous tick (n); 1.0 once there is  --    rad/s, 1
+    previous (in)       one, 0.0 before]: only with inertia_feedforward; fed
+                        by a ZeroOrderHold of [qdot_d; 1] at `period`
+                        (`AddQdotDHistory`)
     actuation      n    joint torque applied: tau_commanded limited to the   --    N m
     (out)               effort limits
     tau_commanded  n    joint torque of the law, before limiting             --    N m
@@ -285,7 +223,9 @@ class KinetostaticFilterController(LeafSystem):
         plant = control_model.plant
         self._W = plant.world_frame()
         self._G1, self._G2 = control_model.G1, control_model.G2
-        self._need_M = self._dynamic or config.inertia_feedforward
+        self._feedforward = config.inertia_feedforward
+        self._need_M = self._dynamic  # the feed-forward alone takes M qddot_d from its inverse dynamics
+        self._qdot_d_previous = self.DeclareVectorInputPort("qdot_d_previous", n + 1) if self._feedforward else None
         # The tick's queries and reads, bound once (a bound pybind method costs ~0.2 us less a call).
         self._jacobian, self._mass_matrix = plant.CalcJacobianSpatialVelocity, plant.CalcMassMatrix
         self._X_WG1, self._X_WG2 = self._G1.CalcPoseInWorld, self._G2.CalcPoseInWorld
@@ -294,14 +234,10 @@ class KinetostaticFilterController(LeafSystem):
         self._force_elements, self._inverse_dynamics = plant.CalcForceElementsContribution, plant.CalcInverseDynamics
         self._eval_state, self._eval_q_d = self._state.Eval, self._q_d.Eval
         self._eval_qdot_d, self._eval_h = self._qdot_d.Eval, self._h.Eval
+        self._eval_previous = None if self._qdot_d_previous is None else self._qdot_d_previous.Eval
         # C(q, qdot_d) qdot_d - tau_g as one inverse dynamics (module docstring, "Per-tick cost")
         self._bias_with_gravity = (config.inertia_feedforward and config.arm_gravity_factor == 1.0
                                    and _gravity_is_the_only_force(plant))
-        self._qdot_prev = None
-        if config.inertia_feedforward:
-            # [qdot_d at the previous tick (n); valid (1)]
-            self._qdot_prev = self.DeclareDiscreteState(n + 1)
-            self.DeclarePeriodicDiscreteUpdateEvent(config.period, 0.0, self._update_qdot_prev)
         self._force_state = None
         if config.force_loop:
             h0 = self._h_int_d if config.initial_h_int is None else np.asarray(config.initial_h_int, dtype=float)
@@ -311,7 +247,6 @@ class KinetostaticFilterController(LeafSystem):
             # Unrestricted, like the plant's own step with sampled output ports (docs/method.md section 7).
             self.DeclarePeriodicUnrestrictedUpdateEvent(config.period, 0.0, self._update_force_state)
         # as plain ints for the hot path (a DiscreteStateIndex argument costs a conversion)
-        self._qdot_prev_i = None if self._qdot_prev is None else int(self._qdot_prev)
         self._force_i = None if self._force_state is None else int(self._force_state)
         # One tick (`_ControllerScratch`), computed once per context change and shared by the
         # outputs and the updates; a plant context per system context.
@@ -347,6 +282,13 @@ class KinetostaticFilterController(LeafSystem):
     def get_h_input_port(self):
         return self.GetInputPort("h")
 
+    def get_qdot_d_previous_input_port(self):
+        """[qdot_d at the previous tick; valid] (n + 1); only with inertia_feedforward (`AddQdotDHistory`)."""
+        if self._qdot_d_previous is None:
+            raise ValueError("get_qdot_d_previous_input_port: the controller has no inertia feed-forward "
+                             "(config.inertia_feedforward is false)")
+        return self._qdot_d_previous
+
     def get_actuation_output_port(self):
         return self.GetOutputPort("actuation")
 
@@ -370,11 +312,6 @@ class KinetostaticFilterController(LeafSystem):
         """The DiscreteStateIndex of [h_f (6); z (6); primed (1)], or None (no force loop)."""
         return self._force_state
 
-    def feedforward_state_index(self):
-        """The DiscreteStateIndex of [qdot_d at the previous tick (n); valid (1)], or None
-        (no inertia feed-forward)."""
-        return self._qdot_prev
-
     def SetForceLoopState(self, context, h_f, z=None, primed=True):
         """Sets the force-loop state in `context`: the filter value h_f (6), the
         integral z (6, default 0) and whether the first update has run."""
@@ -391,10 +328,6 @@ class KinetostaticFilterController(LeafSystem):
         x = state.get_mutable_discrete_state(self._force_i).get_mutable_value()  # written in place
         x[_HF], x[_Z], x[_PRIMED] = h_f, z + self._config.period * (self._h_int_d - h_f), 1.0
 
-    def _update_qdot_prev(self, context, discrete_state):
-        x = discrete_state.get_mutable_value(self._qdot_prev_i)  # written in place
-        x[:self._n], x[self._n] = self._eval_qdot_d(context), 1.0
-
     def _output_sigma_min(self, context, out):
         k = self._tick.Eval(context)  # the tick's Jacobians at the measured q
         out.set_value(arm_sigma_mins(k.Jd1, k.Jd2, self._model.nq_arms[0]))
@@ -405,19 +338,29 @@ class KinetostaticFilterController(LeafSystem):
         k = value.get_mutable_value()
         pc, W, n = k.plant_context, self._W, self._n
         x, qdot_d = self._eval_state(context), self._eval_qdot_d(context)
-        if self._qdot_prev_i is None:
+        previous = None  # [qdot_d[k-1]; valid] for M qddot_d in the law, or None: M qddot_d is in k.bias
+        if not self._feedforward:
             self._set_q(pc, x[:n])
             k.tau_g = self._gravity(pc)
         else:
             qv = k.q_qdot_d
             qv[:n], qv[n:] = x[:n], qdot_d
             self._set_q_v(pc, qv)  # velocities qdot_d: C(q, qdot_d) qdot_d
+            previous = self._eval_previous(context)
+            # With the dynamic projector M is there: the bias at vdot = 0 and M qddot_d in the law.  Without
+            # it nothing else needs M: M qddot_d + C qdot_d is one inverse dynamics at vdot = qddot_d.
+            if self._need_M:
+                vdot = k.zero_vdot
+            else:
+                vdot = desired_acceleration(qdot_d, previous[:n], previous[n] != 0.0, self._config.period)
+                previous = None
             if self._bias_with_gravity:
                 self._force_elements(pc, k.forces)  # gravity at q
-                k.bias = self._inverse_dynamics(pc, k.zero_vdot, k.forces)  # C(q, qdot_d) qdot_d - tau_g
+                k.bias = self._inverse_dynamics(pc, vdot, k.forces)  # [M qddot_d +] C(q, qdot_d) qdot_d - tau_g
                 k.tau_g = k.zero_vdot  # already in the bias: the law's -1 * tau_g adds nothing
             else:
-                k.bias = self._bias_term(pc)  # C(q, qdot_d) qdot_d
+                # [M qddot_d +] C(q, qdot_d) qdot_d: CalcBiasTerm, or the inverse dynamics without force elements
+                k.bias = self._bias_term(pc) if self._need_M else self._inverse_dynamics(pc, vdot, k.no_forces)
                 k.tau_g = self._gravity(pc)
         k.Jd1 = self._jacobian(pc, _KV, self._G1, _ORIGIN, W, W)
         k.Jd2 = self._jacobian(pc, _KV, self._G2, _ORIGIN, W, W)
@@ -434,14 +377,9 @@ class KinetostaticFilterController(LeafSystem):
                 k.h_f = filtered_internal_force(xd[_HF], self._eval_h(context), k.X_WG1, k.X_WG2,
                                                 cfg.force_filter_a)  # a h_f[k-1] + (1 - a) V# h  (3.60)
             h_int_command = internal_force_command(self._h_int_d, k.h_f, xd[_Z], cfg.k_f, cfg.integral_gain)  # (3.61)
-        qdot_d_previous, has_previous = k.bias, False  # (unused without the feed-forward)
-        if self._qdot_prev_i is not None:
-            xq = context.get_discrete_state(self._qdot_prev_i).get_value()
-            qdot_d_previous, has_previous = xq[:n], xq[n] != 0.0
         try:
             controller_law.joint_torque(x, self._eval_q_d(context), qdot_d, k.Jd1, k.Jd2, k.X_WG1, k.X_WG2, k.tau_g,
-                                        k.M, h_int_command, k.bias, qdot_d_previous, has_previous, self._law_record,
-                                        k.lambda2, k.out)
+                                        k.M, h_int_command, k.bias, previous, self._law_record, k.lambda2, k.out)
         except np.linalg.LinAlgError as e:
             raise RuntimeError(
                 f"controller at t = {context.get_time():.6g} s: "
@@ -458,10 +396,10 @@ class _ControllerScratch:
     torques, lambda_i^2; and the buffers it fills in place ([q; qdot_d], the force elements' forces)."""
 
     __slots__ = ("plant_context", "Jd1", "Jd2", "X_WG1", "X_WG2", "tau_g", "M", "bias", "h_f", "out", "lambda2",
-                 "q_qdot_d", "forces", "zero_vdot")
+                 "q_qdot_d", "forces", "no_forces", "zero_vdot")
 
     def __init__(self, plant_context, plant, n):
-        self.plant_context, self.forces = plant_context, MultibodyForces(plant)
+        self.plant_context, self.forces, self.no_forces = plant_context, MultibodyForces(plant), MultibodyForces(plant)
         self.Jd1 = self.Jd2 = self.X_WG1 = self.X_WG2 = self.tau_g = None
         self.M, self.bias, self.zero_vdot = _frozen(np.zeros((n, n))), _frozen(np.zeros(n)), _frozen(np.zeros(n))
         self.h_f, self.lambda2, self.q_qdot_d = np.zeros(6), np.zeros(2), np.zeros(2 * n)
@@ -483,18 +421,64 @@ _ORIGIN = _frozen(np.zeros(3))
 _KV = JacobianWrtVariable.kV
 
 
+class QdotDHistory(typing.NamedTuple):
+    """The C++ systems `AddQdotDHistory` added: [qdot_d; 1] (mux of qdot_d and `valid`) held by `hold`."""
+
+    mux: Multiplexer
+    valid: ConstantVectorSource
+    hold: ZeroOrderHold
+
+
+def AddQdotDHistory(builder, controller, qdot_d_port, period: float | None = None) -> QdotDHistory:
+    """Feeds `controller`'s "qdot_d_previous" (n + 1) from Drake C++ systems added to `builder`:
+    Multiplexer([n, 1]) of `qdot_d_port` (what the controller's "qdot_d" reads) and
+    ConstantVectorSource([1.0]), into ZeroOrderHold(period, n + 1) (period: default config.period).
+
+    The hold samples [qdot_d; 1] at t = 0, period, 2 period, ... and outputs the last sample,
+    zeros before the first (valid = 0 at t = 0): the controller reads qdot_d[k-1] at tick k.
+    (A DiscreteTimeDelay of one step would hand over qdot_d[k-2]: its output is the sample
+    before the last.)  It replaces the controller's own Python update event (module
+    docstring, "Feed-forward history").  `controller` is a KinetostaticFilterController
+    with inertia_feedforward, or a system with the same ports."""
+    previous = controller.get_qdot_d_previous_input_port()
+    n = previous.size() - 1
+    if qdot_d_port.size() != n:
+        raise ValueError(f"AddQdotDHistory: qdot_d_port has size {qdot_d_port.size()}, the controller's qdot_d {n}")
+    period = controller.config.period if period is None else period
+    name = controller.get_name()
+    mux = builder.AddSystem(Multiplexer([n, 1]))
+    mux.set_name(f"{name}_qdot_d_mux")
+    valid = builder.AddSystem(ConstantVectorSource([1.0]))
+    valid.set_name(f"{name}_qdot_d_valid")
+    hold = builder.AddSystem(ZeroOrderHold(period, n + 1))
+    hold.set_name(f"{name}_qdot_d_history")
+    builder.Connect(qdot_d_port, mux.get_input_port(0))
+    builder.Connect(valid.get_output_port(), mux.get_input_port(1))
+    builder.Connect(mux.get_output_port(0), hold.get_input_port())
+    builder.Connect(hold.get_output_port(), previous)
+    return QdotDHistory(mux, valid, hold)
+
+
 def AddKinetostaticFilterController(
     builder, control_model: ControlModel, config: ControllerConfig, object_estimate: ObjectEstimate,
-    station=None, name: str = "controller",
+    station=None, name: str = "controller", q_d=None, qdot_d=None,
 ) -> KinetostaticFilterController:
     """Adds a KinetostaticFilterController to `builder`.  If `station` (a system already in `builder` with
     the station's ports "state", "h", "actuation") is given, connects station "state" and "h" to the
-    controller and the controller's "actuation" to the station.  "q_d" and "qdot_d" are left to the
-    caller.  config.period should equal the station's time step."""
+    controller and the controller's "actuation" to the station.  `q_d`, `qdot_d`: output ports the
+    controller's "q_d" and "qdot_d" read (else left to the caller); with inertia_feedforward and `qdot_d`
+    given, its "qdot_d_previous" is fed from it (`AddQdotDHistory`); without `qdot_d` the caller calls
+    AddQdotDHistory (or fixes the port).  config.period should equal the station's time step."""
     controller = builder.AddSystem(KinetostaticFilterController(control_model, config, object_estimate))
     controller.set_name(name)
     if station is not None:
         builder.Connect(station.GetOutputPort("state"), controller.get_state_input_port())
         builder.Connect(station.GetOutputPort("h"), controller.get_h_input_port())
         builder.Connect(controller.get_actuation_output_port(), station.GetInputPort("actuation"))
+    if q_d is not None:
+        builder.Connect(q_d, controller.get_q_d_input_port())
+    if qdot_d is not None:
+        builder.Connect(qdot_d, controller.get_qdot_d_input_port())
+        if controller.config.inertia_feedforward:
+            AddQdotDHistory(builder, controller, qdot_d)
     return controller

@@ -46,6 +46,15 @@ arguments: numba's dispatcher types and unboxes every argument of every call
 (about 0.08 us an array, 0.05 us a bool), and one record costs about 0.3 us
 against 1.1 us for the fifteen.  It writes [tau_commanded; actuation] into a
 caller's array (`out`), so the controller's tick allocates nothing for it.
+The feed-forward comes in as ff_bias and the history [qdot_d[k-1]; valid]
+(the controller's input, passed as it is: no slicing nor a second compiled
+call in Python); qddot_d is always `desired_acceleration` (the one backward
+difference).  joint_torque adds M qddot_d + ff_bias (`feedforward_torque`,
+ff_bias = C(q, qdot_d) qdot_d) when the caller has M (the dynamic projector
+needs it anyway), or ff_bias alone, history None, when the caller's one
+inverse dynamics at vdot = qddot_d already gave M qddot_d + C qdot_d: the controller then makes no CalcMassMatrix for
+the feed-forward alone (a few us a tick, without the dynamic projector).  `inertia_feedforward` keeps
+the whole term from M for the code that has M (app.summary's power balance).
 """
 
 import functools
@@ -151,14 +160,30 @@ def transpose_pinv_per_arm(J_WG1, J_WG2, M, tau, dynamically_consistent, lambda2
 
 
 @compiled
+def desired_acceleration(qdot_d, qdot_d_previous, has_previous, period):
+    """qddot_d = (qdot_d - qdot_d_previous) / period, the backward difference of the
+    desired velocity over one tick, and 0 when there is no previous tick
+    (has_previous false): the one definition of the feed-forward's qddot_d (the
+    controller's two paths and `inertia_feedforward` use it)."""
+    if not has_previous:
+        return np.zeros(qdot_d.shape[0])
+    return (qdot_d - qdot_d_previous) / period
+
+
+@compiled
+def feedforward_torque(M, C_qdot_d, qddot_d):
+    """M(q) qddot_d + C(q, qdot_d) qdot_d from M, C_qdot_d = C(q, qdot_d) qdot_d and qddot_d."""
+    return matvec(M, qddot_d) + C_qdot_d
+
+
+@compiled
 def inertia_feedforward(M, C_qdot_d, qdot_d, qdot_d_previous, has_previous, period):
     """[extension] M(q) qddot_d + C(q, qdot_d) qdot_d with qddot_d the backward
     difference (qdot_d - qdot_d_previous) / period of the desired velocity
-    (qddot_d = 0 when there is no previous tick, has_previous false).  C_qdot_d is
-    C(q, qdot_d) qdot_d (the plant's bias term at the velocities qdot_d)."""
-    if not has_previous:
-        return C_qdot_d.copy()
-    return matvec(M, (qdot_d - qdot_d_previous) / period) + C_qdot_d
+    (`desired_acceleration`: 0 when there is no previous tick, has_previous
+    false).  C_qdot_d is C(q, qdot_d) qdot_d (the plant's bias term at the
+    velocities qdot_d)."""
+    return feedforward_torque(M, C_qdot_d, desired_acceleration(qdot_d, qdot_d_previous, has_previous, period))
 
 
 @compiled
@@ -202,13 +227,18 @@ def controller_law_dtype(n: int) -> np.dtype:
 
 
 @compiled
-def joint_torque(state, q_d, qdot_d, Jd_WG1, Jd_WG2, X_WG1, X_WG2, tau_g, M, h_int_command, C_qdot_d,
-                 qdot_d_previous, has_previous, law, lambda2, out):
+def joint_torque(state, q_d, qdot_d, Jd_WG1, Jd_WG2, X_WG1, X_WG2, tau_g, M, h_int_command, ff_bias,
+                 qdot_d_history, law, lambda2, out):
     """[tau_commanded; tau limited to +-effort_limits] (2 x n) of the module
     docstring, written into `out` (2 x n) and returned.  The arguments before
-    `law` are those of `ControllerLaw.torque`; `law` is the constants' record
-    (`ControllerLaw.record`); arm 1 has the first law.n1 joints.  lambda2 (2)
-    receives each arm's lambda_i^2 of (J^T)# (0 in pd mode)."""
+    `ff_bias` are those of `ControllerLaw.torque`; with law.feedforward the
+    feed-forward added is M qddot_d + ff_bias (ff_bias = C(q, qdot_d) qdot_d,
+    `feedforward_torque`; qddot_d the `desired_acceleration` of qdot_d against
+    qdot_d_history = [qdot_d[k-1] (n); valid], the controller's input as it
+    is), or ff_bias alone when qdot_d_history is None (ff_bias is then the whole
+    M qddot_d + C qdot_d, e.g. from one inverse dynamics).  `law` is the
+    constants' record (`ControllerLaw.record`); arm 1 has the first law.n1
+    joints.  lambda2 (2) receives each arm's lambda_i^2 of (J^T)# (0 in pd mode)."""
     law = law[()]
     n, n1 = q_d.shape[0], law.n1
     q, v = state[:n], state[n:]
@@ -244,8 +274,12 @@ def joint_torque(state, q_d, qdot_d, Jd_WG1, Jd_WG2, X_WG1, X_WG2, tau_g, M, h_i
         w += V_times(p_W1, p_W2, h_int_command)  # (3.61) J^T V x
     tau = out[0]
     tau[:] = tau_joint + blockdiag_transpose_times(J_WG1, J_WG2, w) - law.arm_gravity_factor * tau_g  # g^ = -f tau_g
-    if law.feedforward:
-        tau += inertia_feedforward(M, C_qdot_d, qdot_d, qdot_d_previous, has_previous, law.period)
+    if law.feedforward:  # M(q) qddot_d + C(q, qdot_d) qdot_d
+        if qdot_d_history is None:
+            tau += ff_bias
+        else:
+            tau += feedforward_torque(M, ff_bias, desired_acceleration(qdot_d, qdot_d_history[:n],
+                                                                       qdot_d_history[n] != 0.0, law.period))
     limits = law.effort_limits
     out[1] = np.minimum(np.maximum(tau, -limits), limits)  # effort limits
     return out
@@ -318,7 +352,7 @@ class ControllerLaw:
         object.__setattr__(self, "record", record)
 
     def torque(self, *, state, q_d, qdot_d, Jd_WG1, Jd_WG2, X_WG1, X_WG2, tau_g, M, h_int_command=None,
-               C_qdot_d=None, qdot_d_previous=None, has_previous=False, lambda2_out=None, out=None):
+               C_qdot_d=None, qdot_d_previous=None, has_previous=False, tau_ff=None, lambda2_out=None, out=None):
         """[tau_commanded; tau limited] (2 x n, N m) at one tick.
 
         state = [q; v] (2n, rad, rad/s); q_d, qdot_d: desired (n each); Jd_WG1,
@@ -326,21 +360,30 @@ class ControllerLaw:
         [w; v], in W); X_WG1, X_WG2: the grasp poses (3x4 [R | p], W); tau_g:
         Drake's gravity generalized force (g = -tau_g, docs/method.md section 7); M:
         the mass matrix (n x n; read only with the dynamic projector or the
-        feed-forward).  h_int_command: x of (3.61) (6, `internal_force_command`),
-        None without the force loop.  With the feed-forward: C_qdot_d = C(q,
-        qdot_d) qdot_d, qdot_d_previous (n) and has_previous (a previous tick
-        exists).  lambda2_out: an optional array (2) that receives each arm's lambda_i^2
-        of (J^T)# (0 above sigma_threshold and in pd mode); out: an optional
-        array (2 x n) that receives the result (a new one by default)."""
+        feed-forward from C_qdot_d).  h_int_command: x of (3.61) (6,
+        `internal_force_command`), None without the force loop.  The
+        feed-forward needs either C_qdot_d = C(q, qdot_d) qdot_d, qdot_d_previous
+        (n) and has_previous (a previous tick exists), or tau_ff: the whole M(q)
+        qddot_d + C(q, qdot_d) qdot_d, computed by the caller (the controller's
+        one inverse dynamics; M is then not read for it).  lambda2_out: an
+        optional array (2) that receives each arm's lambda_i^2 of (J^T)# (0 above
+        sigma_threshold and in pd mode); out: an optional array (2 x n) that
+        receives the result (a new one by default)."""
         if lambda2_out is None:
             lambda2_out = np.empty(2)
         if out is None:
             out = np.empty((2, self.kp.size))
-        if C_qdot_d is None:
-            if self.feedforward:
-                raise ValueError("ControllerLaw.torque: the feed-forward needs C_qdot_d, qdot_d_previous and "
-                                 "has_previous")
-            C_qdot_d = qdot_d_previous = self._zero
+        history = None  # [qdot_d_previous; valid]
+        if tau_ff is not None:
+            ff_bias = tau_ff
+        elif C_qdot_d is not None:
+            ff_bias = C_qdot_d
+            history = np.r_[self._zero if qdot_d_previous is None else qdot_d_previous, float(bool(has_previous))]
+        elif self.feedforward:
+            raise ValueError("ControllerLaw.torque: the feed-forward needs tau_ff, or C_qdot_d, qdot_d_previous "
+                             "and has_previous")
+        else:
+            ff_bias = self._zero
         # Positional: through numba's dispatcher keyword arguments cost about a microsecond per call.
-        return joint_torque(state, q_d, qdot_d, Jd_WG1, Jd_WG2, X_WG1, X_WG2, tau_g, M, h_int_command, C_qdot_d,
-                            qdot_d_previous, has_previous, self.record, lambda2_out, out)
+        return joint_torque(state, q_d, qdot_d, Jd_WG1, Jd_WG2, X_WG1, X_WG2, tau_g, M, h_int_command, ff_bias,
+                            history, self.record, lambda2_out, out)

@@ -277,7 +277,7 @@ def bench_systems_isolated(pause_at, n, repeats, progress) -> dict:
         # system: (tick work, log-sample work)
         "reference": (outputs("reference"), None),
         "clik": (outputs_and_update("qdot_d", "q_d"), outputs("e", "sigma_min")),
-        "controller": (outputs_and_update("actuation"), outputs("tau_commanded")),
+        "controller": (outputs("actuation"), outputs("tau_commanded")),  # (its history: a C++ hold)
         "estimator": (None, outputs("h_ext", "h_int")),
         "lyapunov": (None, outputs("V", "dissipation")),
         "grasp_wrench_sensor": (None, outputs("h")),

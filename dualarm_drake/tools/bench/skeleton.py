@@ -8,7 +8,10 @@ cache entries as TaskSpaceReference, ClikIntegrator and
 KinetostaticFilterController (with inertia_feedforward, as in the transport
 scenario), but whose callbacks compute nothing: the "controller" applies the
 gravity torques at q0 (so the plant rests, like the bare-plant baseline),
-the "CLIK" holds q_d.  With `queries=True` the callbacks also make the Drake
+the "CLIK" holds q_d.  As the real controller, the stand-in has no
+per-tick event of its own for the feed-forward: its "qdot_d_previous" comes
+from the same C++ systems (systems.controller.AddQdotDHistory, a
+ZeroOrderHold of [qdot_d; 1]).  With `queries=True` the callbacks also make the Drake
 queries the real systems make per tick (CLIK: SetPositions, two Jacobians, two
 grasp poses at q_d; controller: the same at q plus SetVelocities, C(q, v) v,
 g(q), M(q)), and discard the results.
@@ -113,21 +116,20 @@ class SkeletonClik(LeafSystem):
 
 class SkeletonController(LeafSystem):
     """KinetostaticFilterController's structure (with the feed-forward's
-    per-tick update), one cache entry.
+    history as an input, fed by AddQdotDHistory's C++ systems), one cache entry.
 
-    Input ports: ``state`` (28), ``q_d`` (14), ``qdot_d`` (14), ``h`` (12).
+    Input ports: ``state`` (28), ``q_d`` (14), ``qdot_d`` (14), ``h`` (12), ``qdot_d_previous`` (15).
     Output port: ``actuation`` (14, N m): the constant `tau`.
     """
 
-    def __init__(self, model, tau, period, queries):
+    def __init__(self, model, tau, queries):
         super().__init__()
         self._model, self._queries, self._tau = model, queries, np.asarray(tau, dtype=float)
         self._state = self.DeclareVectorInputPort("state", 28)
         self._q_d = self.DeclareVectorInputPort("q_d", 14)
         self._qdot_d = self.DeclareVectorInputPort("qdot_d", 14)
         self._h = self.DeclareVectorInputPort("h", 12)
-        self._prev = self.DeclareDiscreteState(15)
-        self.DeclarePeriodicDiscreteUpdateEvent(period, 0.0, self._update)
+        self._previous = self.DeclareVectorInputPort("qdot_d_previous", 15)
         self._tick = self.DeclareCacheEntry(
             description="controller tick",
             value_producer=ValueProducer(
@@ -150,6 +152,9 @@ class SkeletonController(LeafSystem):
     def get_h_input_port(self):
         return self._h
 
+    def get_qdot_d_previous_input_port(self):
+        return self._previous
+
     def get_actuation_output_port(self):
         return self._actuation
 
@@ -158,7 +163,7 @@ class SkeletonController(LeafSystem):
         x = self._state.Eval(context)
         qdot_d = self._qdot_d.Eval(context)
         self._q_d.Eval(context)
-        context.get_discrete_state(self._prev).get_value()
+        self._previous.Eval(context)
         if self._queries:
             plant, pc = self._model.plant, k.plant_context
             _clik_queries(self._model, pc, x[:14])
@@ -168,17 +173,12 @@ class SkeletonController(LeafSystem):
             plant.CalcMassMatrix(pc)
         k.out[:] = self._tau
 
-    def _update(self, context, discrete_state):
-        x = np.empty(15)
-        x[:14] = self._qdot_d.Eval(context)
-        x[14] = 1.0
-        discrete_state.get_mutable_vector(self._prev).SetFromVector(x)
-
 
 def build_skeleton_loop(scenario, queries: bool):
     """The transport station closed by the three stand-ins (see the module docstring)."""
     from dualarm_drake.diagram.loop import initial_task_state
     from dualarm_drake.station.station import MakeDualArmStation
+    from dualarm_drake.systems.controller import AddQdotDHistory
     from dualarm_drake.systems.reference import TaskSpaceReference
     from dualarm_drake.tools.bench.timing import station_gravity
 
@@ -190,10 +190,12 @@ def build_skeleton_loop(scenario, queries: bool):
     builder.AddSystem(station.diagram)
     ref = builder.AddSystem(SkeletonReference(held))
     clik = builder.AddSystem(SkeletonClik(station.control_model, station.q0, period, queries, held.size))
-    ctrl = builder.AddSystem(SkeletonController(station.control_model, station_gravity(station), period, queries))
+    ctrl = builder.AddSystem(SkeletonController(station.control_model, station_gravity(station), queries))
+    ctrl.set_name("controller")
     builder.Connect(ref.get_reference_output_port(), clik.get_reference_input_port())
     builder.Connect(clik.get_q_d_output_port(), ctrl.get_q_d_input_port())
     builder.Connect(clik.get_qdot_d_output_port(), ctrl.get_qdot_d_input_port())
+    AddQdotDHistory(builder, ctrl, clik.get_qdot_d_output_port(), period)
     builder.Connect(station.get_state_output_port(), ctrl.get_state_input_port())
     builder.Connect(station.get_h_output_port(), ctrl.get_h_input_port())
     builder.Connect(ctrl.get_actuation_output_port(), station.get_actuation_input_port())
