@@ -106,7 +106,7 @@ def bench_logging(pause_at, n, repeats, progress) -> dict:
     actuation = station.get_actuation_input_port()
 
     def next_tick():
-        diagram.EvalUniquePeriodicDiscreteUpdate(root)  # the CLIK's and the controller's updates
+        diagram.EvalUniquePeriodicDiscreteUpdate(root)  # the CLIK's and the feed-forward hold's updates
         actuation.Eval(station_context)  # what the plant's step pulls
 
     clock = CLOCK
