@@ -1,8 +1,9 @@
 """The logged columns derived after the run (app.simulation.LogDerivation) are
 what the systems' own output ports give in the running diagram's context at
 each log sample: the station's "h" (GraspWrenchSensor), the estimator's h_ext
-and h_int, the LyapunovMonitor's V and dissipation and the SafetyMonitor's
-"signals".  A real Simulator run of shipped scenarios is paused at log sample
+and h_int, the LyapunovMonitor's V and dissipation, the SafetyMonitor's
+"signals", the CLIK's "sigma_min" and the controller's "sigma_min" and
+"damped".  A real Simulator run of shipped scenarios is paused at log sample
 times, the ports are evaluated there, and the derived rows of the logs must
 equal them; the flushed chunks carry the derived columns too."""
 
@@ -32,8 +33,11 @@ def _scenario(name, **faults):
 def _ports(loop):
     """(log name, output port, its system's context getter) of each derived column."""
     lp, parts = loop.loop, loop.station
-    est, lyap, mon = lp.estimator, lp.lyapunov, loop.safety_monitor
+    est, lyap, mon, clik, ctrl = lp.estimator, lp.lyapunov, loop.safety_monitor, lp.clik, lp.controller
     return [
+        ("sigma_min", clik.get_sigma_min_output_port(), clik),
+        ("arm_sigma_min", ctrl.get_sigma_min_output_port(), ctrl),
+        ("damped", ctrl.get_damped_output_port(), ctrl),
         ("h", parts.get_h_output_port(), parts.diagram),
         ("h_ext", est.get_h_ext_output_port(), est),
         ("h_int", est.get_h_int_output_port(), est),
@@ -52,6 +56,8 @@ def _assert_rows_equal(name, derived, expected):
     ("transport", {}),
     ("squeeze", {}),  # the force loop reads h every tick
     ("squeeze", {"wrist_bias": [1.0, -2.0, 0.5, 0.1, 0.0, -0.1] * 2}),  # the controller reads a faulted h
+    # the controller reads a noisy q: its arm signals are those at the reading, not at x
+    ("transport_ur3e", {"joint_position_noise_sigma": 0.02}),
 ])
 def test_derived_columns_equal_the_systems_ports_at_the_sample_times(name, faults):
     loop = build_closed_loop(_scenario(name, **faults))
@@ -64,13 +70,13 @@ def test_derived_columns_equal_the_systems_ports_at_the_sample_times(name, fault
         simulator.AdvanceTo(k * period)  # the logger's sample at k * period is the context here
         seen[k] = {col: np.array(port.Eval(system.GetMyContextFromRoot(root)), copy=True)
                    for col, port, system in _ports(loop)}
-        if faults:
+        if "wrist_bias" in faults:
             wrist = loop.faults.wrist
             seen[k]["h_reading"] = np.array(wrist.get_y_output_port().Eval(wrist.GetMyContextFromRoot(root)),
                                             copy=True)
     logs = collect_logs(loop, root)
     assert len(logs["t"]) == SAMPLES[-1] + 1
-    assert ("h_reading" in logs) == bool(faults)
+    assert ("h_reading" in logs) == ("wrist_bias" in faults)
     moving = 0
     for k in SAMPLES:
         np.testing.assert_allclose(logs["t"][k], k * period, rtol=0, atol=1e-12)
@@ -79,7 +85,7 @@ def test_derived_columns_equal_the_systems_ports_at_the_sample_times(name, fault
         moving += np.abs(seen[k]["h"]).max() > 1.0  # the comparison is not of zeros
     assert np.abs(logs["h"][0]).max() == 0.0  # before the plant's first step h holds no sample
     assert moving == len(SAMPLES)
-    if faults:  # the reading differs from the station's h by the bias, which the derived h does not hold
+    if "wrist_bias" in faults:  # the reading differs from the station's h by the bias, which the derived h lacks
         np.testing.assert_allclose(logs["h_reading"][-1] - logs["h"][-1], faults["wrist_bias"], atol=1e-9)
 
 

@@ -7,12 +7,14 @@ system's output port in the running diagram at that sample (tests/test_log_deriv
 """
 
 import numpy as np
+from pydrake.multibody.tree import JacobianWrtVariable
 
 from dualarm_drake.station.wrench_sensor import sensed_wrenches
+from dualarm_drake.systems.controller_law import arm_signals
 from dualarm_drake.systems.safety_monitor import N_SIGNALS
 
 #: Logged only to derive the columns of `LogDerivation` (not in the run's logs).
-RAW_ONLY = ("generalized_acceleration", "net_actuation")
+RAW_ONLY = ("generalized_acceleration", "net_actuation", "x_reading")
 
 #: The logs' channels in their order (before the reference's slices and the traces of
 #: compute_metrics); the derived ones among them come from `LogDerivation`.
@@ -29,6 +31,14 @@ class LogDerivation:
       h_ext, h_int    InternalForceEstimator's: its split_at(q, h)
       V, dissipation  LyapunovMonitor's: its values_at(x, q_d)
       monitor_signals SafetyMonitor's "signals": its signals_at(x, h, reference) (with a monitor)
+      sigma_min       ClikIntegrator's: its sigma_min_at(q_d) (with a CLIK)
+      arm_sigma_min,  KinetostaticFilterController's "sigma_min" and "damped" at the q it
+      damped          reads (x, or the faulted reading "x_reading"): controller_law.arm_signals
+                      of the grasp Jacobians there, as its tick forms them
+
+The three singular-value signals cost a Jacobian and an eigenvalue solve per sample
+in the running loop (about 4 % of the transport loop's time at the 5 ms log period);
+here they cost the same work without the diagram around it.
 
     Each sample's value is what the system's output port gives in the running
     diagram's context at that sample (tests/test_log_derivation.py).  Each
@@ -43,6 +53,13 @@ class LogDerivation:
         self._estimator_context = self._estimator.new_plant_context()
         self._lyapunov_context = self._lyapunov.new_plant_context()
         self._monitor_context = None if monitor is None else monitor.new_plant_context()
+        self._clik = loop.clik
+        self._clik_context = None if loop.clik is None else loop.clik.new_plant_context()
+        # The controller's grasp Jacobians at q, queried as its tick queries them.
+        model, cfg = loop.parts.control_model, loop.controller.config
+        self._plant, self._controller_context = model.plant, model.CreateDefaultContext()
+        self._G1, self._G2, self._n1 = model.G1, model.G2, model.nq_arms[0]
+        self._arm_law = (cfg.mode == "filtered", float(cfg.sigma_threshold), float(cfg.lambda_max))
 
     @property
     def monitor(self):
@@ -61,6 +78,12 @@ class LogDerivation:
             lyapunov[k] = self._lyapunov.values_at(self._lyapunov_context, x[k], q_d[k])
         out = {"h": h, "h_ext": split[:, :6].copy(), "h_int": split[:, 6:].copy(), "V": lyapunov[:, :1].copy(),
                "dissipation": lyapunov[:, 1:2].copy()}
+        if self._clik is not None:
+            sigma = np.zeros((m, 1))
+            for k in range(m):
+                sigma[k, 0] = self._clik.sigma_min_at(self._clik_context, q_d[k])
+            out["sigma_min"] = sigma
+        out["arm_sigma_min"], out["damped"] = self._arm_signals(raw.get("x_reading", x))
         if self._monitor is not None:
             signals = np.zeros((m, N_SIGNALS))
             reference = raw["reference"]
@@ -68,3 +91,15 @@ class LogDerivation:
                 self._monitor.signals_at(self._monitor_context, x[k], h[k], reference[k], signals[k])
             out["monitor_signals"] = signals
         return out
+
+    def _arm_signals(self, x):
+        """(arm_sigma_min, damped) (rows = samples) at the q of each row of x."""
+        plant, pc, n = self._plant, self._controller_context, self._n
+        W, kV, origin = plant.world_frame(), JacobianWrtVariable.kV, np.zeros(3)
+        values = np.zeros((len(x), 2, 2))
+        for k in range(len(x)):
+            plant.SetPositions(pc, x[k, :n])
+            arm_signals(plant.CalcJacobianSpatialVelocity(pc, kV, self._G1, origin, W, W),
+                        plant.CalcJacobianSpatialVelocity(pc, kV, self._G2, origin, W, W), self._n1,
+                        *self._arm_law, values[k])
+        return values[:, 0].copy(), values[:, 1].copy()

@@ -55,7 +55,8 @@ def logged_ports(loop: DualArmLoop) -> list:
     raw signals, cheap to read (the plant's ports, the CLIK's and the
     controller's tick values, the reference).  The columns that would cost a
     system's work per sample (h, h_ext, h_int, V, dissipation, the safety
-    monitor's signals) are derived from these after the run (`LogDerivation`)."""
+    monitor's signals, the CLIK's and the controller's sigma_min and damped) are
+    derived from these after the run (`LogDerivation`)."""
     parts, clik, ctrl = loop.parts, loop.clik, loop.controller
     return [
         ("x", parts.get_state_output_port()),
@@ -65,11 +66,8 @@ def logged_ports(loop: DualArmLoop) -> list:
         ("q_d", clik.get_q_d_output_port()),
         ("qdot_d", clik.get_qdot_d_output_port()),
         ("e", clik.get_e_output_port()),
-        ("sigma_min", clik.get_sigma_min_output_port()),
         ("tau", ctrl.get_actuation_output_port()),
         ("tau_commanded", ctrl.get_tau_commanded_output_port()),
-        ("arm_sigma_min", ctrl.get_sigma_min_output_port()),
-        ("damped", ctrl.get_damped_output_port()),
         # The stacked reference (one callback per sample, not seven); `build_closed_loop`
         # gives each of its REFERENCE_SLICES its own log name.
         ("reference", loop.reference.get_reference_output_port()),
@@ -165,6 +163,8 @@ def fault_ports(loop: DualArmLoop, faults: Faults) -> list:
     """(log name, port) of the faulted readings the controller sees (the monitor's
     signals are derived after the run: `LogDerivation`)."""
     ports = []
+    if faults.joints is not None:  # the controller's arm signals are derived at the q it reads
+        ports.append(("x_reading", faults.joints.get_y_output_port()))
     if faults.wrist is not None:
         ports.append(("h_reading", faults.wrist.get_y_output_port()))
     if faults.torque_limit is not None:  # what the actuators are sent and what they deliver

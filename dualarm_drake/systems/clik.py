@@ -61,7 +61,8 @@ from dualarm_drake.systems.clik_law import (
     first_outside,
     new_tick,
     null_space_attractor,
-    sigma_min_of_gram,
+    sigma_min_of_task,
+    task_jacobian_and_gram,
 )
 from dualarm_drake.systems.reference_ports import REFERENCE_PORT, REFERENCE_SIZE
 
@@ -411,12 +412,24 @@ class ClikIntegrator(LeafSystem):
         an SVD of J; remembered in the tick."""
         tick = k.tick
         if not tick["sigma_min_exact"]:
-            sigma, exact = sigma_min_of_gram(tick["A"])
-            if not exact:
-                sigma = np.linalg.svd(tick["J"], compute_uv=False)[-1]
-            tick["sigma_min"] = sigma
+            tick["sigma_min"] = sigma_min_of_task(tick["J"], tick["A"])
             tick["sigma_min_exact"] = True
         return float(tick["sigma_min"])
+
+    def new_plant_context(self):
+        """A control-model plant context for `sigma_min_at` (one per thread)."""
+        return self._model.CreateDefaultContext()
+
+    def sigma_min_at(self, plant_context, q_d) -> float:
+        """The "sigma_min" output at the state q_d (it depends on q_d alone): sigma_min(J(q_d)),
+        accurate to clik_law.SIGMA_RTOL, from the same J and J J^T as the tick
+        (clik_law.task_jacobian_and_gram, sigma_min_of_task).  For logs derived after a run
+        (app.derived_logs); `plant_context` from `new_plant_context`."""
+        pc, kV, W, p_GoGo = plant_context, self._kV, self._W, self._p_GoGo
+        self._set_positions(pc, q_d)
+        J, A = task_jacobian_and_gram(self._jacobian(pc, kV, self._G1, p_GoGo, W, W),
+                                      self._jacobian(pc, kV, self._G2, p_GoGo, W, W))
+        return sigma_min_of_task(J, A)
 
     def _update(self, context, discrete_state):
         k = self._eval_tick(context, for_update=True)

@@ -289,6 +289,24 @@ def clik_joint_velocity(J, A, lambda2, x, qdot_0):
 
 
 @compiled
+def task_jacobian_and_gram(Jd_WG1, Jd_WG2):
+    """(J, A = J J^T): the task Jacobian (3.17), (3.19) from the grasp frames' Drake
+    Jacobians (6 x n, [w; v]) and its Gram matrix, as every CLIK tick forms them
+    (and `ClikIntegrator.sigma_min_at`, so a derived sigma_min equals the tick's)."""
+    J = task_jacobian_from_drake(Jd_WG1, Jd_WG2)
+    return J, J @ J.T
+
+
+def sigma_min_of_task(J, A) -> float:
+    """sigma_min(J) accurate to SIGMA_RTOL from A = J J^T: `sigma_min_of_gram`, and an
+    SVD of J where that is not accurate (sigma_min < about 1e-3 sigma_max)."""
+    sigma, exact = sigma_min_of_gram(A)
+    if not exact:
+        sigma = np.linalg.svd(J, compute_uv=False)[-1]
+    return float(sigma)
+
+
+@compiled
 def clik_tick(Jd_WG1, Jd_WG2, X_WG1, X_WG2, reference, omega_previous, q, law, tick):
     """One CLIK tick at q_d = q (within the limits: `first_outside`) into `tick`
     (clik_tick_dtype(n)), with `law` (clik_law_dtype(n)):
@@ -306,8 +324,7 @@ def clik_tick(Jd_WG1, Jd_WG2, X_WG1, X_WG2, reference, omega_previous, q, law, t
     law = law[()]
     tick = tick[()]
     tick.bad_joint = -1
-    J = task_jacobian_from_drake(Jd_WG1, Jd_WG2)  # (3.17), (3.19)
-    A = J @ J.T
+    J, A = task_jacobian_and_gram(Jd_WG1, Jd_WG2)
     tick.J[:, :] = J
     tick.A[:, :] = A
     R_1, p_1 = X_WG1[:, :3], X_WG1[:, 3]  # X_WGi = [R_i | p_i]

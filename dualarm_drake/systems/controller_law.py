@@ -137,6 +137,30 @@ def arm_damping_lambda2(J, sigma_threshold, lambda_max):
 
 
 @compiled
+def arm_lambda2s(J_WG1, J_WG2, filtered, sigma_threshold, lambda_max, lambda2):
+    """Each arm's lambda_i^2 of (J_i^T)# into lambda2 (2): `arm_damping_lambda2` in the
+    filtered law with damping (lambda_max > 0: damped least squares below
+    sigma_threshold, as the CLIK's J#), else 0."""
+    lambda2[0] = lambda2[1] = 0.0
+    if filtered and lambda_max > 0.0:
+        lambda2[0] = arm_damping_lambda2(J_WG1, sigma_threshold, lambda_max)
+        lambda2[1] = arm_damping_lambda2(J_WG2, sigma_threshold, lambda_max)
+
+
+@compiled
+def arm_signals(Jd_WG1, Jd_WG2, n1, filtered, sigma_threshold, lambda_max, out):
+    """The controller's logged arm signals at q into out (2 x 2): [sigma_min(J_WG1),
+    sigma_min(J_WG2)] (`arm_sigma_mins`) and [lambda_1^2 > 0, lambda_2^2 > 0] as 1.0 / 0.0
+    (`arm_lambda2s`: the law damps that arm's (J_i^T)#), from the Drake Jacobians."""
+    out[0, :] = arm_sigma_mins(Jd_WG1, Jd_WG2, n1)
+    lambda2 = np.zeros(2)
+    arm_lambda2s(arm_jacobian(Jd_WG1, 0, n1), arm_jacobian(Jd_WG2, 1, n1), filtered, sigma_threshold, lambda_max,
+                 lambda2)
+    out[1, 0] = 1.0 if lambda2[0] > 0.0 else 0.0
+    out[1, 1] = 1.0 if lambda2[1] > 0.0 else 0.0
+
+
+@compiled
 def transpose_pinv_per_arm(J_WG1, J_WG2, M, tau, dynamically_consistent, lambda2):
     """y = (J^T)# tau (12), arm by arm: Euclidean (J_i J_i^T + lambda_i^2 I)^-1 J_i, or
     dynamically consistent (J_i M_i^-1 J_i^T + lambda_i^2 I)^-1 J_i M_i^-1 with the arms'
@@ -218,12 +242,9 @@ def joint_torque(state, q_d, qdot_d, Jd_WG1, Jd_WG2, X_WG1, X_WG2, tau_g, M, h_i
     p_W1, p_W2 = X_WG1[:, 3], X_WG2[:, 3]
     p_Wo = centre_of_mass_in_world(X_WG1, law.p_G1Ocm_G1)
     # tau = tau_joint + J^T w: the joint-space terms, and the hand wrenches w (12) that act through J^T.
-    lambda2[0] = lambda2[1] = 0.0
+    arm_lambda2s(J_WG1, J_WG2, law.filtered, law.sigma_threshold, law.lambda_max, lambda2)
     if law.filtered:
         tau_j = stiffness + damping if law.filter_damping else stiffness
-        if law.lambda_max > 0.0:  # damped least squares below sigma_threshold, as the CLIK's J#
-            lambda2[0] = arm_damping_lambda2(J_WG1, law.sigma_threshold, law.lambda_max)
-            lambda2[1] = arm_damping_lambda2(J_WG2, law.sigma_threshold, law.lambda_max)
         y = transpose_pinv_per_arm(J_WG1, J_WG2, M, tau_j, law.dynamically_consistent, lambda2)  # (J^T)# tau_j
         # (3.40) kinetostatic filtering J^T W# W y, with the object weight J^T W# g^_o.
         w = W_pinv_times(p_W1, p_W2, p_Wo, W_times(p_W1, p_W2, p_Wo, y) + law.g_o_hat)
