@@ -83,7 +83,7 @@ here they cost the same work without the diagram around it.
             for k in range(m):
                 sigma[k, 0] = self._clik.sigma_min_at(self._clik_context, q_d[k])
             out["sigma_min"] = sigma
-        out["arm_sigma_min"], out["damped"] = self._arm_signals(raw.get("x_reading", x))
+        out["arm_sigma_min"], out["damped"] = self.arm_signals_at(raw.get("x_reading", x))
         if self._monitor is not None:
             signals = np.zeros((m, N_SIGNALS))
             reference = raw["reference"]
@@ -92,8 +92,9 @@ here they cost the same work without the diagram around it.
             out["monitor_signals"] = signals
         return out
 
-    def _arm_signals(self, x):
-        """(arm_sigma_min, damped) (rows = samples) at the q of each row of x."""
+    def arm_signals_at(self, x):
+        """The controller's (arm_sigma_min, damped) (rows = samples) at the q of each row of
+        x (states [q; v] as the controller reads them)."""
         plant, pc, n = self._plant, self._controller_context, self._n
         W, kV, origin = plant.world_frame(), JacobianWrtVariable.kV, np.zeros(3)
         values = np.zeros((len(x), 2, 2))

@@ -179,6 +179,10 @@ def bench_derivation(loop, root, repeats, progress) -> dict:
         "h_ext, h_int (InternalForceEstimator.split_at)": lambda k: lp.estimator.split_at(c_est, x[k, :n], h[k]),
         "V, dissipation (LyapunovMonitor.values_at)": lambda k: lp.lyapunov.values_at(c_lyap, x[k], q_d[k]),
     }
+    c_clik = lp.clik.new_plant_context()
+    columns["sigma_min (ClikIntegrator.sigma_min_at)"] = lambda k: lp.clik.sigma_min_at(c_clik, q_d[k])
+    columns["arm_sigma_min, damped (controller_law.arm_signals)"] = lambda k: loop.derivation.arm_signals_at(
+        x[k:k + 1])
     if monitor is not None:
         c_mon = monitor.new_plant_context()
         columns["monitor_signals (SafetyMonitor.signals_at)"] = lambda k: monitor.signals_at(
