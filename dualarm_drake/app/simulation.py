@@ -18,9 +18,11 @@ rest at the end) with the systems' own functions (`LogDerivation`): h by the
 GraspWrenchSensor's `sensed_wrenches`, h_ext and h_int by the
 InternalForceEstimator's `split_at`, V and the dissipation by the
 LyapunovMonitor's `values_at`, the safety monitor's signals by its
-`signals_at`.  The estimator and the Lyapunov monitor stay in the diagram (the
+`signals_at`, the CLIK's sigma_min by its `sigma_min_at`, the controller's
+sigma_min and damped by `controller_law.arm_signals`.  The estimator and the Lyapunov monitor stay in the diagram (the
 method's systems; nothing pulls their outputs during a run, so each costs
-only pydrake's per-step query of a Python system, about 1 us per tick), and the
+only what an idle Python system costs per step: the two together about 2.5 %
+of the transport loop's time, measured interleaved on 2026-12-22), and the
 derived columns equal their output ports at every sample.
 The safety monitor runs in the diagram only when it can do more than the logs
 (app.monitoring); by default its verdict comes from the derived signals.

@@ -18,7 +18,8 @@ paused in a running simulation:
   then the Multiplexer's copy and the VectorLogSink's publish (its append).
 
 The logger records raw signals only; the columns h, h_ext, h_int, V,
-dissipation and the safety monitor's signals are derived after the run
+dissipation, the safety monitor's signals and the CLIK's and the controller's
+sigma_min and damped are derived after the run
 (app.derived_logs).  `bench_derivation` times that derivation per column, on
 the raw samples of a run of the shipped loop, with the systems' own functions.
 

@@ -110,8 +110,9 @@ def _logging(results, targets) -> list:
              "plant.")
     if "derivation_us_per_tick" in cl:
         L.append(f"The logger records raw signals only (in the loop: {cl['logging_in_loop_us_per_tick']['median']:.0f} "
-                 f"us per tick, {cl['logging_share_in_loop']['median']:.0%}); h, h_ext, h_int, V, dissipation and the "
-                 "safety monitor's signals are derived from them after the run with the systems' own functions "
+                 f"us per tick, {cl['logging_share_in_loop']['median']:.0%}); h, h_ext, h_int, V, dissipation, the "
+                 "safety monitor's signals and the sigma_min and damped signals are derived from them after the run "
+                 "with the systems' own functions "
                  f"(app.derived_logs): {cl['derivation_us_per_sample']:.0f} us per log sample, "
                  f"{cl['derivation_us_per_tick']:.0f} us per tick of the run.")
     if lg:
