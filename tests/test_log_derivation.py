@@ -60,7 +60,7 @@ def _assert_rows_equal(name, derived, expected):
     ("transport_ur3e", {"joint_position_noise_sigma": 0.02}),
 ])
 def test_derived_columns_equal_the_systems_ports_at_the_sample_times(name, faults):
-    loop = build_closed_loop(_scenario(name, **faults))
+    loop = build_closed_loop(_scenario(name, **faults), analysis_systems=True)  # the estimator's ports too
     simulator = Simulator(loop.diagram)
     simulator.Initialize()
     root = simulator.get_context()
@@ -76,6 +76,17 @@ def test_derived_columns_equal_the_systems_ports_at_the_sample_times(name, fault
                                             copy=True)
     logs = collect_logs(loop, root)
     assert len(logs["t"]) == SAMPLES[-1] + 1
+    # The run's own build leaves the estimator and the Lyapunov monitor out of its diagram and
+    # derives their columns from unwired copies: the same run gives the same logs.
+    shipped = build_closed_loop(_scenario(name, **faults))
+    assert not {"estimator", "lyapunov"} & set(shipped.systems)
+    assert not {"estimator", "lyapunov"} & {s.get_name() for s in shipped.diagram.GetSystems()}
+    shipped_simulator = Simulator(shipped.diagram)
+    shipped_simulator.AdvanceTo(SAMPLES[-1] * period)
+    shipped_logs = collect_logs(shipped, shipped_simulator.get_context())
+    assert set(shipped_logs) == set(logs)
+    for col in logs:
+        np.testing.assert_array_equal(shipped_logs[col], logs[col], err_msg=col)
     assert ("h_reading" in logs) == ("wrist_bias" in faults)
     moving = 0
     for k in SAMPLES:

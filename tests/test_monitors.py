@@ -53,7 +53,7 @@ def test_runtime_signals_match_independent_computations():
     sc = load_scenario("transport")
     sc.replay = False
     sc.monitors.check_period = 0.0  # the run-time monitor in the diagram
-    loop = build_closed_loop(sc)
+    loop = build_closed_loop(sc, analysis_systems=True)  # the estimator too
     sim = Simulator(loop.diagram)
     sim.AdvanceTo(1.2)
     root = sim.get_context()

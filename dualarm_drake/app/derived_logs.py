@@ -44,11 +44,13 @@ here they cost the same work without the diagram around it.
     diagram's context at that sample (tests/test_log_derivation.py).  Each
     derivation holds scratch contexts of its own: one thread at a time."""
 
-    def __init__(self, loop, monitor=None):
-        """`loop`: the DualArmLoop (diagram.loop); `monitor`: its SafetyMonitor, if any."""
+    def __init__(self, loop, estimator, lyapunov, monitor=None):
+        """`loop`: the DualArmLoop (diagram.loop); `estimator`, `lyapunov`: the
+        InternalForceEstimator and the LyapunovMonitor of the loop (in its diagram
+        or not: only their functions are used); `monitor`: its SafetyMonitor, if any."""
         sensor = loop.parts.diagram.GetSubsystemByName("grasp_wrench_sensor")
         self._sensor = sensor.new_model()
-        self._estimator, self._lyapunov, self._monitor = loop.estimator, loop.lyapunov, monitor
+        self._estimator, self._lyapunov, self._monitor = estimator, lyapunov, monitor
         self._n = loop.parts.control_model.nq
         self._estimator_context = self._estimator.new_plant_context()
         self._lyapunov_context = self._lyapunov.new_plant_context()
@@ -60,6 +62,16 @@ here they cost the same work without the diagram around it.
         self._plant, self._controller_context = model.plant, model.CreateDefaultContext()
         self._G1, self._G2, self._n1 = model.G1, model.G2, model.nq_arms[0]
         self._arm_law = (cfg.mode == "filtered", float(cfg.sigma_threshold), float(cfg.lambda_max))
+
+    @property
+    def estimator(self):
+        """The InternalForceEstimator whose split_at derives "h_ext" and "h_int"."""
+        return self._estimator
+
+    @property
+    def lyapunov(self):
+        """The LyapunovMonitor whose values_at derives "V" and "dissipation"."""
+        return self._lyapunov
 
     @property
     def monitor(self):

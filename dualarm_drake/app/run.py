@@ -211,7 +211,9 @@ def export_diagrams(out_dir, scenario="transport"):
     """The block diagrams of the full closed loop and of each of its systems."""
     from dualarm_drake.app.scenario import load_scenario
 
-    loop = build_closed_loop(load_scenario(scenario) if isinstance(scenario, str) else scenario)
+    # The method's whole loop: the estimator and the Lyapunov monitor wired in too.
+    loop = build_closed_loop(load_scenario(scenario) if isinstance(scenario, str) else scenario,
+                             analysis_systems=True)
     out_dir = Path(out_dir)
     files = write_block_diagram(loop.diagram, out_dir / "closed_loop")
     files += write_block_diagram(loop.systems["station"], out_dir / "station")

@@ -47,6 +47,8 @@ from dualarm_drake.diagram.loop import DualArmLoop, initial_task_state
 from dualarm_drake.math.cooperative import CooperativeState, grasp_poses_from_task
 from dualarm_drake.station.closed_chain_ik import UnreachableError, solve_grasp_configuration
 from dualarm_drake.station.station import MakeDualArmStation, closed_chain_gap
+from dualarm_drake.systems.estimator import InternalForceEstimator
+from dualarm_drake.systems.lyapunov import LyapunovMonitor
 from dualarm_drake.systems.reference import TaskSpaceReference
 from dualarm_drake.systems.reference_ports import REFERENCE_SLICES
 from dualarm_drake.systems.safety_monitor import SafetyMonitor
@@ -111,18 +113,32 @@ def check_waypoints_reachable(reference: TaskSpaceReference, scenario: Scenario,
             raise ScenarioError(f"{label} is unreachable: {e}") from None
 
 
-def build_closed_loop(scenario: Scenario, meshcat=None) -> ClosedLoop:
+def build_closed_loop(scenario: Scenario, meshcat=None, analysis_systems: bool = False) -> ClosedLoop:
     """The scenario's closed loop (`AddDualArmLoop` from its waypoints) with one
     logger for every signal of `logged_ports`, and a Meshcat visualiser if
-    `meshcat` is given."""
+    `meshcat` is given.
+
+    analysis_systems: also wire the InternalForceEstimator and the
+    LyapunovMonitor into the diagram (their ports then read the running loop:
+    the block diagrams, a caller that evaluates them mid-run).  By default the
+    run leaves them out, since nothing reads them during a run and each idle
+    Python system costs a step (pydrake queries every Python system after
+    each of the plant's unrestricted steps; the two together were 2-2.7 % of
+    the transport loop's time, measured interleaved): their columns of the
+    logs come from the same systems' functions after the run
+    (`ClosedLoop.derivation`, which holds them either way)."""
     validate_scenario(scenario)
     station = MakeDualArmStation(scenario.station)
     builder = DiagramBuilder()
     x0 = initial_task_state(station)
     loop, faults = AddDualArmLoopWithFaults(builder, station, scenario.controller, scenario.faults,
-                                            clik_config=scenario.clik, waypoints=scenario.waypoints, initial_state=x0)
+                                            clik_config=scenario.clik, waypoints=scenario.waypoints, initial_state=x0,
+                                            estimator=analysis_systems, monitor=analysis_systems)
     check_waypoints_reachable(loop.reference, scenario, station)
     systems = {**loop.systems(), **faults.systems()}
+    # The estimator and the monitor whose functions derive the logs: the loop's, or the same ones unwired.
+    estimator = loop.estimator or InternalForceEstimator(station.control_model, loop.object_estimate)
+    lyapunov = loop.lyapunov or LyapunovMonitor.ForController(station.plant, scenario.controller)
     monitor = make_safety_monitor(scenario, loop)  # its signals_at derives the logged signals
     runtime_monitor = None
     if monitor is not None and runtime_checks(scenario.monitors):
@@ -158,7 +174,7 @@ def build_closed_loop(scenario: Scenario, meshcat=None) -> ClosedLoop:
     diagram = builder.Build()
     diagram.set_name(f"dualarm_{scenario.name}")
     return ClosedLoop(scenario, diagram, station, systems, loggers, x0, meshcat, visualizer, log_slices, loop, faults,
-                      runtime_monitor, LogDerivation(loop, monitor))
+                      runtime_monitor, LogDerivation(loop, estimator, lyapunov, monitor))
 
 
 def fault_ports(loop: DualArmLoop, faults: Faults) -> list:

@@ -172,13 +172,14 @@ def bench_derivation(loop, root, repeats, progress) -> dict:
     n = loop.station.control_model.nq
     h = np.array([sensed_wrenches(sensor, x[k], raw["generalized_acceleration"][k], raw["net_actuation"][k])
                   for k in range(m)])
-    c_est, c_lyap = lp.estimator.new_plant_context(), lp.lyapunov.new_plant_context()
+    est, lyap = loop.derivation.estimator, loop.derivation.lyapunov
+    c_est, c_lyap = est.new_plant_context(), lyap.new_plant_context()
     out = np.zeros(6)
     columns = {
         "h (GraspWrenchSensor: sensed_wrenches)": lambda k: sensed_wrenches(
             sensor, x[k], raw["generalized_acceleration"][k], raw["net_actuation"][k]),
-        "h_ext, h_int (InternalForceEstimator.split_at)": lambda k: lp.estimator.split_at(c_est, x[k, :n], h[k]),
-        "V, dissipation (LyapunovMonitor.values_at)": lambda k: lp.lyapunov.values_at(c_lyap, x[k], q_d[k]),
+        "h_ext, h_int (InternalForceEstimator.split_at)": lambda k: est.split_at(c_est, x[k, :n], h[k]),
+        "V, dissipation (LyapunovMonitor.values_at)": lambda k: lyap.values_at(c_lyap, x[k], q_d[k]),
     }
     c_clik = lp.clik.new_plant_context()
     columns["sigma_min (ClikIntegrator.sigma_min_at)"] = lambda k: lp.clik.sigma_min_at(c_clik, q_d[k])
