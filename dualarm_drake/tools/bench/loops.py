@@ -258,7 +258,7 @@ def bench_systems_isolated(pause_at, n, repeats, progress) -> dict:
     from dualarm_drake.app.simulation import build_closed_loop
 
     scenario = transport_scenario(max(pause_at, 0.01))
-    loop = build_closed_loop(scenario)
+    loop = build_closed_loop(scenario, analysis_systems=True)  # the estimator and the monitor in it too
     simulator = Simulator(loop.diagram)
     simulator.Initialize()
     simulator.AdvanceTo(pause_at)
@@ -276,7 +276,7 @@ def bench_systems_isolated(pause_at, n, repeats, progress) -> dict:
     work = {
         # system: (tick work, log-sample work)
         "reference": (outputs("reference"), None),
-        "clik": (outputs_and_update("qdot_d", "q_d"), outputs("e", "sigma_min")),
+        "clik": (outputs_and_update("qdot_d", "q_d"), outputs("e")),  # (sigma_min: derived after the run)
         "controller": (outputs_and_update("actuation"), outputs("tau_commanded")),
         "estimator": (None, outputs("h_ext", "h_int")),
         "lyapunov": (None, outputs("V", "dissipation")),
