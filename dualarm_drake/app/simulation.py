@@ -18,9 +18,11 @@ rest at the end) with the systems' own functions (`LogDerivation`): h by the
 GraspWrenchSensor's `sensed_wrenches`, h_ext and h_int by the
 InternalForceEstimator's `split_at`, V and the dissipation by the
 LyapunovMonitor's `values_at`, the safety monitor's signals by its
-`signals_at`.  The estimator and the Lyapunov monitor stay in the diagram (the
+`signals_at`, the CLIK's sigma_min by its `sigma_min_at`, the controller's
+sigma_min and damped by `controller_law.arm_signals`.  The estimator and the Lyapunov monitor stay in the diagram (the
 method's systems; nothing pulls their outputs during a run, so each costs
-only pydrake's per-step query of a Python system, about 1 us per tick), and the
+only what an idle Python system costs per step: the two together about 2.5 %
+of the transport loop's time, measured interleaved on 2026-12-22), and the
 derived columns equal their output ports at every sample.
 The safety monitor runs in the diagram only when it can do more than the logs
 (app.monitoring); by default its verdict comes from the derived signals.
@@ -45,6 +47,8 @@ from dualarm_drake.diagram.loop import DualArmLoop, initial_task_state
 from dualarm_drake.math.cooperative import CooperativeState, grasp_poses_from_task
 from dualarm_drake.station.closed_chain_ik import UnreachableError, solve_grasp_configuration
 from dualarm_drake.station.station import MakeDualArmStation, closed_chain_gap
+from dualarm_drake.systems.estimator import InternalForceEstimator
+from dualarm_drake.systems.lyapunov import LyapunovMonitor
 from dualarm_drake.systems.reference import TaskSpaceReference
 from dualarm_drake.systems.reference_ports import REFERENCE_SLICES
 from dualarm_drake.systems.safety_monitor import SafetyMonitor
@@ -55,7 +59,8 @@ def logged_ports(loop: DualArmLoop) -> list:
     raw signals, cheap to read (the plant's ports, the CLIK's and the
     controller's tick values, the reference).  The columns that would cost a
     system's work per sample (h, h_ext, h_int, V, dissipation, the safety
-    monitor's signals) are derived from these after the run (`LogDerivation`)."""
+    monitor's signals, the CLIK's and the controller's sigma_min and damped) are
+    derived from these after the run (`LogDerivation`)."""
     parts, clik, ctrl = loop.parts, loop.clik, loop.controller
     return [
         ("x", parts.get_state_output_port()),
@@ -65,11 +70,8 @@ def logged_ports(loop: DualArmLoop) -> list:
         ("q_d", clik.get_q_d_output_port()),
         ("qdot_d", clik.get_qdot_d_output_port()),
         ("e", clik.get_e_output_port()),
-        ("sigma_min", clik.get_sigma_min_output_port()),
         ("tau", ctrl.get_actuation_output_port()),
         ("tau_commanded", ctrl.get_tau_commanded_output_port()),
-        ("arm_sigma_min", ctrl.get_sigma_min_output_port()),
-        ("damped", ctrl.get_damped_output_port()),
         # The stacked reference (one callback per sample, not seven); `build_closed_loop`
         # gives each of its REFERENCE_SLICES its own log name.
         ("reference", loop.reference.get_reference_output_port()),
@@ -111,18 +113,32 @@ def check_waypoints_reachable(reference: TaskSpaceReference, scenario: Scenario,
             raise ScenarioError(f"{label} is unreachable: {e}") from None
 
 
-def build_closed_loop(scenario: Scenario, meshcat=None) -> ClosedLoop:
+def build_closed_loop(scenario: Scenario, meshcat=None, analysis_systems: bool = False) -> ClosedLoop:
     """The scenario's closed loop (`AddDualArmLoop` from its waypoints) with one
     logger for every signal of `logged_ports`, and a Meshcat visualiser if
-    `meshcat` is given."""
+    `meshcat` is given.
+
+    analysis_systems: also wire the InternalForceEstimator and the
+    LyapunovMonitor into the diagram (their ports then read the running loop:
+    the block diagrams, a caller that evaluates them mid-run).  By default the
+    run leaves them out, since nothing reads them during a run and each idle
+    Python system costs a step (pydrake queries every Python system after
+    each of the plant's unrestricted steps; the two together were 2-2.7 % of
+    the transport loop's time, measured interleaved): their columns of the
+    logs come from the same systems' functions after the run
+    (`ClosedLoop.derivation`, which holds them either way)."""
     validate_scenario(scenario)
     station = MakeDualArmStation(scenario.station)
     builder = DiagramBuilder()
     x0 = initial_task_state(station)
     loop, faults = AddDualArmLoopWithFaults(builder, station, scenario.controller, scenario.faults,
-                                            clik_config=scenario.clik, waypoints=scenario.waypoints, initial_state=x0)
+                                            clik_config=scenario.clik, waypoints=scenario.waypoints, initial_state=x0,
+                                            estimator=analysis_systems, monitor=analysis_systems)
     check_waypoints_reachable(loop.reference, scenario, station)
     systems = {**loop.systems(), **faults.systems()}
+    # The estimator and the monitor whose functions derive the logs: the loop's, or the same ones unwired.
+    estimator = loop.estimator or InternalForceEstimator(station.control_model, loop.object_estimate)
+    lyapunov = loop.lyapunov or LyapunovMonitor.ForController(station.plant, scenario.controller)
     monitor = make_safety_monitor(scenario, loop)  # its signals_at derives the logged signals
     runtime_monitor = None
     if monitor is not None and runtime_checks(scenario.monitors):
@@ -158,13 +174,15 @@ def build_closed_loop(scenario: Scenario, meshcat=None) -> ClosedLoop:
     diagram = builder.Build()
     diagram.set_name(f"dualarm_{scenario.name}")
     return ClosedLoop(scenario, diagram, station, systems, loggers, x0, meshcat, visualizer, log_slices, loop, faults,
-                      runtime_monitor, LogDerivation(loop, monitor))
+                      runtime_monitor, LogDerivation(loop, estimator, lyapunov, monitor))
 
 
 def fault_ports(loop: DualArmLoop, faults: Faults) -> list:
     """(log name, port) of the faulted readings the controller sees (the monitor's
     signals are derived after the run: `LogDerivation`)."""
     ports = []
+    if faults.joints is not None:  # the controller's arm signals are derived at the q it reads
+        ports.append(("x_reading", faults.joints.get_y_output_port()))
     if faults.wrist is not None:
         ports.append(("h_reading", faults.wrist.get_y_output_port()))
     if faults.torque_limit is not None:  # what the actuators are sent and what they deliver
