@@ -597,3 +597,38 @@ def test_step_out_of_limits_raises_only_for_the_update(model, q0):
     assert bad.size > 0
     with pytest.raises(RuntimeError, match=rf"step at t = 0 s: q_d\[{bad[0]}\].*left its (upper|lower) joint limit"):
         clik.EvalUniquePeriodicDiscreteUpdate(context)
+
+
+def test_qdot_d_previous_is_the_qdot_of_the_previous_tick(model, q0):
+    """The "qdot_d_previous" state output (the controller's feed-forward history) reads
+    [zeros; 0] before the first step and [qdot_d at tick k-1; 1] at tick k of a Simulator
+    run on a moving reference (the qdot_d output recorded one tick earlier)."""
+    from pydrake.systems.analysis import Simulator
+    from pydrake.systems.framework import DiagramBuilder
+
+    from dualarm_drake.systems.reference import TaskSpaceReference
+    from dualarm_drake.systems.waypoints import Waypoint
+
+    s = state_at(model, q0)
+    builder = DiagramBuilder()
+    reference = builder.AddSystem(TaskSpaceReference(s, [Waypoint(duration=0.02, p_Wa=list(s.p_a + [0.01, 0.0, 0.005]),
+                                                                  rpy_Wa_deg=[0.0, 0.0, 3.0])]))
+    clik = builder.AddSystem(ClikIntegrator(model, config(30.0), q0))
+    builder.Connect(reference.get_reference_output_port(), clik.get_reference_input_port())
+    diagram = builder.Build()
+    simulator = Simulator(diagram)
+    simulator.Initialize()
+    n = q0.size
+    previous_qdot_d = None
+    for k in range(8):
+        if k > 0:  # (AdvanceTo(0) would take the updates at t = 0)
+            simulator.AdvanceTo(k * DT)  # the context at tick k, before the tick's update
+        context = clik.GetMyContextFromRoot(simulator.get_context())
+        history = clik.get_qdot_d_previous_output_port().Eval(context)
+        if k == 0:
+            np.testing.assert_array_equal(history, np.zeros(n + 1))
+        else:
+            assert history[n] == 1.0
+            np.testing.assert_array_equal(history[:n], previous_qdot_d)
+        previous_qdot_d = clik.get_qdot_d_output_port().Eval(context).copy()
+        assert k == 0 or np.linalg.norm(previous_qdot_d - history[:n]) > 0.0  # qdot_d changes tick to tick

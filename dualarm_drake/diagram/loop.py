@@ -2,7 +2,8 @@
 
   reference --(reference 36)--> ClikIntegrator --(q_d, qdot_d)--> KinetostaticFilterController
   KinetostaticFilterController --(actuation)--> station --(state, h)--> controller
-  [qdot_d; 1] --ZeroOrderHold--> controller "qdot_d_previous"   (inertia_feedforward only)
+  ClikIntegrator --(qdot_d_previous)--> controller   (inertia_feedforward; without a CLIK:
+                                                       [qdot_d; 1] --ZeroOrderHold--> controller)
   station --(state, h)--> InternalForceEstimator (h_ext, h_int)
   station state, q_d --> LyapunovMonitor (V, dissipation[, V_o])
 
@@ -26,12 +27,15 @@ The plant, the CLIK and the controller run at one time step: the builder
 rejects a clik_config.period or a controller_config.period other than the
 station's time_step.
 
-With the inertia feed-forward the controller's qdot_d[k-1] is held by Drake
-C++ systems (systems.controller.AddQdotDHistory: a Multiplexer of qdot_d and a
-constant 1, a ZeroOrderHold at the time step), recorded as
-`DualArmLoop.qdot_d_history` (the hold), `qdot_d_mux` and `qdot_d_valid`; they
-replace the controller's Python update event (the same values; the hold's
-C++ event costs the loop about what that event did).
+With the inertia feed-forward the controller reads qdot_d[k-1] from its input
+"qdot_d_previous": with a CLIK, the CLIK's state output of the same name (the
+qdot of its previous step, written by the update it runs anyway); without
+one, Drake C++ systems hold it (systems.controller.AddQdotDHistory: a
+Multiplexer of qdot_d and a constant 1, a ZeroOrderHold at the time step),
+recorded as `DualArmLoop.qdot_d_history` (the hold), `qdot_d_mux` and
+`qdot_d_valid`.  Both give the values the controller's former Python update
+event stored; every periodic event costs the 1 kHz loop about 2 % of its time
+(the hold's C++ event about what the Python one did), hence the CLIK's.
 """
 
 from dataclasses import dataclass
@@ -228,8 +232,11 @@ def AddDualArmLoop(
     builder.Connect(q_d_port, controller.get_q_d_input_port())
     builder.Connect(qdot_d_port, controller.get_qdot_d_input_port())
     if controller.config.inertia_feedforward:
-        history = AddQdotDHistory(builder, controller, qdot_d_port)
-        record.update(qdot_d_mux=history.mux, qdot_d_valid=history.valid, qdot_d_history=history.hold)
+        if with_clik:  # the CLIK's own state: no event of its own
+            builder.Connect(clik.get_qdot_d_previous_output_port(), controller.get_qdot_d_previous_input_port())
+        else:
+            history = AddQdotDHistory(builder, controller, qdot_d_port)
+            record.update(qdot_d_mux=history.mux, qdot_d_valid=history.valid, qdot_d_history=history.hold)
     state_port = station.get_state_output_port() if state_source is None else state_source
     builder.Connect(state_port, controller.get_state_input_port())
     h_port = station.get_h_output_port() if h_source is None else h_source

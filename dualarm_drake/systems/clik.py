@@ -195,13 +195,16 @@ class ClikIntegrator(LeafSystem):
         - qdot_d
         - e
         - sigma_min
+        - qdot_d_previous
 
     ClikIntegrator(control_model, config, q_d0): discrete state q_d (n, rad; n = n1 + n2),
     initialised to q_d0 and updated every config.period s by
     q_d <- q_d + period qdot, qdot of (3.20) with e (3.24)-(3.25) and
     v_d (3.27)-(3.28) evaluated at q_d; omega_a of (3.28) is omega_ad
     (config.omega_a == "desired", default) or (J_a qdot)[3:] of the previous
-    step ("previous", a second discrete state group of 3, rad/s, zero initially).
+    step ("previous", a second discrete state group of 3, rad/s, zero initially);
+    a last group (n + 1, zero initially) holds [the qdot of the previous step; 1.0]
+    for the controller's inertia feed-forward ("qdot_d_previous").
 
     Ports (frame W = world, rows linear first, "task" = [absolute; relative]):
       input  reference  (36)  the cooperative reference, stacked as
@@ -218,6 +221,10 @@ class ClikIntegrator(LeafSystem):
       output sigma_min  (1)   smallest singular value of J (12 x n) at q_d, for
                               logs (units of J: m/rad and 1), accurate to
                               clik_law.SIGMA_RTOL
+      output qdot_d_previous (n + 1)  [the qdot_d of the previous step (rad/s);
+                              1.0 once a step was taken, 0.0 before]: a state
+                              (written by the update), what the controller's
+                              inertia feed-forward differences qdot_d against
     """
 
     def __init__(self, control_model: ControlModel, config: ClikConfig, q_d0):
@@ -252,6 +259,9 @@ class ClikIntegrator(LeafSystem):
 
         self._q_index = self.DeclareDiscreteState(BasicVector(q_d0))
         self._omega_index = self.DeclareDiscreteState(3) if self._use_previous_omega else None
+        # [qdot of the previous step; 1 once a step was taken]: the controller's feed-forward history,
+        # written by the update the CLIK runs anyway (a hold of its own would cost the loop an event).
+        self._history_index = self.DeclareDiscreteState(n + 1)
         self.DeclarePeriodicDiscreteUpdateEvent(self._dt, 0.0, self._update)
         self._reference = self.DeclareVectorInputPort(REFERENCE_PORT, REFERENCE_SIZE)
 
@@ -266,6 +276,7 @@ class ClikIntegrator(LeafSystem):
             prerequisites_of_calc={self.xd_ticket(), self.all_input_ports_ticket()},
         )
         self.DeclareStateOutputPort("q_d", self._q_index)  # a copy of the state, no Python per evaluation
+        self.DeclareStateOutputPort("qdot_d_previous", self._history_index)
         self.DeclareVectorOutputPort(
             "qdot_d", n, lambda c, out: out.SetFromVector(self._eval_tick(c).tick["qdot"]),
             prerequisites_of_calc={self._tick.ticket()},
@@ -297,6 +308,9 @@ class ClikIntegrator(LeafSystem):
 
     def get_sigma_min_output_port(self):
         return self.GetOutputPort("sigma_min")
+
+    def get_qdot_d_previous_output_port(self):
+        return self.GetOutputPort("qdot_d_previous")
 
     @property
     def config(self) -> ClikConfig:
@@ -341,8 +355,6 @@ class ClikIntegrator(LeafSystem):
         return q
 
     def _get_q(self, context):
-        if self._omega_index is None:  # q_d is the only discrete state group: the cheaper accessor
-            return context.get_discrete_state_vector().get_value()
         return context.get_discrete_state(self._q_index).get_value()
 
     def _joint_label(self, i: int) -> str:
@@ -434,6 +446,8 @@ class ClikIntegrator(LeafSystem):
     def _update(self, context, discrete_state):
         k = self._eval_tick(context, for_update=True)
         discrete_state.get_mutable_vector(self._q_index).SetFromVector(k.tick["q_next"])
+        history = discrete_state.get_mutable_value(self._history_index)  # written in place
+        history[:self._n], history[self._n] = k.tick["qdot"], 1.0
         if self._use_previous_omega:
             discrete_state.get_mutable_vector(self._omega_index).SetFromVector(k.tick["omega_a_next"])
 
