@@ -85,12 +85,14 @@ def test_logging_breakdown_names_every_logged_signal(quick_run):
     for signal in ("station.state", "station.generalized_acceleration", "station.net_actuation", "clik.q_d",
                    "controller.actuation"):
         assert signal in names
-    # h, h_ext, h_int, V, dissipation and the monitor's signals are derived after the run, not logged
-    assert not [name for name in names if name == "station.h" or name.split(".")[0] in
+    # h, h_ext, h_int, V, dissipation, the monitor's signals and the singular-value signals are
+    # derived after the run, not logged
+    assert not [name for name in names if name in ("station.h", "clik.sigma_min", "controller.sigma_min",
+                                                   "controller.damped") or name.split(".")[0] in
                 ("estimator", "lyapunov", "safety_monitor")]
     derived = lg["derivation"]["per_sample_us"]
-    assert [name.split(" (")[0] for name in derived] == ["h", "h_ext, h_int", "V, dissipation", "monitor_signals",
-                                                          "collect_logs"]
+    assert [name.split(" (")[0] for name in derived] == ["h", "h_ext, h_int", "V, dissipation", "sigma_min",
+                                                          "arm_sigma_min, damped", "monitor_signals", "collect_logs"]
     assert lg["derivation"]["samples"] >= 2 and all(s["median"] > 0 for s in derived.values())
     assert any(name.startswith("reference.") for name in names)
     # the signals found cover what the logger records, entry by entry
