@@ -34,9 +34,11 @@ def test_simulate_writes_every_artefact(transport_run):
     for name in ("task_errors", "joint_torques", "wrenches", "lyapunov"):
         data = (out / f"{name}.png").read_bytes()
         assert data.startswith(PNG) and len(data) > 10_000, name
-    dot = (out / "diagram.dot").read_text()
-    for system in ("reference", "clik", "controller", "estimator", "lyapunov", "station"):
+    dot = (out / "diagram.dot").read_text()  # the diagram that ran
+    for system in ("reference", "clik", "controller", "station"):
         assert f"name={system}" in dot, system
+    for system in ("estimator", "lyapunov"):  # their columns are derived after the run (build_closed_loop)
+        assert f"name={system}" not in dot, system
     assert (out / "diagram.svg").exists() == (shutil.which("dot") is not None)
 
 
