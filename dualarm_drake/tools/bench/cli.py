@@ -27,11 +27,11 @@ REPO_ROOT = Path(__file__).resolve().parents[3]
 QUICK_MARKER = "**Quick mode: smoke-run numbers, not for reading.**"
 
 QUICK = dict(loop_duration=0.1, loop_repeats=2, build_duration=0.05, build_repeats=1, iso_n=20, iso_repeats=2,
-             pause_at=0.05, log_n=10, log_repeats=2, log_situ_duration=0.05, log_situ_repeats=1,
+             pause_at=0.05, log_n=10, log_repeats=2, log_situ_duration=0.05, log_situ_repeats=1, paired_rounds=1,
              clik_n=10, clik_repeats=2, config_duration=0.3, horizons=[0.05, 0.1], horizon_repeats=1,
              memory=[(0.1, 0.005)], steps=[0.001, 0.005], step_duration=0.05)
 FULL = dict(loop_duration=None, loop_repeats=7, build_duration=1.5, build_repeats=7, iso_n=500, iso_repeats=7,
-            pause_at=1.5, log_n=200, log_repeats=7, log_situ_duration=1.0, log_situ_repeats=5,
+            pause_at=1.5, log_n=200, log_repeats=7, log_situ_duration=1.0, log_situ_repeats=5, paired_rounds=5,
             clik_n=400, clik_repeats=9, config_duration=3.0, horizons=[0.5, 1.0, 2.0, 4.0], horizon_repeats=5,
             memory=[(6.0, 0.005), (60.0, 0.005), (6.0, 0.1), (60.0, 0.1)],
             steps=[0.001, 0.002, 0.005], step_duration=None)
@@ -39,7 +39,7 @@ FULL = dict(loop_duration=None, loop_repeats=7, build_duration=1.5, build_repeat
 
 def run_benchmarks(quick=False, progress=print) -> dict:
     from dualarm_drake.tools.bench.clik_peers import bench_clik_peers
-    from dualarm_drake.tools.bench.logging_cost import bench_logging, bench_logging_in_situ
+    from dualarm_drake.tools.bench.logging_cost import bench_logging, bench_logging_in_situ, bench_logging_paired
     from dualarm_drake.tools.bench.loops import bench_build_up, bench_closed_loop, bench_systems_isolated
     from dualarm_drake.tools.bench.scaling import bench_horizon, bench_memory, bench_time_step
 
@@ -51,6 +51,7 @@ def run_benchmarks(quick=False, progress=print) -> dict:
     progress("logging, per logged signal ...")
     results["logging"] = bench_logging(p["pause_at"], p["log_n"], p["log_repeats"], progress)
     results["logging"]["in_situ"] = bench_logging_in_situ(p["log_situ_duration"], p["log_situ_repeats"], progress)
+    results["logging"]["paired"] = bench_logging_paired(p["loop_duration"], p["paired_rounds"], progress)
     progress("per-tick cost in the running loop (built up one system at a time) ...")
     results["build_up"] = bench_build_up(p["build_duration"], p["build_repeats"], progress)
     progress("per-call cost of each LeafSystem in isolation ...")

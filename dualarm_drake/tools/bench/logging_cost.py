@@ -34,6 +34,8 @@ what the signals cost in situ (the logger adds its Multiplexer, its append and
 its event on top).
 """
 
+import gc
+
 import numpy as np
 
 from dualarm_drake.tools.bench.timing import CLOCK, summary, transport_scenario
@@ -295,3 +297,56 @@ def bench_logging_in_situ(duration, repeats, progress, warmup=0.25) -> dict:
         "all_signals_per_sample_us": all_signals,
         "monitor_us_per_tick": increments(1, 0),
     }
+
+
+def bench_logging_paired(duration, rounds, progress, chunk=0.05) -> dict:
+    """Logging's share of the shipped loop, paired finely: per round, the loop
+    with its logger and the same loop without (`no_logging_scenario`) are
+    built, then advanced alternately `chunk` s at a time over the same
+    horizon (the order swapped every chunk), each chunk's CPU time charged to
+    its loop, and the logs of the logged run collected after it (the
+    derivation charged to logging).  Whole runs timed one after the other
+    (`loops.bench_closed_loop`) differ by the machine's drift between them;
+    here both loops see the same drift, chunk by chunk."""
+    from pydrake.systems.analysis import Simulator
+
+    from dualarm_drake.app.simulation import build_closed_loop, collect_logs
+
+    scenario = transport_scenario(duration)
+    T = scenario.duration
+    no_log = no_logging_scenario(scenario)
+    shares, in_loop, per_tick = [], [], []
+    ticks = round(T / scenario.station.time_step)
+    warm = build_closed_loop(scenario)  # first calls (compiled functions loaded) outside the timed part
+    warm_simulator = Simulator(warm.diagram)
+    warm_simulator.AdvanceTo(min(0.05, T))
+    collect_logs(warm, warm_simulator.get_context())
+    del warm, warm_simulator
+    for r in range(rounds):
+        logged = build_closed_loop(scenario)
+        simulators = [Simulator(logged.diagram), Simulator(build_closed_loop(no_log).diagram)]
+        for s in simulators:
+            s.Initialize()
+        cpu, t, k = [0.0, 0.0], 0.0, 0
+        while t < T - 1e-12:
+            t = min(t + chunk, T)
+            for i in ((0, 1) if (k + r) % 2 == 0 else (1, 0)):
+                t0 = CLOCK()
+                simulators[i].AdvanceTo(t)
+                cpu[i] += CLOCK() - t0
+            k += 1
+        t0 = CLOCK()
+        collect_logs(logged, simulators[0].get_context())
+        derivation = CLOCK() - t0
+        with_logging = cpu[0] + derivation
+        shares.append((with_logging - cpu[1]) / with_logging)
+        in_loop.append((cpu[0] - cpu[1]) / cpu[0])
+        per_tick.append(1e6 * (with_logging - cpu[1]) / ticks)
+        del simulators, logged
+        gc.collect()
+    result = {"rounds": rounds, "chunk_s": chunk, "duration_s": T, "share": summary(shares),
+              "share_in_loop": summary(in_loop), "us_per_tick": summary(per_tick)}
+    progress(f"  paired (chunks of {chunk * 1e3:g} ms): logging {result['share']['median']:.3f} of the loop "
+             f"({result['us_per_tick']['median']:.0f} us per tick), in the loop alone "
+             f"{result['share_in_loop']['median']:.3f}")
+    return result

@@ -115,6 +115,15 @@ def _logging(results, targets) -> list:
                  "with the systems' own functions "
                  f"(app.derived_logs): {cl['derivation_us_per_sample']:.0f} us per log sample, "
                  f"{cl['derivation_us_per_tick']:.0f} us per tick of the run.")
+    if lg and "paired" in lg:
+        pr = lg["paired"]
+        L.append(f"Paired finely instead (`logging_cost.bench_logging_paired`: in each of {pr['rounds']} rounds the "
+                 f"loop with its logger and the loop without it advance alternately {pr['chunk_s'] * 1e3:g} ms at a "
+                 "time over the same horizon, so both see the same machine; the derivation after the run charged "
+                 f"the same way), logging takes {pr['share']['median']:.0%} ({pr['share']['min']:.0%} .. "
+                 f"{pr['share']['max']:.0%}; {pr['us_per_tick']['median']:.0f} us per tick), "
+                 f"{pr['share_in_loop']['median']:.0%} of it in the loop.  The headline keeps the whole-run "
+                 "figure above, whose spread is the drift between runs.")
     if lg:
         per_tick = lg["samples_per_tick"]
         in_situ_sample = in_situ_tick / per_tick if per_tick > 0 else float("nan")
