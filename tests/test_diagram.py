@@ -168,3 +168,32 @@ def test_monitor_V_o_uses_the_gravity_estimates():
             z_cm = parts.plant.EvalBodyPoseInWorld(plant_context, parts.object_body).translation()[2]
             diff = mon.get_V_o_output_port().Eval(c)[0] - mon.get_V_output_port().Eval(c)[0]
             assert diff == pytest.approx((1.0 - factor) * m * 9.81 * z_cm, rel=1e-9, abs=1e-9)
+
+
+def test_the_clik_hands_the_controller_its_previous_qdot_d():
+    """With a CLIK and the inertia feed-forward (the transport scenario) the controller's
+    "qdot_d_previous" is the CLIK's state output, no ZeroOrderHold is added, and at tick k of
+    the running closed loop the controller reads [the qdot_d it read at tick k-1; 1]."""
+    from dualarm_drake.app.scenario import load_scenario
+    from dualarm_drake.app.simulation import build_closed_loop
+
+    sc = load_scenario("transport")
+    sc.replay, sc.duration = False, 0.05
+    closed = build_closed_loop(sc)
+    loop = closed.loop
+    assert loop.controller.config.inertia_feedforward and loop.qdot_d_history is None
+    assert not [s for s in closed.diagram.GetSystems() if "ZeroOrderHold" in type(s).__name__]
+    simulator = Simulator(closed.diagram)
+    simulator.Initialize()
+    ctrl, dt = loop.controller, sc.station.time_step
+    seen = []
+    for k in range(6):
+        if k > 0:  # (AdvanceTo(0) would take the updates at t = 0)
+            simulator.AdvanceTo(k * dt)  # tick k, before its updates
+        context = ctrl.GetMyContextFromRoot(simulator.get_context())
+        seen.append((ctrl.get_qdot_d_input_port().Eval(context).copy(),
+                     ctrl.get_qdot_d_previous_input_port().Eval(context).copy()))
+    np.testing.assert_array_equal(seen[0][1], np.zeros(15))
+    for k in range(1, 6):
+        np.testing.assert_array_equal(seen[k][1], np.r_[seen[k - 1][0], 1.0])
+    assert np.abs(seen[5][0]).max() > 0.0 and np.abs(seen[5][0] - seen[4][0]).max() > 0.0  # qdot_d moves

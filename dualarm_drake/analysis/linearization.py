@@ -15,8 +15,9 @@ y collects all the state that carries over a step:
   "controller"  the controller's discrete state (the force loop's h_f (6), its
                 integral z (6) when K_I > 0) and the feed-forward's previous
                 qdot_d (n), block "controller:qdot_prev": held outside the
-                controller by the C++ ZeroOrderHold of AddDualArmLoop
-                (DualArmLoop.qdot_d_history), perturbed through its discrete
+                controller by the C++ ZeroOrderHold that AddDualArmLoop adds
+                for a constant set point (DualArmLoop.qdot_d_history; the
+                regulation loop has no CLIK), perturbed through its discrete
                 state; the force loop's "primed" flag (constant 1 after the first
                 tick), the hold's "valid" flag (likewise) and z with K_I = 0 (it
                 feeds nothing back) are carried, not perturbed;

@@ -84,14 +84,16 @@ the transport scenario's dynamic projector needs M anyway); with it, at
 vdot = 0 and M qddot_d in the law (M is there).
 
 Feed-forward history.  qdot_d[k-1] is not the controller's state: the input
-"qdot_d_previous" = [qdot_d[k-1]; valid] comes from Drake C++ systems
-(`AddQdotDHistory`: a ZeroOrderHold of [qdot_d; 1] at `period`, zeros before
-its first sample), which AddDualArmLoop wires: the same values, tick for tick
-(the transport loop's torques bit for bit), as the Python update event the
+"qdot_d_previous" = [qdot_d[k-1]; valid] comes from whatever produces qdot_d.
+AddDualArmLoop wires the CLIK's state output of that name (the qdot of its
+previous step, written by the update it runs anyway) or, without a CLIK, Drake
+C++ systems (`AddQdotDHistory`: a ZeroOrderHold of [qdot_d; 1] at `period`,
+zeros before its first sample).  Both give the values, tick for tick (the
+transport loop's torques bit for bit), of the Python update event the
 controller had.  Measured in the transport loop (interleaved, same process):
-without that event the loop is ~2.5 % cheaper, but the hold's own periodic
-event costs about as much (~2 %, Drake's per-event work, not the Python
-callback), so the loop's cost is unchanged within the measurement's ~1.5 %.
+without that event the loop is ~2.5 % cheaper, and a hold's own periodic event
+costs about as much (~2 %, Drake's per-event work, not the Python callback),
+hence the CLIK's state where there is a CLIK.
 
 Discrete state (only with force_loop = True): one group of 13 numbers
   [h_f (6); z (6); primed (1)]   (primed = 0 until the first update);
@@ -166,9 +168,9 @@ class KinetostaticFilterController(LeafSystem):
                         exert on the object, at the grasp points; read only
                         by the force loop
     qdot_d_        n+1  [qdot_d at the previous tick (n); 1.0 once there is  --    rad/s, 1
-    previous (in)       one, 0.0 before]: only with inertia_feedforward; fed
-                        by a ZeroOrderHold of [qdot_d; 1] at `period`
-                        (`AddQdotDHistory`)
+    previous (in)       one, 0.0 before]: only with inertia_feedforward; the
+                        CLIK's "qdot_d_previous", or a ZeroOrderHold of
+                        [qdot_d; 1] at `period` (`AddQdotDHistory`)
     actuation      n    joint torque applied: tau_commanded limited to the   --    N m
     (out)               effort limits
     tau_commanded  n    joint torque of the law, before limiting             --    N m

@@ -8,10 +8,10 @@ cache entries as TaskSpaceReference, ClikIntegrator and
 KinetostaticFilterController (with inertia_feedforward, as in the transport
 scenario), but whose callbacks compute nothing: the "controller" applies the
 gravity torques at q0 (so the plant rests, like the bare-plant baseline),
-the "CLIK" holds q_d.  As the real controller, the stand-in has no
-per-tick event of its own for the feed-forward: its "qdot_d_previous" comes
-from the same C++ systems (systems.controller.AddQdotDHistory, a
-ZeroOrderHold of [qdot_d; 1]).  With `queries=True` the callbacks also make the Drake
+the "CLIK" holds q_d.  As in the real loop, the controller stand-in has no
+per-tick event of its own for the feed-forward: its "qdot_d_previous" is the
+CLIK stand-in's second state group, written by the CLIK's update (as
+ClikIntegrator's "qdot_d_previous").  With `queries=True` the callbacks also make the Drake
 queries the real systems make per tick (CLIK: SetPositions, two Jacobians, two
 grasp poses at q_d; controller: the same at q plus SetVelocities, C(q, v) v,
 g(q), M(q)), and discard the results.
@@ -69,16 +69,19 @@ def _clik_queries(model, pc, q):
 
 
 class SkeletonClik(LeafSystem):
-    """ClikIntegrator's structure: state q_d, a periodic update, one cache entry.
+    """ClikIntegrator's structure: state q_d and the feed-forward's history, a periodic
+    update, one cache entry.
 
     Input port: ``reference`` (reference_size).
-    Output ports: ``q_d`` (14, the state), ``qdot_d`` (14, zero).
+    Output ports: ``q_d`` (14, the state), ``qdot_d`` (14, zero), ``qdot_d_previous``
+    (15, the history state).
     """
 
     def __init__(self, model, q_d0, period, queries, reference_size):
         super().__init__()
         self._model, self._queries = model, queries
         self._q = self.DeclareDiscreteState(BasicVector(np.asarray(q_d0, dtype=float)))
+        self._history = self.DeclareDiscreteState(15)
         self.DeclarePeriodicDiscreteUpdateEvent(period, 0.0, self._update)
         self._reference = self.DeclareVectorInputPort("reference", reference_size)
         self._tick = self.DeclareCacheEntry(
@@ -89,6 +92,7 @@ class SkeletonClik(LeafSystem):
             prerequisites_of_calc={self.xd_ticket(), self.all_input_ports_ticket()},
         )
         self._q_d_out = self.DeclareStateOutputPort("q_d", self._q)
+        self._history_out = self.DeclareStateOutputPort("qdot_d_previous", self._history)
         self._qdot_d_out = self.DeclareVectorOutputPort(
             "qdot_d", 14, lambda c, out: out.SetFromVector(self._tick.Eval(c).out),
             prerequisites_of_calc={self._tick.ticket()})
@@ -102,6 +106,9 @@ class SkeletonClik(LeafSystem):
     def get_qdot_d_output_port(self):
         return self._qdot_d_out
 
+    def get_qdot_d_previous_output_port(self):
+        return self._history_out
+
     def _calc(self, context, value):
         k = value.get_mutable_value()
         q = context.get_discrete_state(self._q).get_value()
@@ -112,11 +119,13 @@ class SkeletonClik(LeafSystem):
     def _update(self, context, discrete_state):
         self._tick.Eval(context)
         discrete_state.get_mutable_vector(self._q).SetFromVector(context.get_discrete_state(self._q).get_value())
+        history = discrete_state.get_mutable_value(self._history)
+        history[:14], history[14] = self._tick.Eval(context).out, 1.0
 
 
 class SkeletonController(LeafSystem):
     """KinetostaticFilterController's structure (with the feed-forward's
-    history as an input, fed by AddQdotDHistory's C++ systems), one cache entry.
+    history as an input, fed by the CLIK stand-in's state), one cache entry.
 
     Input ports: ``state`` (28), ``q_d`` (14), ``qdot_d`` (14), ``h`` (12), ``qdot_d_previous`` (15).
     Output port: ``actuation`` (14, N m): the constant `tau`.
@@ -178,7 +187,6 @@ def build_skeleton_loop(scenario, queries: bool):
     """The transport station closed by the three stand-ins (see the module docstring)."""
     from dualarm_drake.diagram.loop import initial_task_state
     from dualarm_drake.station.station import MakeDualArmStation
-    from dualarm_drake.systems.controller import AddQdotDHistory
     from dualarm_drake.systems.reference import TaskSpaceReference
     from dualarm_drake.tools.bench.timing import station_gravity
 
@@ -195,7 +203,7 @@ def build_skeleton_loop(scenario, queries: bool):
     builder.Connect(ref.get_reference_output_port(), clik.get_reference_input_port())
     builder.Connect(clik.get_q_d_output_port(), ctrl.get_q_d_input_port())
     builder.Connect(clik.get_qdot_d_output_port(), ctrl.get_qdot_d_input_port())
-    AddQdotDHistory(builder, ctrl, clik.get_qdot_d_output_port(), period)
+    builder.Connect(clik.get_qdot_d_previous_output_port(), ctrl.get_qdot_d_previous_input_port())
     builder.Connect(station.get_state_output_port(), ctrl.get_state_input_port())
     builder.Connect(station.get_h_output_port(), ctrl.get_h_input_port())
     builder.Connect(ctrl.get_actuation_output_port(), station.get_actuation_input_port())
