@@ -235,6 +235,59 @@ def test_reads_zero_before_the_first_step():
     assert np.abs(h[2] + h[8]) > 0.5 * parts.g_o()[2]  # the vertical forces carry the weight
 
 
+def test_contexts_share_no_scratch_across_threads():
+    """Two contexts of one sensor, at two different states, read each its own
+    h while two threads evaluate them in turn with the interpreter switching
+    threads as often as it can: with a plant context shared by the contexts
+    (a mutable member), a switch between setting the state and the inverse
+    dynamics mixes the two states.  A cloned context reads the same h."""
+    import sys
+    import threading
+
+    parts, station, diagram = _driven_station(
+        StationConfig(object=ObjectConfig(mass=4.0, p_OoOcm_O=OFF_CENTRE), scene_file=ROTATED_SCENE),
+        np.r_[np.full(7, 2.0), np.full(7, -1.5)])
+    sensor = parts.diagram.GetSubsystemByName("grasp_wrench_sensor")
+    simulator = Simulator(diagram)
+    inputs = []
+    for t in (0.05, 0.2):
+        simulator.AdvanceTo(t)
+        sc = sensor.GetMyContextFromRoot(simulator.get_context())
+        inputs.append([port.Eval(sc).copy() for port in (sensor.get_state_input_port(),
+                       sensor.get_generalized_acceleration_input_port(), sensor.get_net_actuation_input_port())])
+    contexts, expected = [], []
+    for values in inputs:
+        context = sensor.CreateDefaultContext()
+        for port, value in zip((sensor.get_state_input_port(), sensor.get_generalized_acceleration_input_port(),
+                                sensor.get_net_actuation_input_port()), values):
+            port.FixValue(context, value)
+        contexts.append(context)
+        expected.append(sensor.get_h_output_port().Eval(context).copy())
+    assert np.abs(expected[0] - expected[1]).max() > 1.0  # the two states load the hands differently
+    clone = contexts[1].Clone()
+    np.testing.assert_array_equal(sensor.get_h_output_port().Eval(clone), expected[1])
+
+    errors = [0.0, 0.0]
+
+    def read(i):
+        port, state = sensor.get_state_input_port(), inputs[i][0]
+        for _ in range(400):
+            port.FixValue(contexts[i], state)  # invalidates h: the next Eval computes it again
+            errors[i] = max(errors[i], np.abs(sensor.get_h_output_port().Eval(contexts[i]) - expected[i]).max())
+
+    interval = sys.getswitchinterval()
+    sys.setswitchinterval(1e-6)
+    try:
+        threads = [threading.Thread(target=read, args=(i,)) for i in (0, 1)]
+        for thread in threads:
+            thread.start()
+        for thread in threads:
+            thread.join()
+    finally:
+        sys.setswitchinterval(interval)
+    assert errors == [0.0, 0.0]
+
+
 # ----------------------------------------------------------------------------
 # construction checks
 

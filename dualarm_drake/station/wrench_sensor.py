@@ -46,7 +46,9 @@ at its limit (SAP's limit constraint) would add that constraint's torque to r_i.
 The formula is `sensed_wrenches(model, x, vdot, tau)` on a WrenchSensorModel
 (the arms' plant, its grasp frames, the plant's step and damping, and one
 scratch context of the arms' model, set whole by every sample): the
-GraspWrenchSensor's "h" calls it, and so does app.derived_logs on the logged x,
+GraspWrenchSensor's "h" calls it with the model of its own context (a cache
+entry that is only storage, one per system context, so two contexts of one
+sensor share no plant context), and so does app.derived_logs on the logged x,
 vdot and tau after a run (`GraspWrenchSensor.new_model` gives a model with
 scratch of its own).  One model serves one thread at a time.
 
@@ -58,8 +60,9 @@ scratch of its own).  One model serves one thread at a time.
 """
 
 import numpy as np
+from pydrake.common.value import AbstractValue
 from pydrake.multibody.tree import JacobianWrtVariable, MultibodyForces, PrismaticJoint, RevoluteJoint
-from pydrake.systems.framework import LeafSystem
+from pydrake.systems.framework import LeafSystem, ValueProducer
 
 from dualarm_drake.math.compiled import compiled
 from dualarm_drake.math.grasp import cholesky_factor_shifted, cholesky_solve_in_place
@@ -228,6 +231,11 @@ class WrenchSensorModel:
         """The same model with scratch of its own."""
         return WrenchSensorModel(*self._source, checked=True)
 
+    def __deepcopy__(self, memo) -> "WrenchSensorModel":
+        # Drake deep-copies cache values when it clones a context: the plants and frames are
+        # shared (never written), the scratch is new (every sample sets it whole).
+        return self.copy()
+
 
 def sensed_wrenches(model: WrenchSensorModel, x, vdot, tau) -> np.ndarray:
     """h = [h1; h2] (12) from the plant's state x (2n), accelerations vdot (n) and
@@ -252,7 +260,8 @@ class GraspWrenchSensor(LeafSystem):
 
     `plant` is the station's MultibodyPlant (arms and object); `arms_model` a
     ControlModel of the same two arms alone (its plant, and its grasp frames
-    G1, G2), which the sensor evaluates in a context of its own.
+    G1, G2), which the sensor evaluates in a plant context per system context
+    (a scratch cache entry: contexts share no mutable state).
 
       input  "state"                     [q; v] (2n, n = n1 + n2), rad, rad/s
       input  "generalized_acceleration"  vdot (n), rad/s^2
@@ -262,11 +271,19 @@ class GraspWrenchSensor(LeafSystem):
 
     def __init__(self, plant, arms_model):
         super().__init__()
-        self._sensor = WrenchSensorModel(plant, arms_model)
+        self._sensor = sensor = WrenchSensorModel(plant, arms_model)  # checked once; each context copies it
         nv = plant.num_velocities()
         self._state = self.DeclareVectorInputPort("state", 2 * nv)
         self._vdot = self.DeclareVectorInputPort("generalized_acceleration", nv)
         self._tau = self.DeclareVectorInputPort("net_actuation", nv)
+        # Per-context scratch (a model with a plant context of its own): a cache entry used as
+        # storage only, so it has no prerequisites and its calc does nothing.
+        self._scratch = self.DeclareCacheEntry(
+            description="wrench sensor scratch",
+            value_producer=ValueProducer(allocate=lambda: AbstractValue.Make(sensor.copy()), calc=lambda c, v: None),
+            prerequisites_of_calc={self.nothing_ticket()},
+        )
+        self._eval_scratch = self._scratch.Eval
         self.DeclareVectorOutputPort("h", 12, self._calc_h, prerequisites_of_calc={self.all_input_ports_ticket()})
 
     def new_model(self) -> "WrenchSensorModel":
@@ -288,5 +305,5 @@ class GraspWrenchSensor(LeafSystem):
         return self.GetOutputPort("h")
 
     def _calc_h(self, context, output):
-        output.SetFromVector(sensed_wrenches(self._sensor, self._state.Eval(context), self._vdot.Eval(context),
-                                             self._tau.Eval(context)))
+        output.SetFromVector(sensed_wrenches(self._eval_scratch(context), self._state.Eval(context),
+                                             self._vdot.Eval(context), self._tau.Eval(context)))

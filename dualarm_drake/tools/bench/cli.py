@@ -31,7 +31,7 @@ QUICK = dict(loop_duration=0.1, loop_repeats=2, build_duration=0.05, build_repea
              clik_n=10, clik_repeats=2, config_duration=0.3, horizons=[0.05, 0.1], horizon_repeats=1,
              memory=[(0.1, 0.005)], steps=[0.001, 0.005], step_duration=0.05)
 FULL = dict(loop_duration=None, loop_repeats=7, build_duration=1.5, build_repeats=7, iso_n=500, iso_repeats=7,
-            pause_at=1.5, log_n=200, log_repeats=7, log_situ_duration=1.0, log_situ_repeats=5, paired_rounds=5,
+            pause_at=1.5, log_n=200, log_repeats=7, log_situ_duration=1.0, log_situ_repeats=5, paired_rounds=7,
             clik_n=400, clik_repeats=9, config_duration=3.0, horizons=[0.5, 1.0, 2.0, 4.0], horizon_repeats=5,
             memory=[(6.0, 0.005), (60.0, 0.005), (6.0, 0.1), (60.0, 0.1)],
             steps=[0.001, 0.002, 0.005], step_duration=None)

@@ -23,10 +23,11 @@ HEADLINES = {
     HEADLINE_PEER: (("closed_loop", "ratio_peer"), 0.8,
                     "over the same station driven by Drake's own systems (two DifferentialInverseKinematicsIntegrator "
                     "+ JointStiffnessController, section 1)"),
-    HEADLINE_LOGGING: (("closed_loop", "logging_share"), 0.10,
+    HEADLINE_LOGGING: (("logging", "paired", "share"), 0.10,
                        "share of the shipped loop's time that its logging takes: the loop with its logger plus the "
                        "post-run derivation of the logged columns, against the loop without logger (the same "
-                       "safety-monitor checks), log period 5 ms"),
+                       "safety-monitor checks), log period 5 ms; the two loops advance alternately 50 ms at a time, "
+                       "so both see the same machine (section 1, Logging; whole runs timed apart: below)"),
     HEADLINE_FORCE: (("closed_loop", "force_to_loop"), 1.15,
                      "the squeeze scenario (force loop (3.61): the wrist sensor every tick) over the transport loop, "
                      "same horizon"),
@@ -77,6 +78,10 @@ def _before_after_rows(results, before):
     """(figure, before, after, digits) rows beyond the headlines."""
     rows = []
     cl, bcl = results["closed_loop"], before.get("closed_loop", {})
+    # The logging headline's figure from whole runs timed one after the other (what the
+    # headline was before the paired measurement; its spread is the drift between runs).
+    rows.append(("logging / closed loop, whole runs timed apart", _lookup(bcl, ("logging_share", "median")),
+                 cl["logging_share"]["median"], 2))
     rows.append(("real-time factor (transport)", _lookup(bcl, ("real_time_factor", "median")),
                  cl["real_time_factor"]["median"], 2))
     rows.append(("closed loop, us per 1 ms tick", bcl.get("loop_us_per_tick"), cl["loop_us_per_tick"], 0))

@@ -102,12 +102,22 @@ def _logging(results, targets) -> list:
     ticks = cl["ticks"]
     in_situ_tick = cl["logging_us_per_tick"]["median"]
     L = ["### Logging", ""]
-    L.append(f"Logging takes {share:.0%} of the shipped loop's time (target <= "
-             f"{targets['logging / closed loop']:.0%}): {in_situ_tick:.0f} us per 1 ms tick, the loop with its logger "
-             "plus the derivation of the logged columns after the same run, against the same loop whose logger "
-             f"records one sample at each end and whose safety monitor checks as often ({ticks} ticks, same "
-             f"repetitions); {cl['logging_share_beyond_plant']['median']:.0%} of what the loop costs beyond the bare "
-             "plant.")
+    if lg and "paired" in lg:
+        pr = lg["paired"]
+        L.append(f"Logging takes {pr['share']['median']:.0%} of the shipped loop's time (target <= "
+                 f"{targets['logging / closed loop']:.0%}; {pr['share']['min']:.0%} .. {pr['share']['max']:.0%} over "
+                 f"{pr['rounds']} rounds; {pr['us_per_tick']['median']:.0f} us per 1 ms tick, "
+                 f"{pr['share_in_loop']['median']:.0%} of the loop in the loop itself), measured paired "
+                 "(`logging_cost.bench_logging_paired`): in each round the loop with its logger and the same loop "
+                 "whose logger records one sample at each end (its safety monitor checking as often) advance "
+                 f"alternately {pr['chunk_s'] * 1e3:g} ms at a time over the same horizon, so both see the same "
+                 "machine, and the derivation of the logged columns after the run is charged to logging.  This is the "
+                 "headline: the difference is a few percent of the loop, less than the machine's drift between two "
+                 "whole runs.")
+    L.append(f"Timed as whole runs one after the other instead (the five runs above, {ticks} ticks, same "
+             f"repetitions), logging takes {share:.0%} ({cl['logging_share']['min']:.0%} .. "
+             f"{cl['logging_share']['max']:.0%}, the spread being that drift): {in_situ_tick:.0f} us per tick, "
+             f"{cl['logging_share_beyond_plant']['median']:.0%} of what the loop costs beyond the bare plant.")
     if "derivation_us_per_tick" in cl:
         L.append(f"The logger records raw signals only (in the loop: {cl['logging_in_loop_us_per_tick']['median']:.0f} "
                  f"us per tick, {cl['logging_share_in_loop']['median']:.0%}); h, h_ext, h_int, V, dissipation, the "
@@ -115,15 +125,6 @@ def _logging(results, targets) -> list:
                  "with the systems' own functions "
                  f"(app.derived_logs): {cl['derivation_us_per_sample']:.0f} us per log sample, "
                  f"{cl['derivation_us_per_tick']:.0f} us per tick of the run.")
-    if lg and "paired" in lg:
-        pr = lg["paired"]
-        L.append(f"Paired finely instead (`logging_cost.bench_logging_paired`: in each of {pr['rounds']} rounds the "
-                 f"loop with its logger and the loop without it advance alternately {pr['chunk_s'] * 1e3:g} ms at a "
-                 "time over the same horizon, so both see the same machine; the derivation after the run charged "
-                 f"the same way), logging takes {pr['share']['median']:.0%} ({pr['share']['min']:.0%} .. "
-                 f"{pr['share']['max']:.0%}; {pr['us_per_tick']['median']:.0f} us per tick), "
-                 f"{pr['share_in_loop']['median']:.0%} of it in the loop.  The headline keeps the whole-run "
-                 "figure above, whose spread is the drift between runs.")
     if lg:
         per_tick = lg["samples_per_tick"]
         in_situ_sample = in_situ_tick / per_tick if per_tick > 0 else float("nan")
