@@ -2,6 +2,7 @@
 and no module grows past about 500 lines without saying why.
 
   app -> analysis -> diagram -> systems -> math,   station -> math
+  (and every layer -> framework, the Drake framework helpers)
 
 (systems may use the station's control model and object estimate; tools/ --
 benchmarks and model authoring -- may use anything, and nothing at run time
@@ -16,14 +17,16 @@ import pytest
 PACKAGE = Path(__file__).resolve().parents[1] / "dualarm_drake"
 
 # What each layer may import from the package (besides itself).
+# framework/ (Drake framework helpers, pydrake only) is below every layer.
 ALLOWED = {
-    "math": set(),
-    "station": {"math"},
-    "systems": {"math", "station"},
-    "diagram": {"systems", "station", "math"},
-    "analysis": {"diagram", "systems", "station", "math"},
-    "app": {"analysis", "diagram", "systems", "station", "math"},
-    "tools": {"app", "analysis", "diagram", "systems", "station", "math"},
+    "framework": set(),
+    "math": {"framework"},
+    "station": {"math", "framework"},
+    "systems": {"math", "station", "framework"},
+    "diagram": {"systems", "station", "math", "framework"},
+    "analysis": {"diagram", "systems", "station", "math", "framework"},
+    "app": {"analysis", "diagram", "systems", "station", "math", "framework"},
+    "tools": {"app", "analysis", "diagram", "systems", "station", "math", "framework"},
 }
 MAX_LINES = 500
 

@@ -44,10 +44,11 @@ import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.multibody.math import SpatialForce
 from pydrake.multibody.plant import ExternallyAppliedSpatialForce
-from pydrake.systems.framework import BasicVector, InputPort, LeafSystem, OutputPort
+from pydrake.systems.framework import BasicVector, InputPort, OutputPort
 from pydrake.systems.primitives import Saturation
 
 from dualarm_drake.diagram.loop import AddDualArmLoop
+from dualarm_drake.framework.leaf_system import WitnessFreeLeafSystem
 from dualarm_drake.station.station import ObjectEstimate, object_estimate_from_station
 
 _BLOCK = 256  # ticks of noise drawn at once
@@ -147,7 +148,7 @@ def _noise_block(seed, stream, b, n):
     return block
 
 
-class SignalFault(LeafSystem):
+class SignalFault(WitnessFreeLeafSystem):
     """y = u[k - d] + bias + drift t + sigma * n[k], or, on a dropped tick, the
     previous tick's y (the reading held).  n[k] is standard normal from
     `tick_noise(seed, stream, k)`, k = round(t / period).
@@ -220,7 +221,7 @@ class SignalFault(LeafSystem):
         state.get_mutable_discrete_state(self._xd).SetFromVector(new)
 
 
-class ExternalWrenchSource(LeafSystem):
+class ExternalWrenchSource(WitnessFreeLeafSystem):
     """An external wrench [f; mu] (world) on one body at a point of it, over [start, end).
 
     .. pydrake_system::

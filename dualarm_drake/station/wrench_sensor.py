@@ -62,8 +62,9 @@ scratch of its own).  One model serves one thread at a time.
 import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.multibody.tree import JacobianWrtVariable, MultibodyForces, PrismaticJoint, RevoluteJoint
-from pydrake.systems.framework import LeafSystem, ValueProducer
+from pydrake.systems.framework import ValueProducer
 
+from dualarm_drake.framework.leaf_system import WitnessFreeLeafSystem
 from dualarm_drake.math.compiled import compiled
 from dualarm_drake.math.grasp import cholesky_factor_shifted, cholesky_solve_in_place
 from dualarm_drake.math.spatial import LINEAR_FIRST_ROWS
@@ -255,7 +256,7 @@ def sensed_wrenches(model: WrenchSensorModel, x, vdot, tau) -> np.ndarray:
     return hand_wrenches(J_WG1, J_WG2, r, model.n1)
 
 
-class GraspWrenchSensor(LeafSystem):
+class GraspWrenchSensor(WitnessFreeLeafSystem):
     """h = [h1; h2] from the arms' joint-space dynamics (module docstring).
 
     `plant` is the station's MultibodyPlant (arms and object); `arms_model` a

@@ -47,8 +47,9 @@ from typing import Optional
 import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.multibody.tree import JacobianWrtVariable
-from pydrake.systems.framework import BasicVector, LeafSystem, ValueProducer
+from pydrake.systems.framework import BasicVector, ValueProducer
 
+from dualarm_drake.framework.leaf_system import WitnessFreeLeafSystem
 from dualarm_drake.math.cooperative import check_half_turn
 from dualarm_drake.station.control_model import ControlModel
 from dualarm_drake.systems.clik_law import (
@@ -182,7 +183,7 @@ class _ClikScratch:
         self.status = _OK
 
 
-class ClikIntegrator(LeafSystem):
+class ClikIntegrator(WitnessFreeLeafSystem):
     """The CLIK (3.20) as a discrete-time LeafSystem (see the module docstring).
 
     .. pydrake_system::

@@ -111,9 +111,10 @@ import typing
 import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.multibody.tree import JacobianWrtVariable, JointIndex, MultibodyForces
-from pydrake.systems.framework import BasicVector, LeafSystem, ValueProducer
+from pydrake.systems.framework import BasicVector, ValueProducer
 from pydrake.systems.primitives import ConstantVectorSource, Multiplexer, ZeroOrderHold
 
+from dualarm_drake.framework.leaf_system import WitnessFreeLeafSystem
 from dualarm_drake.station.control_model import ControlModel
 from dualarm_drake.station.station import ObjectEstimate
 from dualarm_drake.systems import controller_law
@@ -136,7 +137,7 @@ _PRIMED = 12
 FORCE_LOOP_STATE_SIZE = 13
 
 
-class KinetostaticFilterController(LeafSystem):
+class KinetostaticFilterController(WitnessFreeLeafSystem):
     """PD / kinetostatic-filtering joint controller with an optional
     internal-force loop (the laws: see the module docstring).
 

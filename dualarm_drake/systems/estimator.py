@@ -15,8 +15,9 @@ the grasp maps of math/grasp.py, cached per context.
 
 import numpy as np
 from pydrake.common.value import AbstractValue
-from pydrake.systems.framework import LeafSystem, ValueProducer
+from pydrake.systems.framework import ValueProducer
 
+from dualarm_drake.framework.leaf_system import WitnessFreeLeafSystem
 from dualarm_drake.math.compiled import compiled
 from dualarm_drake.math.grasp import V_dual_times, W_times, centre_of_mass_in_world
 from dualarm_drake.station.control_model import ControlModel
@@ -41,7 +42,7 @@ class _Scratch:
         self.values = np.zeros(12)
 
 
-class InternalForceEstimator(LeafSystem):
+class InternalForceEstimator(WitnessFreeLeafSystem):
     """h_ext = W h and h_int = V# h from the measured wrenches (see the module docstring).
 
     .. pydrake_system::

@@ -32,8 +32,9 @@ computes the same quantities by another route, so that each checks the other.
 
 import numpy as np
 from pydrake.common.value import AbstractValue
-from pydrake.systems.framework import LeafSystem, ValueProducer
+from pydrake.systems.framework import ValueProducer
 
+from dualarm_drake.framework.leaf_system import WitnessFreeLeafSystem
 from dualarm_drake.station.scene import find_arms
 
 
@@ -98,7 +99,7 @@ class _Scratch:
         self.values = np.zeros(3)
 
 
-class LyapunovMonitor(LeafSystem):
+class LyapunovMonitor(WitnessFreeLeafSystem):
     """V of (3.44), the dissipation qdot^T Kd qdot of (3.48), and optionally
     V_o of (3.56), at the station's state (see the module docstring).
 

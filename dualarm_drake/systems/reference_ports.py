@@ -13,8 +13,8 @@ Rotation matrices travel as 9-vectors, row-major (`R.reshape(9)`, back with
 """
 
 import numpy as np
-from pydrake.systems.framework import LeafSystem
 
+from dualarm_drake.framework.leaf_system import WitnessFreeLeafSystem
 from dualarm_drake.math.cooperative import CooperativeReference
 
 # The layout, once: (name, size, meaning, frame, units), in the order of the
@@ -126,7 +126,7 @@ def DeclareReferenceOutputPorts(system, calc_stacked):
     return stacked
 
 
-class ReferenceSource(LeafSystem):
+class ReferenceSource(WitnessFreeLeafSystem):
     """Base of the LeafSystems that output a cooperative reference: the port
     accessors of REFERENCE_PORTS and of the stacked "reference" port.  A
     subclass calls `DeclareReferenceOutputPorts(self, calc_stacked)` once."""

@@ -46,8 +46,9 @@ from dataclasses import dataclass
 
 import numpy as np
 from pydrake.common.value import AbstractValue
-from pydrake.systems.framework import BasicVector, EventStatus, LeafSystem, ValueProducer
+from pydrake.systems.framework import BasicVector, EventStatus, ValueProducer
 
+from dualarm_drake.framework.leaf_system import WitnessFreeLeafSystem
 from dualarm_drake.math.compiled import compiled
 from dualarm_drake.math.grasp import V_dual_times
 from dualarm_drake.systems.reference_ports import REFERENCE_SIZE, REFERENCE_SLICES
@@ -131,7 +132,7 @@ def violated(values, limits) -> np.ndarray:
     return out
 
 
-class SafetyMonitor(LeafSystem):
+class SafetyMonitor(WitnessFreeLeafSystem):
     """The run-time checks of the module docstring, every `period` (a multiple of the plant's step).
 
     .. pydrake_system::

@@ -40,11 +40,12 @@ from pydrake.multibody.parsing import LoadModelDirectives, ModelDirectives, Pars
 from pydrake.multibody.plant import MultibodyPlant
 from pydrake.multibody.tree import SpatialInertia, UnitInertia
 from pydrake.systems.controllers import JointStiffnessController
-from pydrake.systems.framework import DiagramBuilder, LeafSystem
+from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import Multiplexer, StateInterpolatorWithDiscreteDerivative, VectorLogSink
 from pydrake.trajectories import PiecewisePose
 
 from dualarm_drake.diagram.loop import initial_task_state
+from dualarm_drake.framework.leaf_system import WitnessFreeLeafSystem
 from dualarm_drake.math.cooperative import CooperativeState, grasp_poses_from_task
 from dualarm_drake.station.resources import register_package
 from dualarm_drake.station.scene import ARM_NAMES, GRASP_FRAME, add_arms, check_joint_order, resolve_scene_file
@@ -54,7 +55,7 @@ from dualarm_drake.systems.reference import TaskSpaceReference
 KNOT_PERIOD = 0.01  # s between the sampled grasp poses of the PiecewisePose
 
 
-class PoseTrajectorySource(LeafSystem):
+class PoseTrajectorySource(WitnessFreeLeafSystem):
     """Outputs the poses of PiecewisePose trajectories at the context's time.
 
     Output ports (one per trajectory, abstract RigidTransform, frame A = world):

@@ -30,7 +30,9 @@ systems, which the design does not do, could at most save.
 import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.multibody.tree import JacobianWrtVariable
-from pydrake.systems.framework import BasicVector, DiagramBuilder, LeafSystem, ValueProducer
+from pydrake.systems.framework import BasicVector, DiagramBuilder, ValueProducer
+
+from dualarm_drake.framework.leaf_system import WitnessFreeLeafSystem
 
 _ORIGIN = np.zeros(3)
 
@@ -41,7 +43,7 @@ class _Scratch:
         self.out = np.zeros(size)
 
 
-class SkeletonReference(LeafSystem):
+class SkeletonReference(WitnessFreeLeafSystem):
     """TaskSpaceReference's structure.
 
     Output port: ``reference`` (the stacked reference's size): a constant,
@@ -68,7 +70,7 @@ def _clik_queries(model, pc, q):
     model.G2.CalcPoseInWorld(pc).GetAsMatrix34()
 
 
-class SkeletonClik(LeafSystem):
+class SkeletonClik(WitnessFreeLeafSystem):
     """ClikIntegrator's structure: state q_d and the feed-forward's history, a periodic
     update, one cache entry.
 
@@ -117,13 +119,13 @@ class SkeletonClik(LeafSystem):
             _clik_queries(self._model, k.plant_context, q)
 
     def _update(self, context, discrete_state):
-        self._tick.Eval(context)
+        k = self._tick.Eval(context)  # once, as ClikIntegrator._update
         discrete_state.get_mutable_vector(self._q).SetFromVector(context.get_discrete_state(self._q).get_value())
         history = discrete_state.get_mutable_value(self._history)
-        history[:14], history[14] = self._tick.Eval(context).out, 1.0
+        history[:14], history[14] = k.out, 1.0
 
 
-class SkeletonController(LeafSystem):
+class SkeletonController(WitnessFreeLeafSystem):
     """KinetostaticFilterController's structure (with the feed-forward's
     history as an input, fed by the CLIK stand-in's state), one cache entry.
 
@@ -210,7 +212,7 @@ def build_skeleton_loop(scenario, queries: bool):
     return builder.Build()
 
 
-class MergedSkeleton(LeafSystem):
+class MergedSkeleton(WitnessFreeLeafSystem):
     """The three stand-ins in one system: state [q_d; qdot_d history] (29),
     one cache entry, one periodic update.
 

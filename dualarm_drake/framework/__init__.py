@@ -1,0 +1,1 @@
+"""Drake framework helpers shared by every layer (imports pydrake only)."""
