@@ -19,11 +19,10 @@ GraspWrenchSensor's `sensed_wrenches`, h_ext and h_int by the
 InternalForceEstimator's `split_at`, V and the dissipation by the
 LyapunovMonitor's `values_at`, the safety monitor's signals by its
 `signals_at`, the CLIK's sigma_min by its `sigma_min_at`, the controller's
-sigma_min and damped by `controller_law.arm_signals`.  The estimator and the Lyapunov monitor stay in the diagram (the
-method's systems; nothing pulls their outputs during a run, so each costs
-only what an idle Python system costs per step: the two together about 2.5 %
-of the transport loop's time, measured interleaved on 2026-12-22), and the
-derived columns equal their output ports at every sample.
+sigma_min and damped by `controller_law.arm_signals`.  The derived columns
+equal those systems' output ports at every sample (`build_closed_loop(...,
+analysis_systems=True)` wires the estimator and the Lyapunov monitor into the
+diagram, which the tests use to check it).
 The safety monitor runs in the diagram only when it can do more than the logs
 (app.monitoring); by default its verdict comes from the derived signals.
 """
@@ -121,12 +120,12 @@ def build_closed_loop(scenario: Scenario, meshcat=None, analysis_systems: bool =
     analysis_systems: also wire the InternalForceEstimator and the
     LyapunovMonitor into the diagram (their ports then read the running loop:
     the block diagrams, a caller that evaluates them mid-run).  By default the
-    run leaves them out, since nothing reads them during a run and each idle
-    Python system costs a step (pydrake queries every Python system after
-    each of the plant's unrestricted steps; the two together were 2-2.7 % of
-    the transport loop's time, measured interleaved): their columns of the
-    logs come from the same systems' functions after the run
-    (`ClosedLoop.derivation`, which holds them either way)."""
+    run leaves them out, since nothing reads them during a run: their
+    columns of the logs come from the same systems' functions after the run
+    (`ClosedLoop.derivation`, which holds them either way).  (An idle Python
+    system still costs the Simulator's per-step queries: about 1 us a tick
+    each since framework.leaf_system.WitnessFreeLeafSystem; before it, the
+    two together were 2-2.7 % of the transport loop's time.)"""
     validate_scenario(scenario)
     station = MakeDualArmStation(scenario.station)
     builder = DiagramBuilder()
