@@ -216,15 +216,15 @@ def test_overwrite_replaces_an_earlier_run_whole(tmp_path, capsys):
     (out / "task_errors.png").write_bytes(b"old plot")
     (out / "sub").mkdir()
     (out / "sub" / "stale.txt").write_text("stale")
-    argv = ["simulate", "squeeze", "--out", str(out), "--duration", "0.03", "--no-replay"]
+    argv = ["simulate", "squeeze", "--out", str(out), "--duration", "0.03", "--no-replay", "--no-plots"]
     assert main(argv) == 2  # refused without --overwrite, untouched
     assert (out / "task_errors.png").read_bytes() == b"old plot"
     capsys.readouterr()
     assert main(argv + ["--overwrite"]) == 0
     names = sorted(p.name for p in out.iterdir())
     assert "sub" not in names and "partial" not in names
-    assert {"metrics.json", "logs.npz", "diagram.dot", "task_errors.png"} <= set(names)
-    assert (out / "task_errors.png").read_bytes() != b"old plot"
+    assert {"metrics.json", "logs.npz", "diagram.dot"} <= set(names)
+    assert "task_errors.png" not in names  # the old plot went with the old run (this one draws none)
     metrics = json.loads((out / "metrics.json").read_text())
     assert "old" not in metrics and metrics["status"] == "complete" and metrics["cause"] is None
     t = np.load(out / "logs.npz")["t"]
@@ -243,7 +243,7 @@ def test_overwrite_never_empties_a_folder_that_holds_no_run(tmp_path, capsys):
 def test_an_empty_out_folder_is_used(tmp_path):
     out = tmp_path / "empty"
     out.mkdir()
-    assert main(["simulate", "squeeze", "--out", str(out), "--duration", "0.02", "--no-replay"]) == 0
+    assert main(["simulate", "squeeze", "--out", str(out), "--duration", "0.02", "--no-replay", "--no-plots"]) == 0
     assert (out / "metrics.json").is_file()
 
 
@@ -319,7 +319,7 @@ def test_checks_warn_runs_and_records_the_warning(tmp_path, capsys):
     assert main(["simulate", str(path), "--out", str(out)]) == 2
     assert not out.exists()
     capsys.readouterr()
-    assert main(["simulate", str(path), "--out", str(out), "--analytic-checks", "warn"]) == 0
+    assert main(["simulate", str(path), "--out", str(out), "--analytic-checks", "warn", "--no-plots"]) == 0
     err = capsys.readouterr().err
     assert "dualarm: warning: controller.force_loop.k_f = 1.5 breaks the force loop's stability bound" in err
     metrics = json.loads((out / "metrics.json").read_text())

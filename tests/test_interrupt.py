@@ -184,7 +184,7 @@ def test_a_run_stopped_before_its_first_sample_opens_and_is_replaced(tmp_path, s
     assert len(results.logs["t"]) < 2 * FLUSH / LOG_PERIOD
     assert status.startswith("interrupted: interrupted by SIGINT" if signum == signal.SIGINT else "killed: ")
     assert main(["simulate", str(_scenario(tmp_path)), "--out", str(out), "--overwrite", "--no-replay",
-                 "--duration", "0.05"]) == 0
+                 "--no-plots", "--duration", "0.05"]) == 0
     results = load_results(out)
     assert run_status(results.metrics, results.logs) == "complete; logged up to t = 0.05 s of 0.05 s"
     assert not (out / "partial").exists()
@@ -219,7 +219,7 @@ def test_an_exception_in_the_simulation_is_the_recorded_cause(tmp_path, capsys):
                     "clik: {k_abs_position: 2500.0, k_abs_orientation: 2500.0, k_rel_position: 2500.0, "
                     "k_rel_orientation: 2500.0}\n")
     out = tmp_path / "out"
-    assert main(["simulate", str(path), "--out", str(out)]) == 1
+    assert main(["simulate", str(path), "--out", str(out), "--no-plots"]) == 1
     assert "simulation failed at t = " in capsys.readouterr().err
     metrics = json.loads((out / "metrics.json").read_text())
     assert metrics["status"] == "failed" and metrics["cause"] == metrics["failure"]

@@ -268,7 +268,7 @@ def test_stop_on_violation_ends_the_run_there_and_the_cli_exits_3(tmp_path):
 
 def test_a_quiet_run_exits_0(tmp_path):
     out = tmp_path / "out"
-    assert main(["simulate", "squeeze", "--no-replay", "--duration", "0.1", "--out", str(out)]) == 0
+    assert main(["simulate", "squeeze", "--no-replay", "--no-plots", "--duration", "0.1", "--out", str(out)]) == 0
     assert json.loads((out / "metrics.json").read_text())["violations"] == []
 
 

@@ -35,7 +35,7 @@ def squeeze_dir(tmp_path_factory):
 @pytest.fixture(scope="module")
 def pd_dir(tmp_path_factory):
     out = tmp_path_factory.mktemp("pd")
-    assert cli.main(["simulate", "inconsistent_pd", "--out", str(out), "--no-replay"]) == 0
+    assert cli.main(["simulate", "inconsistent_pd", "--out", str(out), "--no-replay", "--no-plots"]) == 0
     return out
 
 

@@ -328,7 +328,7 @@ def test_simulate_summary_counts_saturated_samples(tmp_path, capsys):
     path = tmp_path / "fast.yaml"
     path.write_text(yaml.safe_dump(raw))
     out = tmp_path / "out"
-    main(["simulate", str(path), "--no-replay", "--out", str(out)])
+    main(["simulate", str(path), "--no-replay", "--no-plots", "--out", str(out)])
     text = capsys.readouterr().out
     # the summary's line: "saturated samples (a joint at its effort limit)   <count> of <samples> logged"
     match = re.search(r"saturated samples \(a joint at its effort limit\)\s+(\d+) of \d+ logged", text)

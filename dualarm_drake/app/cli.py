@@ -175,7 +175,8 @@ def cmd_simulate(args):
     if args.meshcat:
         return _simulate_live(scenario, out, 1.0 if args.rate is None else args.rate)
     try:
-        metrics, files = run_scenario_to_dir(scenario, out, progress=True, overwrite=args.overwrite)
+        metrics, files = run_scenario_to_dir(scenario, out, progress=True, overwrite=args.overwrite,
+                                             plots=not args.no_plots)
     except SimulationInterrupted as e:
         print("wrote " + ", ".join(str(f) for f in e.files))
         print(f"dualarm: {e}", file=sys.stderr)
@@ -284,6 +285,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", help="output directory (default results/<scenario name>)")
     p.add_argument("--duration", type=_seconds, help="override the scenario's duration (s)")
     p.add_argument("--no-replay", action="store_true", help="skip the Meshcat HTML replay")
+    p.add_argument("--no-plots", action="store_true",
+                   help="skip the plots (about 1 s each); `dualarm show DIR` draws them later")
     p.add_argument("--meshcat", action="store_true",
                    help="watch live in Meshcat (a browser tab) at --rate times real time; stays open until Ctrl-C")
     p.add_argument("--rate", type=_seconds,

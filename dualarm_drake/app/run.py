@@ -224,7 +224,7 @@ def build_checked_loop(scenario, meshcat=None):
 
 
 def run_scenario_to_dir(scenario, out_dir, progress: bool = False, overwrite: bool = False,
-                        target_realtime_rate: float | None = None, stream=None):
+                        target_realtime_rate: float | None = None, stream=None, plots: bool = True):
     """Simulates `scenario` and writes every artefact to `out_dir`: (metrics, files).
 
     The scenario is validated and its loop built before anything is written; an
@@ -234,7 +234,8 @@ def run_scenario_to_dir(scenario, out_dir, progress: bool = False, overwrite: bo
     or while its artefacts are written, keeps what it has (the results, without
     plots and replay if the simulation was cut short), records where it stopped
     in metrics.json and raises SimulationInterrupted (`files` lists what is on
-    disk).  With `progress`, each artefact is announced on `stream` (stderr)."""
+    disk).  With `progress`, each artefact is announced on `stream` (stderr).
+    Without `plots` the figures are left for `dualarm show` to draw."""
     begin = time.perf_counter()
     stream = stream or sys.stderr
     check_out_dir(out_dir, overwrite)
@@ -264,7 +265,7 @@ def run_scenario_to_dir(scenario, out_dir, progress: bool = False, overwrite: bo
             if interrupted is not None:  # what was simulated is on disk; the plots and replay are skipped
                 interrupted.files = list(dict.fromkeys(files))
                 raise interrupted
-            for what, write in _artefacts(loop, result, out_dir, meshcat):
+            for what, write in _artefacts(loop, result, out_dir, meshcat, plots):
                 writer.writing(result, what)  # a kill from here on leaves a folder that says so
                 files += _announced(progress, stream, what, write)
         except RunStopped as e:
@@ -308,13 +309,14 @@ def _announced(progress, stream, what, write) -> list:
     return files
 
 
-def _artefacts(loop, result, out_dir, meshcat):
+def _artefacts(loop, result, out_dir, meshcat, plots=True):
     """(what, write) of every artefact after the results, in the order they are written."""
     from dualarm_drake.app.plotting import plot_run
     from dualarm_drake.app.results import load_results
 
-    yield "the plots (task_errors, joint_torques, joints, wrenches, lyapunov, monitors)", \
-        lambda: plot_run(load_results(out_dir), out_dir)
+    if plots:
+        yield "the plots (task_errors, joint_torques, joints, wrenches, lyapunov, monitors)", \
+            lambda: plot_run(load_results(out_dir), out_dir)
     yield "the block diagram (diagram.dot, diagram.svg)", lambda: write_block_diagram(loop.diagram, out_dir / "diagram")
     if meshcat is not None:
         yield "the replay (replay.html)", lambda: [write_replay(meshcat, loop, result.logs, out_dir / "replay.html")]
