@@ -14,6 +14,7 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from pydrake.math import RotationMatrix
 
 from dualarm_drake.math import spatial
 from dualarm_drake.math.cooperative import (
@@ -30,6 +31,7 @@ from dualarm_drake.math.cooperative import (
     relative_jacobian,
     relative_pose,
     relative_rotation_axis_angle,
+    rotation_angle,
     task_error,
     task_error_of,
     task_jacobian,
@@ -572,6 +574,44 @@ def test_desired_velocity_uses_the_given_omega_a():
 # ----------------------------------------------------------------------------
 # input validation
 
+
+# ----------------------------------------------------------------------------
+# rotation_angle
+
+
+def drake_angle(R):
+    """The angle of R by Drake's RotationMatrix -> AngleAxis (through its quaternion)."""
+    return RotationMatrix(R).ToAngleAxis().angle()
+
+
+@pytest.mark.parametrize("theta", [0.0, 1e-15, 1e-9, 1e-5, 0.3, 1.0, 2.5, np.pi - 1e-4, np.pi - 1e-8,
+                                   np.pi - 1e-12, np.pi])
+def test_rotation_angle_matches_drake_near_0_and_pi(theta):
+    rng = np.random.default_rng(7)
+    for _ in range(20):
+        R = rot(rng.normal(size=3), theta)
+        assert rotation_angle(R) == pytest.approx(drake_angle(R), rel=1e-12, abs=1e-15)
+        assert rotation_angle(R) == pytest.approx(theta, rel=1e-12, abs=1e-15)
+
+
+@SETTINGS
+@given(rotations)
+def test_rotation_angle_matches_drake_on_random_rotations(R):
+    assert rotation_angle(R) == pytest.approx(drake_angle(R), rel=1e-12, abs=1e-14)
+
+
+def test_rotation_angle_small_angles_keep_their_digits():
+    # arccos((trace R - 1)/2) returns 0 for theta = 1e-9 (1 - theta^2/2 rounds to 1)
+    R = rot([0.3, -0.5, 0.8], 1e-9)
+    assert np.arccos(0.5 * (np.trace(R) - 1.0)) == 0.0
+    assert rotation_angle(R) == pytest.approx(1e-9, rel=1e-9)
+
+
+@pytest.mark.parametrize("R, match", [(np.eye(3)[:2], "R must have shape"), (2 * np.eye(3), "R is not orthonormal"),
+                                      (-np.eye(3), "R is a reflection")])
+def test_rotation_angle_rejects_what_is_no_rotation(R, match):
+    with pytest.raises(ValueError, match=match):
+        rotation_angle(R)
 
 R_GOOD = rot([1, 1, 0], 0.3)
 P_GOOD = np.array([0.1, 0.2, 0.3])

@@ -71,7 +71,7 @@ def test_ports_feed_what_the_loop_says():
     context = diagram.CreateDefaultContext()
     offset = np.arange(12.0)
     loop.h_offset.get_mutable_source_value(loop.h_offset.GetMyMutableContextFromRoot(context)).SetFromVector(offset)
-    h = parts.get_h_output_port().Eval(loop.station.GetMyContextFromRoot(context))
+    h = parts.get_h_output_port().Eval(parts.diagram.GetMyContextFromRoot(context))
     ctrl_context = loop.controller.GetMyContextFromRoot(context)
     np.testing.assert_array_equal(loop.controller.get_h_input_port().Eval(ctrl_context), h + offset)
     np.testing.assert_array_equal(loop.controller.get_q_d_input_port().Eval(ctrl_context), q_d)
@@ -181,7 +181,7 @@ def test_the_clik_hands_the_controller_its_previous_qdot_d():
     sc = load_scenario("transport")
     sc.replay, sc.duration = False, 0.05
     closed = build_closed_loop(sc)
-    loop = closed.loop
+    loop = closed.dual_arm_loop
     assert loop.controller.config.inertia_feedforward and loop.qdot_d_history is None
     assert not [s for s in closed.diagram.GetSystems() if "ZeroOrderHold" in type(s).__name__]
     simulator = Simulator(closed.diagram)

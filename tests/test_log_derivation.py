@@ -32,7 +32,7 @@ def _scenario(name, **faults):
 
 def _ports(loop):
     """(log name, output port, its system's context getter) of each derived column."""
-    lp, parts = loop.loop, loop.station
+    lp, parts = loop.dual_arm_loop, loop.station
     est, lyap, mon, clik, ctrl = lp.estimator, lp.lyapunov, loop.safety_monitor, lp.clik, lp.controller
     return [
         ("sigma_min", clik.get_sigma_min_output_port(), clik),
@@ -130,7 +130,7 @@ def test_the_first_sample_is_the_sensors_first_reading_not_a_zero():
     simulator = Simulator(loop.diagram)
     simulator.Initialize()
     simulator.AdvanceTo(loop.station.plant.time_step())
-    parts = loop.loop.parts
+    parts = loop.station
     port = parts.get_h_output_port().Eval(parts.diagram.GetMyContextFromRoot(simulator.get_context()))
     np.testing.assert_array_equal(h0, port)
     m_g = loop.station.object_body.default_mass() * 9.81

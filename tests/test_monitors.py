@@ -61,7 +61,7 @@ def test_runtime_signals_match_independent_computations():
     signals = mon.get_signals_output_port().Eval(mon.GetMyContextFromRoot(root))
     plant = loop.station.plant
     pc = plant.GetMyContextFromRoot(root)
-    est = loop.loop.estimator
+    est = loop.dual_arm_loop.estimator
     h_int = est.get_h_int_output_port().Eval(est.GetMyContextFromRoot(root))
     q = plant.GetPositions(pc)
     G1, G2 = loop.station.arms.grasp_frames
@@ -69,7 +69,7 @@ def test_runtime_signals_match_independent_computations():
     X2 = plant.CalcRelativeTransform(pc, plant.world_frame(), G2)
     s = CooperativeState.from_grasp_poses(X1.translation(), X1.rotation().matrix(), X2.translation(),
                                           X2.rotation().matrix())
-    ref = loop.loop.reference.reference_at(1.2)
+    ref = loop.dual_arm_loop.reference.reference_at(1.2)
     lower, upper = plant.GetPositionLowerLimits(), plant.GetPositionUpperLimits()
     gap = closed_chain_gap(loop.station, pc)
     assert gap > 1e-9  # mid-motion: the weld constraint's compliance is visible

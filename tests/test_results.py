@@ -14,13 +14,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 from independent_algebra import grasp_algebra, grasp_matrices
-from pydrake.common.eigen_geometry import AngleAxis
 from pydrake.math import RotationMatrix
 
 from dualarm_drake.app import cli
 from dualarm_drake.app.results import load_results
 from dualarm_drake.app.scenario import load_scenario, shipped_scenarios
-from dualarm_drake.app.simulation import SimulationFailed, _angle, build_closed_loop, run_closed_loop
+from dualarm_drake.app.simulation import SimulationFailed, build_closed_loop, run_closed_loop
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -69,13 +68,6 @@ def fast_move():
 
 # ---------------------------------------------------------------------------
 # The metrics against independent measurements
-
-
-@pytest.mark.parametrize("angle", [1e-7, 1e-3, 0.3, 1.0, 2.5, 3.1])
-def test_angle_is_the_rotation_angle(angle):
-    axis = np.array([0.3, -0.5, 0.8]) / np.linalg.norm([0.3, -0.5, 0.8])
-    R = RotationMatrix(AngleAxis(angle, axis)).matrix()
-    assert _angle(R) == pytest.approx(angle, rel=1e-9, abs=1e-15)
 
 
 def test_orientation_and_position_metrics_against_the_object_pose(short_transport):

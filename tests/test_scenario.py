@@ -129,7 +129,7 @@ def test_the_plant_config_is_drakes_and_sets_the_one_time_step(tmp_path):
     assert plant_config.use_sampled_output_ports is True
     loop = build_closed_loop(scenario)
     assert loop.station.plant.time_step() == 0.002
-    assert loop.loop.controller.time_step == 0.002
+    assert loop.dual_arm_loop.controller.time_step == 0.002
     clik = loop.systems["clik"]  # inside the controller diagram
     assert clik.GetUniquePeriodicDiscreteUpdateAttribute().period_sec() == 0.002
 

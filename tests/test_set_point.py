@@ -25,7 +25,7 @@ def set_point():
 def test_inconsistent_set_point_under_pd_gives_the_internal_force_of_3_39(set_point):
     loop, result = set_point
     logs = result.logs
-    assert result.failure is None and loop.loop.clik is None and "e" not in logs
+    assert result.failure is None and loop.dual_arm_loop.clik is None and "e" not in logs
     q_d = np.asarray(loop.scenario.q_d)
     np.testing.assert_array_equal(logs["q_d"], np.tile(q_d, (len(logs["t"]), 1)))
     np.testing.assert_array_equal(logs["qdot_d"], 0.0)

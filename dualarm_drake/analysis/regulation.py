@@ -60,7 +60,7 @@ class RegulationLoop:
         builder = DiagramBuilder()
         self.systems = AddDualArmLoop(builder, self.parts, self.config, q_d=self.q_d0, object_estimate=self.estimate,
                                       estimator=False, monitor=False, measurement_offset=True)
-        self.station = self.systems.station
+        self.station = self.systems.station.diagram
         self.controller = self.systems.controller
         self.q_d_source = self.systems.q_d_source
         self.h_offset = self.systems.h_offset

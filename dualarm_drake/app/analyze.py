@@ -119,7 +119,7 @@ def analyze_scenario(scenario, out_dir=None, settle: float = 1.0, progress: bool
         raise RuntimeError(f"scenario '{scenario.name}': {e}") from None
     logs = result.logs
     t = logs["t"]
-    hold_from = float(loop.loop.reference.end_time())
+    hold_from = float(loop.dual_arm_loop.reference.end_time())
     hold = t >= min(hold_from, t[-1] - 10 * scenario.log_period)
     station = loop.station
     est = object_estimate_from_station(station)

@@ -48,17 +48,17 @@ here they cost the same work without the diagram around it.
         """`loop`: the DualArmLoop (diagram.loop); `estimator`, `lyapunov`: the
         InternalForceEstimator and the LyapunovMonitor of the loop (in its diagram
         or not: only their functions are used); `monitor`: its SafetyMonitor, if any."""
-        sensor = loop.parts.diagram.GetSubsystemByName("grasp_wrench_sensor")
+        sensor = loop.station.diagram.GetSubsystemByName("grasp_wrench_sensor")
         self._sensor = sensor.new_model()
         self._estimator, self._lyapunov, self._monitor = estimator, lyapunov, monitor
-        self._n = loop.parts.control_model.nq
+        self._n = loop.station.control_model.nq
         self._estimator_context = self._estimator.new_plant_context()
         self._lyapunov_context = self._lyapunov.new_plant_context()
         self._monitor_context = None if monitor is None else monitor.new_plant_context()
         self._clik = loop.clik
         self._clik_context = None if loop.clik is None else loop.clik.new_plant_context()
         # The controller's grasp Jacobians at q, queried as its tick queries them.
-        model, cfg = loop.parts.control_model, loop.controller.config
+        model, cfg = loop.station.control_model, loop.controller.config
         self._plant, self._controller_context = model.plant, model.CreateDefaultContext()
         self._G1, self._G2, self._n1 = model.G1, model.G2, model.nq_arms[0]
         self._arm_law = (cfg.mode == "filtered", float(cfg.sigma_threshold), float(cfg.lambda_max))
@@ -129,9 +129,9 @@ def first_step_reading(loop, context):
     """The wrist sensor's inputs (x, vdot, tau_net) in `context` right after the plant's
     first step: its reading there is the wrench of that step at the initial state, which
     the logs give as h at t = 0 (`LogDerivation`).  None when the plant has not stepped."""
-    parts = loop.loop.parts  # loop: an app.simulation.ClosedLoop
-    sub = parts.diagram.GetMyContextFromRoot(context)
-    x = np.array(parts.get_state_output_port().Eval(sub), copy=True)
-    vdot = np.array(parts.get_generalized_acceleration_output_port().Eval(sub), copy=True)
-    tau = np.array(parts.get_net_actuation_output_port().Eval(sub), copy=True)
+    station = loop.station  # loop: an app.simulation.ClosedLoop
+    sub = station.diagram.GetMyContextFromRoot(context)
+    x = np.array(station.get_state_output_port().Eval(sub), copy=True)
+    vdot = np.array(station.get_generalized_acceleration_output_port().Eval(sub), copy=True)
+    tau = np.array(station.get_net_actuation_output_port().Eval(sub), copy=True)
     return (x, vdot, tau) if has_stepped(vdot, tau) else None

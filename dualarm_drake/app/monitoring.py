@@ -27,11 +27,11 @@ def make_safety_monitor(scenario, loop):
     scenario.monitors.enabled is false."""
     if not scenario.monitors.enabled:
         return None
-    parts = loop.parts
+    station = loop.station
     # None: one check per log sample; 0: every plant step (MonitorConfig.check_period).
     check_period = scenario.monitors.check_period
-    period = scenario.log_period if check_period is None else check_period or parts.plant.time_step()
-    monitor = SafetyMonitor(parts.control_model, parts.X_OT1.inverse() @ parts.X_OT2, scenario.monitors, period)
+    period = scenario.log_period if check_period is None else check_period or station.plant.time_step()
+    monitor = SafetyMonitor(station.control_model, station.X_OT1.inverse() @ station.X_OT2, scenario.monitors, period)
     monitor.set_name("safety_monitor")
     return monitor
 
@@ -39,10 +39,10 @@ def make_safety_monitor(scenario, loop):
 def connect_safety_monitor(builder, monitor, loop):
     """Adds `monitor` to the diagram on the station's state and wrist reading and
     the reference; returns it."""
-    parts = loop.parts
+    station = loop.station
     builder.AddSystem(monitor)
-    builder.Connect(parts.get_state_output_port(), monitor.get_state_input_port())
-    builder.Connect(parts.get_h_output_port(), monitor.get_h_input_port())
+    builder.Connect(station.get_state_output_port(), monitor.get_state_input_port())
+    builder.Connect(station.get_h_output_port(), monitor.get_h_input_port())
     builder.Connect(loop.output("reference.reference"), monitor.get_reference_input_port())
     return monitor
 

@@ -44,7 +44,7 @@ from dualarm_drake.app.progress import RunProgress  # noqa: F401 (part of this m
 from dualarm_drake.app.scenario import Scenario, ScenarioError, check_run_limits, validate_scenario
 from dualarm_drake.diagram.faults import AddDualArmLoopWithFaults, Faults
 from dualarm_drake.diagram.loop import DualArmLoop, initial_task_state
-from dualarm_drake.math.cooperative import CooperativeState, grasp_poses_from_task
+from dualarm_drake.math.cooperative import CooperativeState, grasp_poses_from_task, rotation_angle
 from dualarm_drake.station.closed_chain_ik import UnreachableError, solve_grasp_configuration
 from dualarm_drake.station.station import MakeDualArmStation, closed_chain_gap
 from dualarm_drake.systems.estimator import InternalForceEstimator
@@ -62,12 +62,12 @@ def logged_ports(loop: DualArmLoop) -> list:
     monitor's signals, the CLIK's and the controller's sigma_min and damped) are
     derived from these after the run (`LogDerivation`).  A loop without a CLIK
     (a constant q_d) logs no "e"; its reference is the task pose of q_d (`build_closed_loop`)."""
-    parts, out = loop.parts, loop.output  # the controller diagram's exported ports
+    station, out = loop.station, loop.output  # the controller diagram's exported ports
     ports = [
-        ("x", parts.get_state_output_port()),
+        ("x", station.get_state_output_port()),
         # The wrist sensor's inputs beside x (sampled by the plant): h follows from them.
-        ("generalized_acceleration", parts.get_generalized_acceleration_output_port()),
-        ("net_actuation", parts.get_net_actuation_output_port()),
+        ("generalized_acceleration", station.get_generalized_acceleration_output_port()),
+        ("net_actuation", station.get_net_actuation_output_port()),
         ("q_d", out("q_d")),
         ("qdot_d", out("qdot_d")),
     ]
@@ -95,7 +95,7 @@ class ClosedLoop:
     meshcat: object = None
     visualizer: object = None
     log_slices: dict = None  # raw log name -> rows of loggers["all"]'s samples
-    loop: DualArmLoop = None  # the systems of the loop (diagram.loop.AddDualArmLoop)
+    dual_arm_loop: DualArmLoop = None  # the systems of the loop (diagram.loop.AddDualArmLoop)
     faults: Faults = None  # the fault systems (diagram.faults), none for a fault-free scenario
     safety_monitor: SafetyMonitor = None  # the run-time monitor in the diagram (`monitoring.runtime_checks`), else None
     derivation: LogDerivation = None  # the derived columns of the logs (from the raw samples)
@@ -444,9 +444,9 @@ def compute_metrics(loop: ClosedLoop, logs: dict, gap: float):
         )
         p_a[k], p_r_a[k], R_a[k], R_r1[k] = s.p_a, s.p_r_a, s.R_a.reshape(9), s.R_r1.reshape(9)
         pos_err[k] = np.linalg.norm(logs["p_ad"][k] - s.p_a)
-        rot_err[k] = _angle(logs["R_ad"][k].reshape(3, 3).T @ s.R_a)
+        rot_err[k] = rotation_angle(logs["R_ad"][k].reshape(3, 3).T @ s.R_a)
         rel_pos_err[k] = np.linalg.norm(logs["p_rd_a"][k] - s.p_r_a)
-        rel_rot_err[k] = _angle(logs["R_rd1"][k].reshape(3, 3).T @ s.R_r1)
+        rel_rot_err[k] = rotation_angle(logs["R_rd1"][k].reshape(3, 3).T @ s.R_r1)
     measured = t >= logs["measured_from"][0]
     h_int = logs["h_int"][measured]
     tau, tau_c = logs["tau"], logs["tau_commanded"]
@@ -473,12 +473,3 @@ def compute_metrics(loop: ClosedLoop, logs: dict, gap: float):
         "p_a": p_a, "R_a": R_a, "p_r_a": p_r_a, "R_r1": R_r1,
     }
 
-
-def _angle(R) -> float:
-    """The rotation angle of R (rad, in [0, pi]): atan2 of sin = |vee(R - R^T)| / 2
-    and cos = (trace R - 1) / 2, accurate also for small angles (arccos alone
-    loses half the digits there)."""
-    R = np.asarray(R, dtype=float)
-    s = 0.5 * np.linalg.norm([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])
-    c = (np.trace(R) - 1.0) / 2
-    return float(np.arctan2(s, c))

@@ -116,7 +116,7 @@ def steady_state_prediction(loop, logs: dict) -> dict | None:
 
     station, config = loop.station, loop.scenario.controller
     t = logs["t"]
-    if len(t) < 2 or loop.loop.reference.end_time() >= t[-1]:
+    if len(t) < 2 or loop.dual_arm_loop.reference.end_time() >= t[-1]:
         return None
     report = rest_conditions(station.control_model, config, object_estimate_from_station(station), logs["x"][-1],
                              logs["h"][-1], logs["q_d"][-1], station.object_body.default_mass())

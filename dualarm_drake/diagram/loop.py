@@ -65,8 +65,7 @@ class DualArmLoop:
     """The systems AddDualArmLoop added (None where the loop has none) and the
     ports the controller reads its set point and its wrist reading from."""
 
-    station: object  # the station diagram as added (its ports: the StationParts accessors)
-    parts: StationParts
+    station: StationParts  # its diagram is in the builder; its ports: the StationParts accessors
     controller_diagram: DualArmController  # the controller as its own diagram (diagram.controller_diagram)
     controller: KinetostaticFilterController  # in controller_diagram, as the set point's systems below
     q_d: OutputPort  # the controller diagram's "q_d": what its law (and the monitor) reads
@@ -95,10 +94,10 @@ class DualArmLoop:
     def systems(self) -> dict:
         """name -> system, for the systems of the loop that are present (the controller
         diagram's leaves by their own names, the diagram as "controller_diagram")."""
-        names = ("station", "reference", "clik", "q_d_source", "qdot_d_source", "controller", "qdot_d_mux",
+        names = ("reference", "clik", "q_d_source", "qdot_d_source", "controller", "qdot_d_mux",
                  "qdot_d_valid", "qdot_d_history", "estimator", "lyapunov", "identifier", "h_offset", "h_reading")
         found = {name: getattr(self, name) for name in names if getattr(self, name) is not None}
-        return {**found, "controller_diagram": self.controller_diagram.diagram}
+        return {"station": self.station.diagram, **found, "controller_diagram": self.controller_diagram.diagram}
 
 
 def initial_task_state(station: StationParts, q=None) -> CooperativeState:
@@ -241,8 +240,8 @@ def AddDualArmLoop(
                 if monitor else None)
 
     # Then the diagram: station, controller diagram (its set point inside, or fed here), estimator, monitor.
-    record = dict(station=builder.AddSystem(station.diagram), parts=station, object_estimate=estimate,
-                  controller_diagram=ctrl, **ctrl.systems())
+    builder.AddSystem(station.diagram)
+    record = dict(station=station, object_estimate=estimate, controller_diagram=ctrl, **ctrl.systems())
     diagram = builder.AddSystem(ctrl.diagram)
     if isinstance(reference, OutputPort):
         builder.Connect(reference, diagram.GetInputPort("reference"))

@@ -226,6 +226,15 @@ def check_half_turn(theta, name, pi_margin=PI_MARGIN):
 # rotations
 
 
+def rotation_angle(R) -> float:
+    """The rotation angle theta in [0, pi] (rad) of a rotation matrix R = Rot(k, theta).
+
+    atan2(|vee(R)|, (trace R - 1)/2) of the axis-angle sine and cosine (`axis_angle`):
+    accurate over the whole range, where arccos of the trace loses half the digits near
+    0 and pi.  Raises ValueError if R is not a rotation matrix."""
+    return float(axis_angle(_rotation("R", R))[1])
+
+
 def relative_rotation_axis_angle(R_12, pi_margin=PI_MARGIN):
     """Axis-angle (k, theta) of a relative rotation, R_12 = Rot(k, theta)  (3.2).
 

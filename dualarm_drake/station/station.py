@@ -43,7 +43,7 @@ from pydrake.multibody.tree import (
 from pydrake.systems.framework import DiagramBuilder
 
 from dualarm_drake.framework.fields import number
-from dualarm_drake.math.cooperative import PI_MARGIN, axis_angle
+from dualarm_drake.math.cooperative import PI_MARGIN, rotation_angle
 from dualarm_drake.station.closed_chain_ik import grasp_targets, solve_closed_chain
 from dualarm_drake.station.control_model import ControlModel
 from dualarm_drake.station.held_object import (  # noqa: F401 (the station's config API)
@@ -172,7 +172,7 @@ def task_transforms(config: StationConfig, X_OG1: RigidTransform, X_OG2: RigidTr
             raise ValueError(f"station.{name} must be a fixed transform, not a random one")
         X_GT.append(RigidTransform() if X is None else X.GetDeterministicValue())
     R_G1G2 = (X_OG1.rotation().inverse() @ X_OG2.rotation()).matrix()
-    theta = float(axis_angle(R_G1G2)[1])
+    theta = rotation_angle(R_G1G2)
     if any(X is not None for X in given) or theta <= np.pi - PI_MARGIN:
         return X_GT[0], X_GT[1], None
     X_GT = [RigidTransform(X.rotation().inverse(), np.zeros(3)) for X in (X_OG1, X_OG2)]

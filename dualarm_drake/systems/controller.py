@@ -52,9 +52,9 @@ __all__ = ["MODES", "NULL_SPACE", "FORCE_LOOP_STATE_SIZE", "ControllerConfig", "
            "ObjectEstimate", "QdotDHistory", "AddQdotDHistory", "AddKinetostaticFilterController"]
 
 # Layout of the force-loop discrete state.
-_HF = slice(0, 6)
-_Z = slice(6, 12)
-_PRIMED = 12
+_H_F_ROWS = slice(0, 6)
+_Z_ROWS = slice(6, 12)
+_PRIMED_ROW = 12
 FORCE_LOOP_STATE_SIZE = 13
 
 
@@ -172,7 +172,7 @@ class KinetostaticFilterController(WitnessFreeLeafSystem):
         if loop is not None:
             h0 = self._h_int_d if loop.initial_h_int is None else np.asarray(loop.initial_h_int, dtype=float)
             x0 = np.zeros(FORCE_LOOP_STATE_SIZE)
-            x0[_HF] = h0
+            x0[_H_F_ROWS] = h0
             self._force_state = self.DeclareDiscreteState(BasicVector(x0))
             # Unrestricted, like the plant's own step with sampled output ports (docs/method.md section 7).
             self.DeclarePeriodicUnrestrictedUpdateEvent(self._dt, 0.0, self._update_force_state)
@@ -253,68 +253,70 @@ class KinetostaticFilterController(WitnessFreeLeafSystem):
         if self._force_state is None:
             raise ValueError("SetForceLoopState: the controller has no force loop (config.force_loop is None)")
         x = np.zeros(FORCE_LOOP_STATE_SIZE)
-        x[_HF] = np.asarray(h_f, dtype=float)
-        x[_Z] = np.zeros(6) if z is None else np.asarray(z, dtype=float)
-        x[_PRIMED] = 1.0 if primed else 0.0
+        x[_H_F_ROWS] = np.asarray(h_f, dtype=float)
+        x[_Z_ROWS] = np.zeros(6) if z is None else np.asarray(z, dtype=float)
+        x[_PRIMED_ROW] = 1.0 if primed else 0.0
         context.SetDiscreteState(self._force_state, x)
 
     def _update_force_state(self, context, state):
-        z, h_f = context.get_discrete_state(self._force_i).get_value()[_Z], self._tick.Eval(context).h_f
+        z, h_f = context.get_discrete_state(self._force_i).get_value()[_Z_ROWS], self._tick.Eval(context).h_f
         x = state.get_mutable_discrete_state(self._force_i).get_mutable_value()  # written in place
-        x[_HF], x[_Z], x[_PRIMED] = h_f, z + self._dt * (self._h_int_d - h_f), 1.0
+        x[_H_F_ROWS], x[_Z_ROWS], x[_PRIMED_ROW] = h_f, z + self._dt * (self._h_int_d - h_f), 1.0
 
     def _output_sigma_min(self, context, out):
-        k = self._tick.Eval(context)  # the tick's Jacobians at the measured q
-        out.set_value(arm_sigma_mins(k.Jd1, k.Jd2, self._model.nq_arms[0]))
+        tick = self._tick.Eval(context)  # its Jacobians at the measured q
+        out.set_value(arm_sigma_mins(tick.Jd1, tick.Jd2, self._model.nq_arms[0]))
 
     def _calc_tick(self, context, value):
         """The control model's quantities at q (`_ControllerScratch`), h_f and
-        [tau_commanded; actuation] (controller_law.joint_torque) in this context's scratch."""
-        k = value.get_mutable_value()
-        pc, W, n = k.plant_context, self._W, self._n
+        [tau_commanded; actuation] (controller_law.joint_torque) in this context's tick."""
+        tick = value.get_mutable_value()
+        pc, W, n = tick.plant_context, self._W, self._n
         x, qdot_d = self._eval_state(context), self._eval_qdot_d(context)
-        previous = None  # [qdot_d[k-1]; valid] for M qddot_d in the law, or None: M qddot_d is in k.bias
+        previous = None  # [qdot_d[k-1]; valid] for M qddot_d in the law, or None: M qddot_d is in tick.bias
         if not self._feedforward:
             self._set_q(pc, x[:n])
-            k.tau_g = self._gravity(pc)
+            tick.tau_g = self._gravity(pc)
         else:
-            qv = k.q_qdot_d
+            qv = tick.q_qdot_d
             qv[:n], qv[n:] = x[:n], qdot_d
             self._set_q_v(pc, qv)  # velocities qdot_d: C(q, qdot_d) qdot_d
             previous = self._eval_previous(context)
             # With the dynamic projector M is there: the bias at vdot = 0 and M qddot_d in the law.  Without
             # it nothing else needs M: M qddot_d + C qdot_d is one inverse dynamics at vdot = qddot_d.
             if self._need_M:
-                vdot = k.zero_vdot
+                vdot = tick.zero_vdot
             else:
                 vdot = desired_acceleration(qdot_d, previous[:n], previous[n] != 0.0, self._dt)
                 previous = None
             if self._bias_with_gravity:
-                self._force_elements(pc, k.forces)  # gravity at q
-                k.bias = self._inverse_dynamics(pc, vdot, k.forces)  # [M qddot_d +] C(q, qdot_d) qdot_d - tau_g
-                k.tau_g = k.zero_vdot  # already in the bias: the law's -1 * tau_g adds nothing
+                self._force_elements(pc, tick.forces)  # gravity at q
+                tick.bias = self._inverse_dynamics(pc, vdot, tick.forces)  # [M qddot_d +] C(q, qdot_d) qdot_d - tau_g
+                tick.tau_g = tick.zero_vdot  # already in the bias: the law's -1 * tau_g adds nothing
             else:
                 # [M qddot_d +] C(q, qdot_d) qdot_d: CalcBiasTerm, or the inverse dynamics without force elements
-                k.bias = self._bias_term(pc) if self._need_M else self._inverse_dynamics(pc, vdot, k.no_forces)
-                k.tau_g = self._gravity(pc)
-        k.Jd1 = self._jacobian(pc, _KV, self._G1, _ORIGIN, W, W)
-        k.Jd2 = self._jacobian(pc, _KV, self._G2, _ORIGIN, W, W)
-        k.X_WG1, k.X_WG2 = self._X_WG1(pc).GetAsMatrix34(), self._X_WG2(pc).GetAsMatrix34()
+                tick.bias = self._bias_term(pc) if self._need_M else self._inverse_dynamics(pc, vdot, tick.no_forces)
+                tick.tau_g = self._gravity(pc)
+        tick.Jd1 = self._jacobian(pc, _KV, self._G1, _ORIGIN, W, W)
+        tick.Jd2 = self._jacobian(pc, _KV, self._G2, _ORIGIN, W, W)
+        tick.X_WG1, tick.X_WG2 = self._X_WG1(pc).GetAsMatrix34(), self._X_WG2(pc).GetAsMatrix34()
         if self._need_M:
-            k.M = self._mass_matrix(pc)
+            tick.M = self._mass_matrix(pc)
         h_int_command = None
         if self._force_i is not None:
             loop = self._config.force_loop
             xd = context.get_discrete_state(self._force_i).get_value()
-            if xd[_PRIMED] == 0.0:
-                k.h_f = xd[_HF].copy()  # no measurement yet: the stored initial value
+            if xd[_PRIMED_ROW] == 0.0:
+                tick.h_f = xd[_H_F_ROWS].copy()  # no measurement yet: the stored initial value
             else:
-                k.h_f = filtered_internal_force(xd[_HF], self._eval_h(context), k.X_WG1, k.X_WG2,
-                                                loop.filter_a)  # a h_f[k-1] + (1 - a) V# h  (3.60)
-            h_int_command = internal_force_command(self._h_int_d, k.h_f, xd[_Z], loop.k_f, loop.integral_gain)  # (3.61)
+                tick.h_f = filtered_internal_force(xd[_H_F_ROWS], self._eval_h(context), tick.X_WG1, tick.X_WG2,
+                                                   loop.filter_a)  # a h_f[k-1] + (1 - a) V# h  (3.60)
+            h_int_command = internal_force_command(self._h_int_d, tick.h_f, xd[_Z_ROWS], loop.k_f,
+                                                   loop.integral_gain)  # (3.61)
         try:
-            controller_law.joint_torque(x, self._eval_q_d(context), qdot_d, k.Jd1, k.Jd2, k.X_WG1, k.X_WG2, k.tau_g,
-                                        k.M, h_int_command, k.bias, previous, self._law_record, k.lambda2, k.out)
+            controller_law.joint_torque(x, self._eval_q_d(context), qdot_d, tick.Jd1, tick.Jd2, tick.X_WG1, tick.X_WG2,
+                                        tick.tau_g, tick.M, h_int_command, tick.bias, previous, self._law_record,
+                                        tick.lambda2, tick.out)
         except np.linalg.LinAlgError as e:
             raise RuntimeError(
                 f"controller at t = {context.get_time():.6g} s: "

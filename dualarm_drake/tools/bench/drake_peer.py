@@ -46,7 +46,7 @@ from pydrake.trajectories import PiecewisePose
 
 from dualarm_drake.diagram.loop import initial_task_state
 from dualarm_drake.framework.leaf_system import WitnessFreeLeafSystem
-from dualarm_drake.math.cooperative import CooperativeState, grasp_poses_from_task
+from dualarm_drake.math.cooperative import CooperativeState, grasp_poses_from_task, rotation_angle
 from dualarm_drake.station.resources import register_package
 from dualarm_drake.station.scene import ARM_NAMES, GRASP_FRAME, add_arms, check_joint_order, resolve_scene_file
 from dualarm_drake.station.station import MakeDualArmStation
@@ -215,13 +215,13 @@ def peer_tracking(loop: DrakePeerLoop, root_context) -> dict:
                                               kin.X_WG2.translation(), kin.X_WG2.rotation().matrix())
         ref = loop.reference.reference_at(tk)
         rows["abs_p"].append(np.linalg.norm(ref.p_ad - s.p_a))
-        rows["abs_R"].append(_angle_between(ref.R_ad, s.R_a))
+        rows["abs_R"].append(rotation_angle(ref.R_ad.T @ s.R_a))
         rows["rel_p"].append(np.linalg.norm(ref.p_rd_a - s.p_r_a))
-        rows["rel_R"].append(_angle_between(ref.R_rd1, s.R_r1))
+        rows["rel_R"].append(rotation_angle(ref.R_rd1.T @ s.R_r1))
         for X, traj in zip((kin.X_WG1, kin.X_WG2), loop.poses):
             X_d = traj.GetPose(tk)
             rows["hand_p"].append(np.linalg.norm(X_d.translation() - X.translation()))
-            rows["hand_R"].append(X_d.rotation().InvertAndCompose(X.rotation()).ToAngleAxis().angle())
+            rows["hand_R"].append(rotation_angle(X_d.rotation().InvertAndCompose(X.rotation()).matrix()))
     m = {k: float(np.max(v)) if v else 0.0 for k, v in rows.items()}
     return {
         "samples": int(len(t)),
@@ -233,7 +233,3 @@ def peer_tracking(loop: DrakePeerLoop, root_context) -> dict:
         "hand_orientation_error_max_rad": m["hand_R"],
     }
 
-
-def _angle_between(R_d, R) -> float:
-    """The angle (rad) of the rotation R_d^T R."""
-    return RotationMatrix(R_d).InvertAndCompose(RotationMatrix(R)).ToAngleAxis().angle()

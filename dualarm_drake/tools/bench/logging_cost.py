@@ -169,7 +169,7 @@ def bench_derivation(loop, root, repeats, progress) -> dict:
     raw = {name: np.ascontiguousarray(data[rows].T) for name, rows in loop.log_slices.items()}
     m = len(log.sample_times())
     x, q_d, ref = raw["x"], raw["q_d"], raw["reference"]
-    lp, monitor = loop.loop, loop.derivation.monitor
+    lp, monitor = loop.dual_arm_loop, loop.derivation.monitor
     sensor = loop.station.diagram.GetSubsystemByName("grasp_wrench_sensor").new_model()
     n = loop.station.control_model.nq
     h = np.array([sensed_wrenches(sensor, x[k], raw["generalized_acceleration"][k], raw["net_actuation"][k])
