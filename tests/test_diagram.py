@@ -12,7 +12,13 @@ from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import ConstantVectorSource
 
-from dualarm_drake.diagram.loop import AddDualArmLoop, initial_task_state
+from dualarm_drake.diagram.loop import (
+    AddDualArmLoop,
+    JointSetPoint,
+    ReferenceSetPoint,
+    WaypointSetPoint,
+    initial_task_state,
+)
 from dualarm_drake.math.cooperative import CooperativeReference
 from dualarm_drake.station.station import MakeDualArmStation, StationConfig, object_estimate_from_station
 from dualarm_drake.systems.clik import ClikConfig
@@ -39,7 +45,7 @@ def test_constant_set_point_loop_equals_a_loop_wired_by_hand():
     parts = MakeDualArmStation()
     q_d = q_d_off(parts)
     builder = DiagramBuilder()
-    loop = AddDualArmLoop(builder, parts, FORCE_LOOP, q_d=q_d)
+    loop = AddDualArmLoop(builder, parts, FORCE_LOOP, JointSetPoint(q_d))
     assert set(loop.systems()) == {"station", "q_d_source", "qdot_d_source", "controller", "estimator", "lyapunov",
                                  "controller_diagram"}
     x_loop = run(builder, parts, 0.05)
@@ -66,7 +72,7 @@ def test_ports_feed_what_the_loop_says():
     parts = MakeDualArmStation()
     q_d = q_d_off(parts)
     builder = DiagramBuilder()
-    loop = AddDualArmLoop(builder, parts, ControllerConfig(), q_d=q_d, measurement_offset=True)
+    loop = AddDualArmLoop(builder, parts, ControllerConfig(), JointSetPoint(q_d), measurement_offset=True)
     diagram = builder.Build()
     context = diagram.CreateDefaultContext()
     offset = np.arange(12.0)
@@ -93,13 +99,13 @@ def test_reference_from_waypoints_or_a_port_drives_the_clik_alike():
         parts = MakeDualArmStation()
         builder = DiagramBuilder()
         if mode == "waypoints":
-            loop = AddDualArmLoop(builder, parts, ControllerConfig(), clik_config=ClikConfig(), waypoints=[],
+            loop = AddDualArmLoop(builder, parts, ControllerConfig(), WaypointSetPoint([]), clik_config=ClikConfig(),
                                   estimator=False, monitor=False)
             assert loop.reference is not None
         else:
             stacked = stack_reference(CooperativeReference.from_state(initial_task_state(parts)))
             port = builder.AddSystem(ConstantVectorSource(stacked)).get_output_port()
-            loop = AddDualArmLoop(builder, parts, ControllerConfig(), clik_config=ClikConfig(), reference=port,
+            loop = AddDualArmLoop(builder, parts, ControllerConfig(), ReferenceSetPoint(port), clik_config=ClikConfig(),
                                   estimator=False, monitor=False)
             assert loop.reference is None
         assert set(loop.systems()) >= {"station", "clik", "controller"}
@@ -113,7 +119,7 @@ def test_the_clik_and_the_controller_step_at_the_plant_time_step():
     parts = MakeDualArmStation(StationConfig().with_time_step(0.002))
     assert parts.plant.time_step() == 0.002
     builder = DiagramBuilder()
-    loop = AddDualArmLoop(builder, parts, FORCE_LOOP, clik_config=ClikConfig(), waypoints=[])
+    loop = AddDualArmLoop(builder, parts, FORCE_LOOP, WaypointSetPoint([]), clik_config=ClikConfig())
     clik, controller = loop.clik, loop.controller  # inside the controller diagram
     assert controller.time_step == 0.002 and loop is not None
     assert clik.GetUniquePeriodicDiscreteUpdateAttribute().period_sec() == 0.002
@@ -123,28 +129,42 @@ def test_the_clik_and_the_controller_step_at_the_plant_time_step():
 def test_set_point_arguments_are_checked():
     parts = MakeDualArmStation()
     cfg = ControllerConfig()
+    for set_point in (None, parts.q0, [], {"q_d": parts.q0}):
+        with pytest.raises(TypeError, match="set_point must be a WaypointSetPoint, ReferenceSetPoint or "
+                                            f"JointSetPoint, got {type(set_point).__name__}"):
+            AddDualArmLoop(DiagramBuilder(), parts, cfg, set_point, clik_config=ClikConfig())
+    with pytest.raises(TypeError, match="ReferenceSetPoint.reference must be a reference system .* got ndarray"):
+        AddDualArmLoop(DiagramBuilder(), parts, cfg, ReferenceSetPoint(np.zeros(36)), clik_config=ClikConfig())
     cases = [
-        (dict(), "exactly one of waypoints, reference or q_d"),
-        (dict(q_d=parts.q0, waypoints=[]), "exactly one"),
-        (dict(waypoints=[]), "clik_config is needed"),
-        (dict(q_d=parts.q0, clik_config=ClikConfig()), "clik_config is given but q_d is set"),
-        (dict(waypoints=[], clik_config=ClikConfig(), qdot_d=np.zeros(14)), "qdot_d goes with q_d"),
-        (dict(q_d=np.zeros(13)), "q_d must be 14 finite numbers"),
-        (dict(q_d=parts.q0, qdot_d=np.full(14, np.nan)), "qdot_d must be 14 finite numbers"),
+        (WaypointSetPoint([]), dict(), "a WaypointSetPoint feeds a CLIK, so clik_config is needed"),
+        (ReferenceSetPoint(None), dict(), "a ReferenceSetPoint feeds a CLIK, so clik_config is needed"),
+        (JointSetPoint(parts.q0), dict(clik_config=ClikConfig()), "clik_config is given but the set point is a "
+                                                                   "JointSetPoint"),
+        (JointSetPoint(parts.q0), dict(q_d0=parts.q0), "q_d0 is given but the set point is a JointSetPoint"),
+        (JointSetPoint(np.zeros(13)), dict(), "q_d must be 14 finite numbers"),
+        (JointSetPoint(parts.q0, np.full(14, np.nan)), dict(), "qdot_d must be 14 finite numbers"),
     ]
-    for kwargs, message in cases:
+    for set_point, kwargs, message in cases:
         with pytest.raises(ValueError, match=message):
-            AddDualArmLoop(DiagramBuilder(), parts, cfg, **kwargs)
+            AddDualArmLoop(DiagramBuilder(), parts, cfg, set_point, **kwargs)
     builder = DiagramBuilder()
     short = builder.AddSystem(ConstantVectorSource(np.zeros(12))).get_output_port()
     with pytest.raises(ValueError, match="reference: the output port .* has size 12, expected 36"):
-        AddDualArmLoop(builder, parts, cfg, clik_config=ClikConfig(), reference=short)
+        AddDualArmLoop(builder, parts, cfg, ReferenceSetPoint(short), clik_config=ClikConfig())
     with pytest.raises(ValueError, match="q_d: the output port .* has size 12, expected 14"):
-        AddDualArmLoop(DiagramBuilder(), parts, cfg, q_d=short)
+        AddDualArmLoop(DiagramBuilder(), parts, cfg, JointSetPoint(short))
     # None of the rejected calls added the station anywhere: it still builds into a loop.
     builder = DiagramBuilder()
-    AddDualArmLoop(builder, parts, cfg, q_d=parts.q0)
+    AddDualArmLoop(builder, parts, cfg, JointSetPoint(parts.q0))
     builder.Build()
+
+
+def test_set_points_are_frozen():
+    """A set point, once made, says one mode: its fields cannot be rebound."""
+    for set_point, field in ((WaypointSetPoint([]), "waypoints"), (ReferenceSetPoint(None), "reference"),
+                             (JointSetPoint(np.zeros(14)), "q_d")):
+        with pytest.raises(dataclasses.FrozenInstanceError):
+            setattr(set_point, field, None)
 
 
 def test_monitor_V_o_uses_the_gravity_estimates():
@@ -156,7 +176,7 @@ def test_monitor_V_o_uses_the_gravity_estimates():
         m = parts.config.object.mass
         builder = DiagramBuilder()
         cfg = dataclasses.replace(ControllerConfig(), object_mass_factor=factor)
-        loop = AddDualArmLoop(builder, parts, cfg, q_d=parts.q0, monitor_V_o=True, estimator=False)
+        loop = AddDualArmLoop(builder, parts, cfg, JointSetPoint(parts.q0), monitor_V_o=True, estimator=False)
         assert loop.estimator is None
         context = builder.Build().CreateDefaultContext()
         mon = loop.lyapunov

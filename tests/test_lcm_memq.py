@@ -34,15 +34,15 @@ from dualarm_drake.diagram.controller_diagram import (
     VELOCITY_ESTIMATED,
     WRENCH_MEASURED,
 )
-from dualarm_drake.diagram.loop import AddDualArmLoop, initial_task_state
+from dualarm_drake.diagram.loop import AddDualArmLoop, WaypointSetPoint, initial_task_state
 from dualarm_drake.station.station import MakeDualArmStation
 
 
 def _direct_run(scenario, duration):
     parts = MakeDualArmStation(scenario.station)
     builder = DiagramBuilder()
-    AddDualArmLoop(builder, parts, scenario.controller, clik_config=scenario.clik, waypoints=scenario.waypoints,
-                   initial_state=initial_task_state(parts), estimator=False, monitor=False)
+    AddDualArmLoop(builder, parts, scenario.controller, WaypointSetPoint(scenario.waypoints, initial_task_state(parts)),
+                   clik_config=scenario.clik, estimator=False, monitor=False)
     simulator = Simulator(builder.Build())
     simulator.AdvanceTo(duration)
     return parts.plant.GetPositions(parts.plant.GetMyContextFromRoot(simulator.get_context())).copy(), parts

@@ -27,7 +27,7 @@ from pydrake.systems.primitives import VectorLogSink
 
 from dualarm_drake.analysis.energy import LyapunovSeries, lyapunov_series
 from dualarm_drake.analysis.rest import RestReport, rest_conditions
-from dualarm_drake.diagram.loop import AddDualArmLoop
+from dualarm_drake.diagram.loop import AddDualArmLoop, JointSetPoint
 from dualarm_drake.math.grasp import internal_force_basis_dual
 from dualarm_drake.station.station import (
     MakeDualArmStation,
@@ -58,8 +58,9 @@ class RegulationLoop:
         self.estimate = object_estimate or object_estimate_from_station(self.parts)
         self.q_d0 = self.parts.q0.copy() if q_d is None else self._vec("q_d", q_d)
         builder = DiagramBuilder()
-        self.systems = AddDualArmLoop(builder, self.parts, self.config, q_d=self.q_d0, object_estimate=self.estimate,
-                                      estimator=False, monitor=False, measurement_offset=True)
+        self.systems = AddDualArmLoop(builder, self.parts, self.config, JointSetPoint(self.q_d0),
+                                      object_estimate=self.estimate, estimator=False, monitor=False,
+                                      measurement_offset=True)
         self.station = self.systems.station.diagram
         self.controller = self.systems.controller
         self.q_d_source = self.systems.q_d_source

@@ -13,7 +13,7 @@ from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import VectorLogSink
 
-from dualarm_drake.diagram.loop import AddDualArmLoop
+from dualarm_drake.diagram.loop import AddDualArmLoop, JointSetPoint
 from dualarm_drake.math.grasp import GraspGeometry
 from dualarm_drake.station.station import MakeDualArmStation, StationConfig, closed_chain_gap
 from dualarm_drake.systems.controller import ControllerConfig
@@ -63,7 +63,7 @@ def run_static_hold(
     parts = MakeDualArmStation(config or StationConfig())
     controller = controller or ControllerConfig(mode="pd")
     builder = DiagramBuilder()
-    AddDualArmLoop(builder, parts, controller, q_d=parts.q0, estimator=False, monitor=False)
+    AddDualArmLoop(builder, parts, controller, JointSetPoint(parts.q0), estimator=False, monitor=False)
     h_log = builder.AddSystem(VectorLogSink(12, log_period))
     x_log = builder.AddSystem(VectorLogSink(2 * parts.nq, log_period))
     builder.Connect(parts.get_h_output_port(), h_log.get_input_port())

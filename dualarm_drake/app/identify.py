@@ -33,7 +33,7 @@ from pydrake.systems.primitives import VectorLogSink
 from dualarm_drake.app.scenario import Scenario, ScenarioError, load_scenario, validate_scenario
 from dualarm_drake.diagram.clik_alone import run_clik
 from dualarm_drake.diagram.faults import AddDualArmLoopWithFaults
-from dualarm_drake.diagram.loop import initial_task_state
+from dualarm_drake.diagram.loop import WaypointSetPoint, initial_task_state
 from dualarm_drake.math.cooperative import grasp_poses_from_task
 from dualarm_drake.math.grasp import W_pinv_times
 from dualarm_drake.math.inertial import N_PARAMETERS, PARAMETER_NAMES
@@ -206,8 +206,8 @@ def run_identification(scenario: Scenario, excitation: ExcitationConfig | None =
     identifier = ObjectIdentifier(station.control_model, identification, period, theta_0, sigma_0)
     builder = DiagramBuilder()
     controller = replace(scenario.controller, inertia_feedforward=True)
-    loop, _ = AddDualArmLoopWithFaults(builder, station, controller, scenario.faults, clik_config=scenario.clik,
-                                       waypoints=waypoints, initial_state=x0, estimator=False, monitor=False,
+    loop, _ = AddDualArmLoopWithFaults(builder, station, controller, WaypointSetPoint(waypoints, x0), scenario.faults,
+                                       clik_config=scenario.clik, estimator=False, monitor=False,
                                        identifier=identifier)
     logger = builder.AddSystem(VectorLogSink(identifier.get_estimate_output_port().size(), log_period))
     builder.Connect(identifier.get_estimate_output_port(), logger.get_input_port())

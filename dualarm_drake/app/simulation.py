@@ -43,7 +43,7 @@ from dualarm_drake.app.monitoring import connect_safety_monitor, make_safety_mon
 from dualarm_drake.app.progress import RunProgress  # noqa: F401 (part of this module's API)
 from dualarm_drake.app.scenario import Scenario, ScenarioError, check_run_limits, validate_scenario
 from dualarm_drake.diagram.faults import AddDualArmLoopWithFaults, Faults
-from dualarm_drake.diagram.loop import DualArmLoop, initial_task_state
+from dualarm_drake.diagram.loop import DualArmLoop, JointSetPoint, WaypointSetPoint, initial_task_state
 from dualarm_drake.math.cooperative import CooperativeState, grasp_poses_from_task, rotation_angle
 from dualarm_drake.station.closed_chain_ik import UnreachableError, solve_grasp_configuration
 from dualarm_drake.station.station import MakeDualArmStation, closed_chain_gap
@@ -137,20 +137,20 @@ def build_closed_loop(scenario: Scenario, meshcat=None, analysis_systems: bool =
     station = MakeDualArmStation(scenario.station)
     builder = DiagramBuilder()
     x0 = initial_task_state(station)
-    source, set_point = dict(clik_config=scenario.clik, waypoints=scenario.waypoints, initial_state=x0), None
+    set_point, clik, held = WaypointSetPoint(scenario.waypoints, x0), scenario.clik, None
     if scenario.q_d is not None:  # a constant set point, no CLIK; the logs' reference: the task pose of q_d, held
         try:
-            source = dict(q_d=station.control_model.check_vector("q_d", scenario.q_d))
+            set_point, clik = JointSetPoint(station.control_model.check_vector("q_d", scenario.q_d)), None
         except ValueError as e:
             raise ScenarioError(str(e)) from None
-        set_point = builder.AddSystem(TaskSpaceReference(initial_task_state(station, source["q_d"]), []))
-    loop, faults = AddDualArmLoopWithFaults(builder, station, scenario.controller, scenario.faults, **source,
-                                            estimator=analysis_systems, monitor=analysis_systems)
-    if set_point is None:
+        held = builder.AddSystem(TaskSpaceReference(initial_task_state(station, set_point.q_d), []))
+    loop, faults = AddDualArmLoopWithFaults(builder, station, scenario.controller, set_point, scenario.faults,
+                                            clik_config=clik, estimator=analysis_systems, monitor=analysis_systems)
+    if held is None:
         check_waypoints_reachable(loop.reference, scenario, station)
     else:  # what the logs, the monitor and the summary compare the run with
-        set_point.set_name("reference")
-        loop.reference = set_point
+        held.set_name("reference")
+        loop.reference = held
     systems = {**loop.systems(), **faults.systems()}
     # The estimator and the monitor whose functions derive the logs: the loop's, or the same ones unwired.
     estimator = loop.estimator or InternalForceEstimator(station.control_model, loop.object_estimate)

@@ -47,7 +47,7 @@ from pydrake.multibody.plant import ExternallyAppliedSpatialForce
 from pydrake.systems.framework import BasicVector, InputPort, OutputPort
 from pydrake.systems.primitives import Saturation
 
-from dualarm_drake.diagram.loop import AddDualArmLoop
+from dualarm_drake.diagram.loop import AddDualArmLoop, SetPoint
 from dualarm_drake.framework.leaf_system import WitnessFreeLeafSystem
 from dualarm_drake.station.station import ObjectEstimate, object_estimate_from_station
 
@@ -340,14 +340,15 @@ def AddFaults(builder, station, config: FaultConfig, period: float) -> Faults:
     return faults
 
 
-def AddDualArmLoopWithFaults(builder, station, controller_config, faults_config: FaultConfig, **loop_kwargs):
+def AddDualArmLoopWithFaults(builder, station, controller_config, set_point: SetPoint, faults_config: FaultConfig,
+                             **loop_kwargs):
     """AddFaults, then AddDualArmLoop reading through them, then the station's
     connections: (DualArmLoop, Faults).  The object estimate carries the
     centre-of-mass error unless `object_estimate` is given."""
     faults = AddFaults(builder, station, faults_config, station.plant.time_step())
     if np.any(faults_config.object_com_error) and loop_kwargs.get("object_estimate") is None:
         loop_kwargs["object_estimate"] = faulty_object_estimate(station, faults_config)
-    loop = AddDualArmLoop(builder, station, controller_config, state_source=faults.state_source,
+    loop = AddDualArmLoop(builder, station, controller_config, set_point, state_source=faults.state_source,
                           h_source=faults.h_source, actuation_sink=faults.actuation_sink, **loop_kwargs)
     faults.connect(builder)
     return loop, faults

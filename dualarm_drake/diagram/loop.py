@@ -21,9 +21,9 @@ visualiser, disturbances):
 * the scenario's run: the reference from waypoints, the CLIK, the controller,
   the estimator and the monitor (app.simulation adds the loggers);
 * a constant set point (the static hold, the regulation loop of the stability
-  results): `q_d=` an array (qdot_d = 0), no CLIK;
-* the caller's own sources: `reference=` a reference system or a stacked
-  reference port (36) feeding the CLIK, or `q_d=` / `qdot_d=` output ports;
+  results): `JointSetPoint(q_d)` of an array (qdot_d = 0), no CLIK;
+* the caller's own sources: `ReferenceSetPoint` of a reference system or of a
+  stacked reference port (36) feeding the CLIK, or `JointSetPoint` of output ports;
 * the measurement path: `measurement_offset=True` puts a constant offset
   (zero at first) between the station's "h" and the controller's, through
   which a linearisation perturbs the wrist reading.
@@ -58,6 +58,39 @@ from dualarm_drake.systems.lyapunov import LyapunovMonitor
 from dualarm_drake.systems.object_identification import ObjectIdentifier
 from dualarm_drake.systems.reference import TaskSpaceReference
 from dualarm_drake.systems.reference_ports import REFERENCE_SIZE
+
+
+@dataclass(frozen=True)
+class WaypointSetPoint:
+    """The set point of a task through waypoints (a list of Waypoint): a
+    TaskSpaceReference from `initial_state` (default: the task state at
+    station.q0) through them feeds the CLIK."""
+
+    waypoints: list
+    initial_state: CooperativeState | None = None
+
+
+@dataclass(frozen=True)
+class ReferenceSetPoint:
+    """The caller's reference feeding the CLIK: a reference system not yet in the
+    builder (added by AddDualArmLoop, with a get_reference_output_port()) or a
+    stacked reference output port (36) already in it."""
+
+    reference: object
+
+
+@dataclass(frozen=True)
+class JointSetPoint:
+    """The controller's q_d and qdot_d straight, without a CLIK: each n1 + n2
+    numbers (a ConstantVectorSource is added) or an output port of that size;
+    qdot_d defaults to zeros."""
+
+    q_d: object
+    qdot_d: object = None
+
+
+#: What AddDualArmLoop's `set_point` may be.
+SetPoint = WaypointSetPoint | ReferenceSetPoint | JointSetPoint
 
 
 @dataclass(kw_only=True)
@@ -153,14 +186,10 @@ def AddDualArmLoop(
     builder,
     station: StationParts,
     controller_config: ControllerConfig,
+    set_point: SetPoint,
     *,
     clik_config: ClikConfig | None = None,
-    waypoints=None,
-    reference=None,
-    q_d=None,
-    qdot_d=None,
     object_estimate: ObjectEstimate | None = None,
-    initial_state: CooperativeState | None = None,
     q_d0=None,
     estimator: bool = True,
     monitor: bool = True,
@@ -173,16 +202,11 @@ def AddDualArmLoop(
 ) -> DualArmLoop:
     """Adds the station and its closed loop to `builder` (module docstring).
 
-    The set point comes from exactly one of
-      waypoints: a list of Waypoint; a TaskSpaceReference from `initial_state`
-        (default: the task state at station.q0) through them feeds the CLIK;
-      reference: a reference system not yet in the builder (added here, with a
-        get_reference_output_port()) or a stacked reference output port (36)
-        already in it; it feeds the CLIK;
-      q_d: a constant set point (n1 + n2 numbers, a ConstantVectorSource added
-        here) or an output port (n1 + n2); qdot_d likewise (default zeros).  No CLIK.
-    clik_config: the CLIK's (with waypoints or reference); q_d0 its initial
-      q_d (default station.q0).
+    set_point: its type says where the controller's set point comes from:
+      WaypointSetPoint / ReferenceSetPoint: a reference through the CLIK;
+      JointSetPoint: q_d and qdot_d straight to the controller, no CLIK.
+    clik_config: the CLIK's (needed with a reference, refused without);
+      q_d0 its initial q_d (default station.q0).
     object_estimate: the controller's (and the estimator's, the monitor's) model
       of the object; default: the station's exact one.
     estimator / monitor: add the InternalForceEstimator (fed by the station's
@@ -199,34 +223,40 @@ def AddDualArmLoop(
     identifier: an ObjectIdentifier (systems.object_identification) not yet in
       the builder, added here and fed what the controller reads ("h", "state").
 
-    Raises ValueError when the set-point arguments conflict."""
+    Raises TypeError for a set_point of another type, ValueError when clik_config
+    or q_d0 does not fit it or its values are malformed."""
     time_step = station.plant.time_step()
-    given = [name for name, value in (("waypoints", waypoints), ("reference", reference), ("q_d", q_d))
-             if value is not None]
-    if len(given) != 1:
-        raise ValueError(f"AddDualArmLoop: give exactly one of waypoints, reference or q_d (got {given or 'none'})")
-    with_clik = q_d is None
+    if not isinstance(set_point, (WaypointSetPoint, ReferenceSetPoint, JointSetPoint)):
+        raise TypeError("AddDualArmLoop: set_point must be a WaypointSetPoint, ReferenceSetPoint or JointSetPoint, "
+                        f"got {type(set_point).__name__}")
+    with_clik = not isinstance(set_point, JointSetPoint)
+    reference = q_d = qdot_d = None
     if with_clik:
         if clik_config is None:
-            raise ValueError(f"AddDualArmLoop: {given[0]} feeds a CLIK, so clik_config is needed")
-        if qdot_d is not None:
-            raise ValueError("AddDualArmLoop: qdot_d goes with q_d (the CLIK gives its own qdot_d)")
-        if isinstance(reference, OutputPort):
-            _check_vector_or_port("reference", reference, REFERENCE_SIZE)
+            raise ValueError(f"AddDualArmLoop: a {type(set_point).__name__} feeds a CLIK, so clik_config is needed")
+        if isinstance(set_point, ReferenceSetPoint):
+            reference = set_point.reference
+            if isinstance(reference, OutputPort):
+                _check_vector_or_port("reference", reference, REFERENCE_SIZE)
+            elif not hasattr(reference, "get_reference_output_port"):
+                raise TypeError("AddDualArmLoop: ReferenceSetPoint.reference must be a reference system (with a "
+                                f"get_reference_output_port()) or an output port, got {type(reference).__name__}")
     else:
-        for name, value in (("clik_config", clik_config), ("initial_state", initial_state), ("q_d0", q_d0)):
+        for name, value in (("clik_config", clik_config), ("q_d0", q_d0)):
             if value is not None:
-                raise ValueError(f"AddDualArmLoop: {name} is given but q_d is set: the loop has no CLIK")
+                raise ValueError(f"AddDualArmLoop: {name} is given but the set point is a JointSetPoint: "
+                                 "the loop has no CLIK")
         n = station.control_model.nq
-        q_d = _check_vector_or_port("q_d", q_d, n)
-        qdot_d = _check_vector_or_port("qdot_d", np.zeros(n) if qdot_d is None else qdot_d, n)
+        q_d = _check_vector_or_port("q_d", set_point.q_d, n)
+        qdot_d = _check_vector_or_port("qdot_d", np.zeros(n) if set_point.qdot_d is None else set_point.qdot_d, n)
     # The LeafSystems first (their constructors check their own arguments), so a
     # rejected call leaves the builder and the station untouched.
     estimate = object_estimate if object_estimate is not None else object_estimate_from_station(station)
     model = station.control_model
-    if waypoints is not None:
-        reference = TaskSpaceReference(initial_state if initial_state is not None else initial_task_state(station),
-                                       waypoints)
+    if isinstance(set_point, WaypointSetPoint):
+        initial = set_point.initial_state
+        reference = TaskSpaceReference(initial if initial is not None else initial_task_state(station),
+                                       set_point.waypoints)
     external_q_d = not with_clik and (isinstance(q_d, OutputPort) or isinstance(qdot_d, OutputPort))
     ctrl = MakeDualArmController(
         model, controller_config, estimate, clik_config=clik_config,

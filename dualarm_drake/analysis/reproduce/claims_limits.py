@@ -32,7 +32,7 @@ from dualarm_drake.analysis.reproduce.claims_square import scenario_sections, ur
 from dualarm_drake.analysis.reproduce.harness import Measurements, Row, state_at
 from dualarm_drake.analysis.rest import grasp_algebra
 from dualarm_drake.diagram.clik_alone import run_clik
-from dualarm_drake.diagram.loop import AddDualArmLoop
+from dualarm_drake.diagram.loop import AddDualArmLoop, WaypointSetPoint
 from dualarm_drake.math.cooperative import CooperativeReference, CooperativeState, grasp_poses_from_task
 from dualarm_drake.station.closed_chain_ik import solve_grasp_configuration
 from dualarm_drake.station.singularities import ur3e_singularity_measures
@@ -233,7 +233,7 @@ def transport_run(sections: dict, mode: str) -> dict:
     station = MakeDualArmStation(sections["station"])
     builder = DiagramBuilder()
     cfg = dataclasses.replace(sections["controller"], mode=mode)
-    loop = AddDualArmLoop(builder, station, cfg, clik_config=sections["clik"], waypoints=sections["waypoints"],
+    loop = AddDualArmLoop(builder, station, cfg, WaypointSetPoint(sections["waypoints"]), clik_config=sections["clik"],
                           estimator=False, monitor=False)
     sinks = {}
     for name, port in (("x", station.get_state_output_port()),

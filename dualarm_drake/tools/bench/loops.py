@@ -181,19 +181,19 @@ def build_partial_loop(scenario, stage):
     from pydrake.systems.framework import DiagramBuilder
     from pydrake.systems.primitives import ConstantVectorSource
 
-    from dualarm_drake.diagram.loop import AddDualArmLoop, initial_task_state
+    from dualarm_drake.diagram.loop import AddDualArmLoop, JointSetPoint, ReferenceSetPoint, initial_task_state
     from dualarm_drake.station.station import MakeDualArmStation
     from dualarm_drake.systems.reference import TaskSpaceReference
 
     station = MakeDualArmStation(scenario.station)
     builder = DiagramBuilder()
     if stage == "controller":
-        AddDualArmLoop(builder, station, scenario.controller, q_d=station.q0, estimator=False, monitor=False)
+        AddDualArmLoop(builder, station, scenario.controller, JointSetPoint(station.q0), estimator=False, monitor=False)
     elif stage == "clik":
         held = _reference_value(TaskSpaceReference(initial_task_state(station), []))
         source = builder.AddSystem(ConstantVectorSource(held))
-        AddDualArmLoop(builder, station, scenario.controller, clik_config=scenario.clik,
-                       reference=source.get_output_port(), estimator=False, monitor=False)
+        AddDualArmLoop(builder, station, scenario.controller, ReferenceSetPoint(source.get_output_port()),
+                       clik_config=scenario.clik, estimator=False, monitor=False)
     else:
         raise ValueError(f"stage must be 'controller' or 'clik', got {stage!r}")
     return builder.Build()
