@@ -395,14 +395,7 @@ class CooperativeState:
         return cls(p_a=p_a, R_a=R_a, p_r=p_r, p_r_a=p_r_a, R_r1=R_r1, R_1=R_W1)
 
 
-_STATE_FIELDS = (
-    ("p_a", (3,)),
-    ("R_a", (3, 3)),
-    ("p_r", (3,)),
-    ("p_r_a", (3,)),
-    ("R_r1", (3, 3)),
-    ("R_1", (3, 3)),
-)
+_STATE_FIELDS = (("p_a", (3,)), ("R_a", (3, 3)), ("p_r", (3,)), ("p_r_a", (3,)), ("R_r1", (3, 3)), ("R_1", (3, 3)))
 
 
 @dataclass(frozen=True, eq=False)
@@ -449,15 +442,8 @@ class CooperativeReference:
         )
 
 
-_REFERENCE_FIELDS = (
-    ("p_ad", (3,)),
-    ("R_ad", (3, 3)),
-    ("v_ad", (6,)),
-    ("p_rd_a", (3,)),
-    ("R_rd1", (3, 3)),
-    ("pdot_rd_a", (3,)),
-    ("omega_rd1", (3,)),
-)
+_REFERENCE_FIELDS = (("p_ad", (3,)), ("R_ad", (3, 3)), ("v_ad", (6,)), ("p_rd_a", (3,)), ("R_rd1", (3, 3)),
+                     ("pdot_rd_a", (3,)), ("omega_rd1", (3,)))
 
 
 def _check_state_ref(state, ref):
