@@ -238,7 +238,7 @@ def run_scenario_to_dir(scenario, out_dir, progress: bool = False, overwrite: bo
     begin = time.perf_counter()
     stream = stream or sys.stderr
     check_out_dir(out_dir, overwrite)
-    warnings = validate_scenario(scenario)  # build_closed_loop validates it again
+    warnings = validate_scenario(scenario)
     meshcat = None
     if scenario.replay:
         meshcat = recording_meshcat()

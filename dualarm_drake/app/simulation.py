@@ -39,13 +39,20 @@ from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import Multiplexer, VectorLogSink
 
 from dualarm_drake.app.derived_logs import CHANNEL_ORDER, RAW_ONLY, LogDerivation, first_step_reading
-from dualarm_drake.app.monitoring import connect_safety_monitor, make_safety_monitor, monitor_metrics, runtime_checks
+from dualarm_drake.app.monitoring import monitor_metrics, runtime_checks
 from dualarm_drake.app.progress import RunProgress  # noqa: F401 (part of this module's API)
-from dualarm_drake.app.scenario import Scenario, ScenarioError, check_run_limits, validate_scenario
+from dualarm_drake.app.scenario import Scenario, ScenarioError, check_run_limits
 from dualarm_drake.diagram.faults import AddDualArmLoopWithFaults, Faults
-from dualarm_drake.diagram.loop import DualArmLoop, JointSetPoint, WaypointSetPoint, initial_task_state
-from dualarm_drake.math.cooperative import CooperativeState, grasp_poses_from_task, rotation_angle
-from dualarm_drake.station.closed_chain_ik import UnreachableError, solve_grasp_configuration
+from dualarm_drake.diagram.loop import (
+    ConnectSafetyMonitor,
+    DualArmLoop,
+    JointSetPoint,
+    UnreachableWaypoint,
+    WaypointSetPoint,
+    check_waypoints_reachable,
+    initial_task_state,
+)
+from dualarm_drake.math.cooperative import CooperativeState, rotation_angle
 from dualarm_drake.station.station import MakeDualArmStation, closed_chain_gap
 from dualarm_drake.systems.estimator import InternalForceEstimator
 from dualarm_drake.systems.lyapunov import LyapunovMonitor
@@ -101,28 +108,12 @@ class ClosedLoop:
     derivation: LogDerivation = None  # the derived columns of the logs (from the raw samples)
 
 
-def check_waypoints_reachable(reference: TaskSpaceReference, scenario: Scenario, station) -> None:
-    """Solves the closed chain at every waypoint, so an unreachable waypoint is
-    reported before the run, by index and name."""
-    from pydrake.math import RigidTransform, RotationMatrix
-
-    q_seed = station.q0
-    for i, (wp, t) in enumerate(zip(scenario.waypoints, reference.waypoint_times()[1:])):
-        ref = reference.reference_at(t)
-        (p1, R1), (p2, R2) = grasp_poses_from_task(ref.p_ad, ref.R_ad, ref.p_rd_a, ref.R_rd1)
-        X1 = RigidTransform(RotationMatrix(R1), p1)
-        X2 = RigidTransform(RotationMatrix(R2), p2)
-        try:
-            q_seed = solve_grasp_configuration(station.control_model, X1, X2, seeds=[q_seed, station.q0])
-        except UnreachableError as e:
-            label = f"waypoints[{i}]" + (f" '{wp.name}'" if wp.name else "")
-            raise ScenarioError(f"{label} is unreachable: {e}") from None
-
-
 def build_closed_loop(scenario: Scenario, meshcat=None, analysis_systems: bool = False) -> ClosedLoop:
-    """The scenario's closed loop (`AddDualArmLoop` from its waypoints) with one
-    logger for every signal of `logged_ports`, and a Meshcat visualiser if
-    `meshcat` is given.
+    """The closed loop of a scenario that its caller has validated (`validate_scenario`,
+    once): `AddDualArmLoop` from its waypoints, one logger for every signal of
+    `logged_ports`, and a Meshcat visualiser if `meshcat` is given.  What only the
+    station can tell is checked here (ScenarioError): the size of q_d and that
+    every waypoint is reachable.
 
     analysis_systems: also wire the InternalForceEstimator and the
     LyapunovMonitor into the diagram (their ports then read the running loop:
@@ -133,7 +124,7 @@ def build_closed_loop(scenario: Scenario, meshcat=None, analysis_systems: bool =
     system still costs the Simulator's per-step queries: about 1 us a tick
     each since framework.leaf_system.WitnessFreeLeafSystem; before it, the
     two together were 2-2.7 % of the transport loop's time.)"""
-    validate_scenario(scenario)
+    runtime_monitor = runtime_checks(scenario.monitors)  # the safety monitor in the diagram, not only in the logs
     station = MakeDualArmStation(scenario.station)
     builder = DiagramBuilder()
     x0 = initial_task_state(station)
@@ -146,20 +137,25 @@ def build_closed_loop(scenario: Scenario, meshcat=None, analysis_systems: bool =
         held = builder.AddSystem(TaskSpaceReference(initial_task_state(station, set_point.q_d), []))
     loop, faults = AddDualArmLoopWithFaults(builder, station, scenario.controller, set_point, scenario.faults,
                                             clik_config=clik, estimator=analysis_systems, monitor=analysis_systems)
+    systems = {**loop.systems(), **faults.systems()}
+    # The monitors and the estimator whose functions derive the logs: the loop's, or the same ones unwired.
+    monitor = (SafetyMonitor.ForStation(station, scenario.monitors, scenario.log_period)
+               if scenario.monitors.enabled else None)
+    lyapunov = loop.lyapunov or LyapunovMonitor.ForController(station.plant, scenario.controller)
+    estimator = loop.estimator or InternalForceEstimator(station.control_model, loop.object_estimate)
+    if runtime_monitor:
+        runtime_monitor = ConnectSafetyMonitor(builder, monitor, loop)
+        systems["safety_monitor"] = monitor
+    else:
+        runtime_monitor = None
     if held is None:
-        check_waypoints_reachable(loop.reference, scenario, station)
+        try:
+            check_waypoints_reachable(station, loop.reference, scenario.waypoints)
+        except UnreachableWaypoint as e:
+            raise ScenarioError(str(e)) from None
     else:  # what the logs, the monitor and the summary compare the run with
         held.set_name("reference")
         loop.reference = held
-    systems = {**loop.systems(), **faults.systems()}
-    # The estimator and the monitor whose functions derive the logs: the loop's, or the same ones unwired.
-    estimator = loop.estimator or InternalForceEstimator(station.control_model, loop.object_estimate)
-    lyapunov = loop.lyapunov or LyapunovMonitor.ForController(station.plant, scenario.controller)
-    monitor = make_safety_monitor(scenario, loop)  # its signals_at derives the logged signals
-    runtime_monitor = None
-    if monitor is not None and runtime_checks(scenario.monitors):
-        runtime_monitor = connect_safety_monitor(builder, monitor, loop)
-        systems["safety_monitor"] = monitor
 
     # One logger for all the logged signals, through a Multiplexer: one publish
     # event per log sample instead of one per signal (the signals evaluated are

@@ -27,7 +27,7 @@ import numpy as np
 import dualarm_drake
 from dualarm_drake.analysis.fault_response import bias_offset, force_loop_bound, grasp_V_dual, noise_sigmas
 from dualarm_drake.analysis.monitors import saturated_samples
-from dualarm_drake.app.scenario import load_scenario
+from dualarm_drake.app.scenario import load_scenario, validate_scenario
 from dualarm_drake.app.simulation import SimulationFailed, build_closed_loop, run_closed_loop
 
 DURATION = 1.5  # s of each run
@@ -112,6 +112,7 @@ def scenario_for(case: Case, duration: float = DURATION):
         setattr(sc.faults, k, v)
     if case.log_period:
         sc.log_period = case.log_period
+    validate_scenario(sc)
     return sc
 
 

@@ -45,11 +45,13 @@ event stored; every periodic event costs the 1 kHz loop about 2 % of its time
 from dataclasses import dataclass
 
 import numpy as np
+from pydrake.math import RigidTransform, RotationMatrix
 from pydrake.systems.framework import OutputPort
 from pydrake.systems.primitives import Adder, ConstantVectorSource, Multiplexer, ZeroOrderHold
 
 from dualarm_drake.diagram.controller_diagram import DualArmController, MakeDualArmController
-from dualarm_drake.math.cooperative import CooperativeState
+from dualarm_drake.math.cooperative import CooperativeState, grasp_poses_from_task
+from dualarm_drake.station.closed_chain_ik import UnreachableError, solve_grasp_configuration
 from dualarm_drake.station.station import ObjectEstimate, StationParts, object_estimate_from_station
 from dualarm_drake.systems.clik import ClikConfig, ClikIntegrator
 from dualarm_drake.systems.controller import ControllerConfig, KinetostaticFilterController
@@ -58,6 +60,7 @@ from dualarm_drake.systems.lyapunov import LyapunovMonitor
 from dualarm_drake.systems.object_identification import ObjectIdentifier
 from dualarm_drake.systems.reference import TaskSpaceReference
 from dualarm_drake.systems.reference_ports import REFERENCE_SIZE
+from dualarm_drake.systems.safety_monitor import SafetyMonitor
 
 
 @dataclass(frozen=True)
@@ -142,6 +145,37 @@ def initial_task_state(station: StationParts, q=None) -> CooperativeState:
     return CooperativeState.from_grasp_poses(
         kin.X_WG1.translation(), kin.X_WG1.rotation().matrix(), kin.X_WG2.translation(), kin.X_WG2.rotation().matrix()
     )
+
+
+class UnreachableWaypoint(ValueError):
+    """A waypoint whose task pose the closed chain cannot reach (`check_waypoints_reachable`)."""
+
+
+def check_waypoints_reachable(station: StationParts, reference: TaskSpaceReference, waypoints) -> None:
+    """Solves the closed chain at the pose of `reference` (made from `waypoints`) at the end of every
+    waypoint, each from the previous solution, so that an unreachable waypoint is reported before a
+    run, by index and name (UnreachableWaypoint)."""
+    q_seed = station.q0
+    for i, (wp, t) in enumerate(zip(waypoints, reference.waypoint_times()[1:])):
+        ref = reference.reference_at(t)
+        (p1, R1), (p2, R2) = grasp_poses_from_task(ref.p_ad, ref.R_ad, ref.p_rd_a, ref.R_rd1)
+        X1 = RigidTransform(RotationMatrix(R1), p1)
+        X2 = RigidTransform(RotationMatrix(R2), p2)
+        try:
+            q_seed = solve_grasp_configuration(station.control_model, X1, X2, seeds=[q_seed, station.q0])
+        except UnreachableError as e:
+            label = f"waypoints[{i}]" + (f" '{wp.name}'" if wp.name else "")
+            raise UnreachableWaypoint(f"{label} is unreachable: {e}") from None
+
+
+def ConnectSafetyMonitor(builder, monitor: SafetyMonitor, loop: DualArmLoop) -> SafetyMonitor:
+    """Adds `monitor` to `builder` on the station's state and wrist reading and the loop's
+    reference (the controller diagram's "reference.reference"); returns it."""
+    builder.AddSystem(monitor)
+    builder.Connect(loop.station.get_state_output_port(), monitor.get_state_input_port())
+    builder.Connect(loop.station.get_h_output_port(), monitor.get_h_input_port())
+    builder.Connect(loop.output("reference.reference"), monitor.get_reference_input_port())
+    return monitor
 
 
 def _check_vector_or_port(name, value, size):

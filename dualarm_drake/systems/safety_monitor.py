@@ -190,6 +190,17 @@ class SafetyMonitor(WitnessFreeLeafSystem):
         # context the controller reads at the same tick, so the wrist reading is the controller's cached one.
         self.DeclarePeriodicUnrestrictedUpdateEvent(period, 0.0, self._update)
 
+    @classmethod
+    def ForStation(cls, station, config: MonitorConfig, log_period: float) -> "SafetyMonitor":
+        """The monitor of `config` on `station` (a StationParts: its control model and the task
+        frames' X_T1T2), named "safety_monitor", checking once per log sample (check_period
+        None), every plant step (0) or every check_period seconds."""
+        check_period = config.check_period
+        period = log_period if check_period is None else check_period or station.plant.time_step()
+        monitor = cls(station.control_model, station.X_OT1.inverse() @ station.X_OT2, config, period)
+        monitor.set_name("safety_monitor")
+        return monitor
+
     def get_state_input_port(self):
         return self.GetInputPort("state")
 
