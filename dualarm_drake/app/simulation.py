@@ -39,13 +39,20 @@ from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import Multiplexer, VectorLogSink
 
 from dualarm_drake.app.derived_logs import CHANNEL_ORDER, RAW_ONLY, LogDerivation, first_step_reading
-from dualarm_drake.app.monitoring import connect_safety_monitor, make_safety_monitor, monitor_metrics, runtime_checks
+from dualarm_drake.app.monitoring import monitor_metrics, runtime_checks
 from dualarm_drake.app.progress import RunProgress  # noqa: F401 (part of this module's API)
-from dualarm_drake.app.scenario import Scenario, ScenarioError, check_run_limits, validate_scenario
+from dualarm_drake.app.scenario import Scenario, ScenarioError, check_run_limits
 from dualarm_drake.diagram.faults import AddDualArmLoopWithFaults, Faults
-from dualarm_drake.diagram.loop import DualArmLoop, initial_task_state
-from dualarm_drake.math.cooperative import CooperativeState, grasp_poses_from_task
-from dualarm_drake.station.closed_chain_ik import UnreachableError, solve_grasp_configuration
+from dualarm_drake.diagram.loop import (
+    ConnectSafetyMonitor,
+    DualArmLoop,
+    JointSetPoint,
+    UnreachableWaypoint,
+    WaypointSetPoint,
+    check_waypoints_reachable,
+    initial_task_state,
+)
+from dualarm_drake.math.cooperative import CooperativeState, rotation_angle
 from dualarm_drake.station.station import MakeDualArmStation, closed_chain_gap
 from dualarm_drake.systems.estimator import InternalForceEstimator
 from dualarm_drake.systems.lyapunov import LyapunovMonitor
@@ -62,12 +69,12 @@ def logged_ports(loop: DualArmLoop) -> list:
     monitor's signals, the CLIK's and the controller's sigma_min and damped) are
     derived from these after the run (`LogDerivation`).  A loop without a CLIK
     (a constant q_d) logs no "e"; its reference is the task pose of q_d (`build_closed_loop`)."""
-    parts, out = loop.parts, loop.output  # the controller diagram's exported ports
+    station, out = loop.station, loop.output  # the controller diagram's exported ports
     ports = [
-        ("x", parts.get_state_output_port()),
+        ("x", station.get_state_output_port()),
         # The wrist sensor's inputs beside x (sampled by the plant): h follows from them.
-        ("generalized_acceleration", parts.get_generalized_acceleration_output_port()),
-        ("net_actuation", parts.get_net_actuation_output_port()),
+        ("generalized_acceleration", station.get_generalized_acceleration_output_port()),
+        ("net_actuation", station.get_net_actuation_output_port()),
         ("q_d", out("q_d")),
         ("qdot_d", out("qdot_d")),
     ]
@@ -95,34 +102,18 @@ class ClosedLoop:
     meshcat: object = None
     visualizer: object = None
     log_slices: dict = None  # raw log name -> rows of loggers["all"]'s samples
-    loop: DualArmLoop = None  # the systems of the loop (diagram.loop.AddDualArmLoop)
+    dual_arm_loop: DualArmLoop = None  # the systems of the loop (diagram.loop.AddDualArmLoop)
     faults: Faults = None  # the fault systems (diagram.faults), none for a fault-free scenario
     safety_monitor: SafetyMonitor = None  # the run-time monitor in the diagram (`monitoring.runtime_checks`), else None
     derivation: LogDerivation = None  # the derived columns of the logs (from the raw samples)
 
 
-def check_waypoints_reachable(reference: TaskSpaceReference, scenario: Scenario, station) -> None:
-    """Solves the closed chain at every waypoint, so an unreachable waypoint is
-    reported before the run, by index and name."""
-    from pydrake.math import RigidTransform, RotationMatrix
-
-    q_seed = station.q0
-    for i, (wp, t) in enumerate(zip(scenario.waypoints, reference.waypoint_times()[1:])):
-        ref = reference.reference_at(t)
-        (p1, R1), (p2, R2) = grasp_poses_from_task(ref.p_ad, ref.R_ad, ref.p_rd_a, ref.R_rd1)
-        X1 = RigidTransform(RotationMatrix(R1), p1)
-        X2 = RigidTransform(RotationMatrix(R2), p2)
-        try:
-            q_seed = solve_grasp_configuration(station.control_model, X1, X2, seeds=[q_seed, station.q0])
-        except UnreachableError as e:
-            label = f"waypoints[{i}]" + (f" '{wp.name}'" if wp.name else "")
-            raise ScenarioError(f"{label} is unreachable: {e}") from None
-
-
 def build_closed_loop(scenario: Scenario, meshcat=None, analysis_systems: bool = False) -> ClosedLoop:
-    """The scenario's closed loop (`AddDualArmLoop` from its waypoints) with one
-    logger for every signal of `logged_ports`, and a Meshcat visualiser if
-    `meshcat` is given.
+    """The closed loop of a scenario that its caller has validated (`validate_scenario`,
+    once): `AddDualArmLoop` from its waypoints, one logger for every signal of
+    `logged_ports`, and a Meshcat visualiser if `meshcat` is given.  What only the
+    station can tell is checked here (ScenarioError): the size of q_d and that
+    every waypoint is reachable.
 
     analysis_systems: also wire the InternalForceEstimator and the
     LyapunovMonitor into the diagram (their ports then read the running loop:
@@ -133,33 +124,38 @@ def build_closed_loop(scenario: Scenario, meshcat=None, analysis_systems: bool =
     system still costs the Simulator's per-step queries: about 1 us a tick
     each since framework.leaf_system.WitnessFreeLeafSystem; before it, the
     two together were 2-2.7 % of the transport loop's time.)"""
-    validate_scenario(scenario)
+    runtime_monitor = runtime_checks(scenario.monitors)  # the safety monitor in the diagram, not only in the logs
     station = MakeDualArmStation(scenario.station)
     builder = DiagramBuilder()
     x0 = initial_task_state(station)
-    source, set_point = dict(clik_config=scenario.clik, waypoints=scenario.waypoints, initial_state=x0), None
+    set_point, clik, held = WaypointSetPoint(scenario.waypoints, x0), scenario.clik, None
     if scenario.q_d is not None:  # a constant set point, no CLIK; the logs' reference: the task pose of q_d, held
         try:
-            source = dict(q_d=station.control_model.check_vector("q_d", scenario.q_d))
+            set_point, clik = JointSetPoint(station.control_model.check_vector("q_d", scenario.q_d)), None
         except ValueError as e:
             raise ScenarioError(str(e)) from None
-        set_point = builder.AddSystem(TaskSpaceReference(initial_task_state(station, source["q_d"]), []))
-    loop, faults = AddDualArmLoopWithFaults(builder, station, scenario.controller, scenario.faults, **source,
-                                            estimator=analysis_systems, monitor=analysis_systems)
-    if set_point is None:
-        check_waypoints_reachable(loop.reference, scenario, station)
-    else:  # what the logs, the monitor and the summary compare the run with
-        set_point.set_name("reference")
-        loop.reference = set_point
+        held = builder.AddSystem(TaskSpaceReference(initial_task_state(station, set_point.q_d), []))
+    loop, faults = AddDualArmLoopWithFaults(builder, station, scenario.controller, set_point, scenario.faults,
+                                            clik_config=clik, estimator=analysis_systems, monitor=analysis_systems)
     systems = {**loop.systems(), **faults.systems()}
-    # The estimator and the monitor whose functions derive the logs: the loop's, or the same ones unwired.
-    estimator = loop.estimator or InternalForceEstimator(station.control_model, loop.object_estimate)
+    # The monitors and the estimator whose functions derive the logs: the loop's, or the same ones unwired.
+    monitor = (SafetyMonitor.ForStation(station, scenario.monitors, scenario.log_period)
+               if scenario.monitors.enabled else None)
     lyapunov = loop.lyapunov or LyapunovMonitor.ForController(station.plant, scenario.controller)
-    monitor = make_safety_monitor(scenario, loop)  # its signals_at derives the logged signals
-    runtime_monitor = None
-    if monitor is not None and runtime_checks(scenario.monitors):
-        runtime_monitor = connect_safety_monitor(builder, monitor, loop)
+    estimator = loop.estimator or InternalForceEstimator(station.control_model, loop.object_estimate)
+    if runtime_monitor:
+        runtime_monitor = ConnectSafetyMonitor(builder, monitor, loop)
         systems["safety_monitor"] = monitor
+    else:
+        runtime_monitor = None
+    if held is None:
+        try:
+            check_waypoints_reachable(station, loop.reference, scenario.waypoints)
+        except UnreachableWaypoint as e:
+            raise ScenarioError(str(e)) from None
+    else:  # what the logs, the monitor and the summary compare the run with
+        held.set_name("reference")
+        loop.reference = held
 
     # One logger for all the logged signals, through a Multiplexer: one publish
     # event per log sample instead of one per signal (the signals evaluated are
@@ -444,9 +440,9 @@ def compute_metrics(loop: ClosedLoop, logs: dict, gap: float):
         )
         p_a[k], p_r_a[k], R_a[k], R_r1[k] = s.p_a, s.p_r_a, s.R_a.reshape(9), s.R_r1.reshape(9)
         pos_err[k] = np.linalg.norm(logs["p_ad"][k] - s.p_a)
-        rot_err[k] = _angle(logs["R_ad"][k].reshape(3, 3).T @ s.R_a)
+        rot_err[k] = rotation_angle(logs["R_ad"][k].reshape(3, 3).T @ s.R_a)
         rel_pos_err[k] = np.linalg.norm(logs["p_rd_a"][k] - s.p_r_a)
-        rel_rot_err[k] = _angle(logs["R_rd1"][k].reshape(3, 3).T @ s.R_r1)
+        rel_rot_err[k] = rotation_angle(logs["R_rd1"][k].reshape(3, 3).T @ s.R_r1)
     measured = t >= logs["measured_from"][0]
     h_int = logs["h_int"][measured]
     tau, tau_c = logs["tau"], logs["tau_commanded"]
@@ -473,12 +469,3 @@ def compute_metrics(loop: ClosedLoop, logs: dict, gap: float):
         "p_a": p_a, "R_a": R_a, "p_r_a": p_r_a, "R_r1": R_r1,
     }
 
-
-def _angle(R) -> float:
-    """The rotation angle of R (rad, in [0, pi]): atan2 of sin = |vee(R - R^T)| / 2
-    and cos = (trace R - 1) / 2, accurate also for small angles (arccos alone
-    loses half the digits there)."""
-    R = np.asarray(R, dtype=float)
-    s = 0.5 * np.linalg.norm([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])
-    c = (np.trace(R) - 1.0) / 2
-    return float(np.arctan2(s, c))

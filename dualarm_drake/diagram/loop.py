@@ -21,9 +21,9 @@ visualiser, disturbances):
 * the scenario's run: the reference from waypoints, the CLIK, the controller,
   the estimator and the monitor (app.simulation adds the loggers);
 * a constant set point (the static hold, the regulation loop of the stability
-  results): `q_d=` an array (qdot_d = 0), no CLIK;
-* the caller's own sources: `reference=` a reference system or a stacked
-  reference port (36) feeding the CLIK, or `q_d=` / `qdot_d=` output ports;
+  results): `JointSetPoint(q_d)` of an array (qdot_d = 0), no CLIK;
+* the caller's own sources: `ReferenceSetPoint` of a reference system or of a
+  stacked reference port (36) feeding the CLIK, or `JointSetPoint` of output ports;
 * the measurement path: `measurement_offset=True` puts a constant offset
   (zero at first) between the station's "h" and the controller's, through
   which a linearisation perturbs the wrist reading.
@@ -45,11 +45,13 @@ event stored; every periodic event costs the 1 kHz loop about 2 % of its time
 from dataclasses import dataclass
 
 import numpy as np
+from pydrake.math import RigidTransform, RotationMatrix
 from pydrake.systems.framework import OutputPort
 from pydrake.systems.primitives import Adder, ConstantVectorSource, Multiplexer, ZeroOrderHold
 
 from dualarm_drake.diagram.controller_diagram import DualArmController, MakeDualArmController
-from dualarm_drake.math.cooperative import CooperativeState
+from dualarm_drake.math.cooperative import CooperativeState, grasp_poses_from_task
+from dualarm_drake.station.closed_chain_ik import UnreachableError, solve_grasp_configuration
 from dualarm_drake.station.station import ObjectEstimate, StationParts, object_estimate_from_station
 from dualarm_drake.systems.clik import ClikConfig, ClikIntegrator
 from dualarm_drake.systems.controller import ControllerConfig, KinetostaticFilterController
@@ -58,6 +60,40 @@ from dualarm_drake.systems.lyapunov import LyapunovMonitor
 from dualarm_drake.systems.object_identification import ObjectIdentifier
 from dualarm_drake.systems.reference import TaskSpaceReference
 from dualarm_drake.systems.reference_ports import REFERENCE_SIZE
+from dualarm_drake.systems.safety_monitor import SafetyMonitor
+
+
+@dataclass(frozen=True)
+class WaypointSetPoint:
+    """The set point of a task through waypoints (a list of Waypoint): a
+    TaskSpaceReference from `initial_state` (default: the task state at
+    station.q0) through them feeds the CLIK."""
+
+    waypoints: list
+    initial_state: CooperativeState | None = None
+
+
+@dataclass(frozen=True)
+class ReferenceSetPoint:
+    """The caller's reference feeding the CLIK: a reference system not yet in the
+    builder (added by AddDualArmLoop, with a get_reference_output_port()) or a
+    stacked reference output port (36) already in it."""
+
+    reference: object
+
+
+@dataclass(frozen=True)
+class JointSetPoint:
+    """The controller's q_d and qdot_d straight, without a CLIK: each n1 + n2
+    numbers (a ConstantVectorSource is added) or an output port of that size;
+    qdot_d defaults to zeros."""
+
+    q_d: object
+    qdot_d: object = None
+
+
+#: What AddDualArmLoop's `set_point` may be.
+SetPoint = WaypointSetPoint | ReferenceSetPoint | JointSetPoint
 
 
 @dataclass(kw_only=True)
@@ -65,8 +101,7 @@ class DualArmLoop:
     """The systems AddDualArmLoop added (None where the loop has none) and the
     ports the controller reads its set point and its wrist reading from."""
 
-    station: object  # the station diagram as added (its ports: the StationParts accessors)
-    parts: StationParts
+    station: StationParts  # its diagram is in the builder; its ports: the StationParts accessors
     controller_diagram: DualArmController  # the controller as its own diagram (diagram.controller_diagram)
     controller: KinetostaticFilterController  # in controller_diagram, as the set point's systems below
     q_d: OutputPort  # the controller diagram's "q_d": what its law (and the monitor) reads
@@ -95,10 +130,10 @@ class DualArmLoop:
     def systems(self) -> dict:
         """name -> system, for the systems of the loop that are present (the controller
         diagram's leaves by their own names, the diagram as "controller_diagram")."""
-        names = ("station", "reference", "clik", "q_d_source", "qdot_d_source", "controller", "qdot_d_mux",
+        names = ("reference", "clik", "q_d_source", "qdot_d_source", "controller", "qdot_d_mux",
                  "qdot_d_valid", "qdot_d_history", "estimator", "lyapunov", "identifier", "h_offset", "h_reading")
         found = {name: getattr(self, name) for name in names if getattr(self, name) is not None}
-        return {**found, "controller_diagram": self.controller_diagram.diagram}
+        return {"station": self.station.diagram, **found, "controller_diagram": self.controller_diagram.diagram}
 
 
 def initial_task_state(station: StationParts, q=None) -> CooperativeState:
@@ -110,6 +145,37 @@ def initial_task_state(station: StationParts, q=None) -> CooperativeState:
     return CooperativeState.from_grasp_poses(
         kin.X_WG1.translation(), kin.X_WG1.rotation().matrix(), kin.X_WG2.translation(), kin.X_WG2.rotation().matrix()
     )
+
+
+class UnreachableWaypoint(ValueError):
+    """A waypoint whose task pose the closed chain cannot reach (`check_waypoints_reachable`)."""
+
+
+def check_waypoints_reachable(station: StationParts, reference: TaskSpaceReference, waypoints) -> None:
+    """Solves the closed chain at the pose of `reference` (made from `waypoints`) at the end of every
+    waypoint, each from the previous solution, so that an unreachable waypoint is reported before a
+    run, by index and name (UnreachableWaypoint)."""
+    q_seed = station.q0
+    for i, (wp, t) in enumerate(zip(waypoints, reference.waypoint_times()[1:])):
+        ref = reference.reference_at(t)
+        (p1, R1), (p2, R2) = grasp_poses_from_task(ref.p_ad, ref.R_ad, ref.p_rd_a, ref.R_rd1)
+        X1 = RigidTransform(RotationMatrix(R1), p1)
+        X2 = RigidTransform(RotationMatrix(R2), p2)
+        try:
+            q_seed = solve_grasp_configuration(station.control_model, X1, X2, seeds=[q_seed, station.q0])
+        except UnreachableError as e:
+            label = f"waypoints[{i}]" + (f" '{wp.name}'" if wp.name else "")
+            raise UnreachableWaypoint(f"{label} is unreachable: {e}") from None
+
+
+def ConnectSafetyMonitor(builder, monitor: SafetyMonitor, loop: DualArmLoop) -> SafetyMonitor:
+    """Adds `monitor` to `builder` on the station's state and wrist reading and the loop's
+    reference (the controller diagram's "reference.reference"); returns it."""
+    builder.AddSystem(monitor)
+    builder.Connect(loop.station.get_state_output_port(), monitor.get_state_input_port())
+    builder.Connect(loop.station.get_h_output_port(), monitor.get_h_input_port())
+    builder.Connect(loop.output("reference.reference"), monitor.get_reference_input_port())
+    return monitor
 
 
 def _check_vector_or_port(name, value, size):
@@ -154,14 +220,10 @@ def AddDualArmLoop(
     builder,
     station: StationParts,
     controller_config: ControllerConfig,
+    set_point: SetPoint,
     *,
     clik_config: ClikConfig | None = None,
-    waypoints=None,
-    reference=None,
-    q_d=None,
-    qdot_d=None,
     object_estimate: ObjectEstimate | None = None,
-    initial_state: CooperativeState | None = None,
     q_d0=None,
     estimator: bool = True,
     monitor: bool = True,
@@ -174,16 +236,11 @@ def AddDualArmLoop(
 ) -> DualArmLoop:
     """Adds the station and its closed loop to `builder` (module docstring).
 
-    The set point comes from exactly one of
-      waypoints: a list of Waypoint; a TaskSpaceReference from `initial_state`
-        (default: the task state at station.q0) through them feeds the CLIK;
-      reference: a reference system not yet in the builder (added here, with a
-        get_reference_output_port()) or a stacked reference output port (36)
-        already in it; it feeds the CLIK;
-      q_d: a constant set point (n1 + n2 numbers, a ConstantVectorSource added
-        here) or an output port (n1 + n2); qdot_d likewise (default zeros).  No CLIK.
-    clik_config: the CLIK's (with waypoints or reference); q_d0 its initial
-      q_d (default station.q0).
+    set_point: its type says where the controller's set point comes from:
+      WaypointSetPoint / ReferenceSetPoint: a reference through the CLIK;
+      JointSetPoint: q_d and qdot_d straight to the controller, no CLIK.
+    clik_config: the CLIK's (needed with a reference, refused without);
+      q_d0 its initial q_d (default station.q0).
     object_estimate: the controller's (and the estimator's, the monitor's) model
       of the object; default: the station's exact one.
     estimator / monitor: add the InternalForceEstimator (fed by the station's
@@ -200,34 +257,40 @@ def AddDualArmLoop(
     identifier: an ObjectIdentifier (systems.object_identification) not yet in
       the builder, added here and fed what the controller reads ("h", "state").
 
-    Raises ValueError when the set-point arguments conflict."""
+    Raises TypeError for a set_point of another type, ValueError when clik_config
+    or q_d0 does not fit it or its values are malformed."""
     time_step = station.plant.time_step()
-    given = [name for name, value in (("waypoints", waypoints), ("reference", reference), ("q_d", q_d))
-             if value is not None]
-    if len(given) != 1:
-        raise ValueError(f"AddDualArmLoop: give exactly one of waypoints, reference or q_d (got {given or 'none'})")
-    with_clik = q_d is None
+    if not isinstance(set_point, (WaypointSetPoint, ReferenceSetPoint, JointSetPoint)):
+        raise TypeError("AddDualArmLoop: set_point must be a WaypointSetPoint, ReferenceSetPoint or JointSetPoint, "
+                        f"got {type(set_point).__name__}")
+    with_clik = not isinstance(set_point, JointSetPoint)
+    reference = q_d = qdot_d = None
     if with_clik:
         if clik_config is None:
-            raise ValueError(f"AddDualArmLoop: {given[0]} feeds a CLIK, so clik_config is needed")
-        if qdot_d is not None:
-            raise ValueError("AddDualArmLoop: qdot_d goes with q_d (the CLIK gives its own qdot_d)")
-        if isinstance(reference, OutputPort):
-            _check_vector_or_port("reference", reference, REFERENCE_SIZE)
+            raise ValueError(f"AddDualArmLoop: a {type(set_point).__name__} feeds a CLIK, so clik_config is needed")
+        if isinstance(set_point, ReferenceSetPoint):
+            reference = set_point.reference
+            if isinstance(reference, OutputPort):
+                _check_vector_or_port("reference", reference, REFERENCE_SIZE)
+            elif not hasattr(reference, "get_reference_output_port"):
+                raise TypeError("AddDualArmLoop: ReferenceSetPoint.reference must be a reference system (with a "
+                                f"get_reference_output_port()) or an output port, got {type(reference).__name__}")
     else:
-        for name, value in (("clik_config", clik_config), ("initial_state", initial_state), ("q_d0", q_d0)):
+        for name, value in (("clik_config", clik_config), ("q_d0", q_d0)):
             if value is not None:
-                raise ValueError(f"AddDualArmLoop: {name} is given but q_d is set: the loop has no CLIK")
+                raise ValueError(f"AddDualArmLoop: {name} is given but the set point is a JointSetPoint: "
+                                 "the loop has no CLIK")
         n = station.control_model.nq
-        q_d = _check_vector_or_port("q_d", q_d, n)
-        qdot_d = _check_vector_or_port("qdot_d", np.zeros(n) if qdot_d is None else qdot_d, n)
+        q_d = _check_vector_or_port("q_d", set_point.q_d, n)
+        qdot_d = _check_vector_or_port("qdot_d", np.zeros(n) if set_point.qdot_d is None else set_point.qdot_d, n)
     # The LeafSystems first (their constructors check their own arguments), so a
     # rejected call leaves the builder and the station untouched.
     estimate = object_estimate if object_estimate is not None else object_estimate_from_station(station)
     model = station.control_model
-    if waypoints is not None:
-        reference = TaskSpaceReference(initial_state if initial_state is not None else initial_task_state(station),
-                                       waypoints)
+    if isinstance(set_point, WaypointSetPoint):
+        initial = set_point.initial_state
+        reference = TaskSpaceReference(initial if initial is not None else initial_task_state(station),
+                                       set_point.waypoints)
     external_q_d = not with_clik and (isinstance(q_d, OutputPort) or isinstance(qdot_d, OutputPort))
     ctrl = MakeDualArmController(
         model, controller_config, estimate, clik_config=clik_config,
@@ -241,8 +304,8 @@ def AddDualArmLoop(
                 if monitor else None)
 
     # Then the diagram: station, controller diagram (its set point inside, or fed here), estimator, monitor.
-    record = dict(station=builder.AddSystem(station.diagram), parts=station, object_estimate=estimate,
-                  controller_diagram=ctrl, **ctrl.systems())
+    builder.AddSystem(station.diagram)
+    record = dict(station=station, object_estimate=estimate, controller_diagram=ctrl, **ctrl.systems())
     diagram = builder.AddSystem(ctrl.diagram)
     if isinstance(reference, OutputPort):
         builder.Connect(reference, diagram.GetInputPort("reference"))

@@ -226,6 +226,15 @@ def check_half_turn(theta, name, pi_margin=PI_MARGIN):
 # rotations
 
 
+def rotation_angle(R) -> float:
+    """The rotation angle theta in [0, pi] (rad) of a rotation matrix R = Rot(k, theta).
+
+    atan2(|vee(R)|, (trace R - 1)/2) of the axis-angle sine and cosine (`axis_angle`):
+    accurate over the whole range, where arccos of the trace loses half the digits near
+    0 and pi.  Raises ValueError if R is not a rotation matrix."""
+    return float(axis_angle(_rotation("R", R))[1])
+
+
 def relative_rotation_axis_angle(R_12, pi_margin=PI_MARGIN):
     """Axis-angle (k, theta) of a relative rotation, R_12 = Rot(k, theta)  (3.2).
 
@@ -386,14 +395,7 @@ class CooperativeState:
         return cls(p_a=p_a, R_a=R_a, p_r=p_r, p_r_a=p_r_a, R_r1=R_r1, R_1=R_W1)
 
 
-_STATE_FIELDS = (
-    ("p_a", (3,)),
-    ("R_a", (3, 3)),
-    ("p_r", (3,)),
-    ("p_r_a", (3,)),
-    ("R_r1", (3, 3)),
-    ("R_1", (3, 3)),
-)
+_STATE_FIELDS = (("p_a", (3,)), ("R_a", (3, 3)), ("p_r", (3,)), ("p_r_a", (3,)), ("R_r1", (3, 3)), ("R_1", (3, 3)))
 
 
 @dataclass(frozen=True, eq=False)
@@ -440,15 +442,8 @@ class CooperativeReference:
         )
 
 
-_REFERENCE_FIELDS = (
-    ("p_ad", (3,)),
-    ("R_ad", (3, 3)),
-    ("v_ad", (6,)),
-    ("p_rd_a", (3,)),
-    ("R_rd1", (3, 3)),
-    ("pdot_rd_a", (3,)),
-    ("omega_rd1", (3,)),
-)
+_REFERENCE_FIELDS = (("p_ad", (3,)), ("R_ad", (3, 3)), ("v_ad", (6,)), ("p_rd_a", (3,)), ("R_rd1", (3, 3)),
+                     ("pdot_rd_a", (3,)), ("omega_rd1", (3,)))
 
 
 def _check_state_ref(state, ref):
