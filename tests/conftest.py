@@ -8,6 +8,9 @@ Session-scoped (one per worker process), for any module that needs them:
   as shipped but for the controller's mode), as (scenario, loop, result); treat all three as read-only.
   Shared by test_monitors, test_transport and test_ur3e_transport.
 
+Compilation: a fresh clone compiles the laws once, in two processes, before the workers start
+(`pytest_sessionstart`, tests/compile_laws.py).
+
 Scheduling (README's `--dist loadgroup`): every module is one xdist group, as under loadscope, except
 that the modules of a SHARED_GROUPS entry form one group, so their shared runs are made once.  The
 shared groups are collected first: the largest piece of work starts at once, and the other worker takes
@@ -15,6 +18,10 @@ the small modules meanwhile (instead of the big group starting last and running 
 """
 
 import copy
+import os
+import subprocess
+import sys
+import time
 from pathlib import Path
 
 import pytest
@@ -29,6 +36,33 @@ _GROUP_OF = {module: group for group, modules in SHARED_GROUPS.items() for modul
 _MISSING = sorted(m for m in _GROUP_OF if not (Path(__file__).parent / f"{m}.py").is_file())
 if _MISSING:
     raise pytest.UsageError(f"tests/conftest.py SHARED_GROUPS names modules that do not exist: {_MISSING}")
+
+
+def _laws_are_compiled() -> bool:
+    """Whether numba's cache holds the two largest laws for today's sources."""
+    from dualarm_drake.math import compiled  # drops machine code of other sources
+
+    caches = [compiled._PACKAGE / "systems" / "__pycache__"]
+    return all(any(c.glob(f"{name}-*.nbi")) for c in caches for name in ("clik_law.clik_tick", "controller_law.joint_torque"))
+
+
+def pytest_sessionstart(session):
+    """Before the workers start: the laws compiled once, in two parallel processes (tests/compile_laws.py),
+    instead of by every worker and every CLI subprocess on its own."""
+    if hasattr(session.config, "workerinput") or _laws_are_compiled():
+        return
+    reporter = session.config.pluginmanager.get_plugin("terminalreporter")
+    start = time.perf_counter()
+    script = Path(__file__).with_name("compile_laws.py")
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(script.parents[1]), os.environ.get("PYTHONPATH", "")])}
+    procs = [subprocess.Popen([sys.executable, str(script), part], env=env, stderr=subprocess.PIPE, text=True)
+             for part in ("clik", "law")]
+    for proc in procs:
+        err = proc.communicate()[1]
+        if proc.returncode != 0:
+            raise pytest.UsageError(f"tests/compile_laws.py failed ({proc.returncode}):\n{err}")
+    if reporter is not None:
+        reporter.write_line(f"compiled the laws (numba cache) in {time.perf_counter() - start:.0f} s")
 
 
 def _module(item) -> str:
