@@ -260,3 +260,27 @@ def test_a_scenario_states_its_tracking_tolerance(tmp_path):
     path.write_text("name: s\nduration: 0.2\ntracking: {position: .nan}\n")
     with pytest.raises(ScenarioError, match="tracking.position"):
         load_scenario(path)
+
+
+# ---------------------------------------------------------------------------
+# The command line's text
+
+
+def test_the_task_frame_note_is_one_plain_line_in_the_cli_and_a_warning_in_the_library(tmp_path, capsys):
+    import warnings
+
+    from dualarm_drake.app.scenario import load_scenario
+    from dualarm_drake.station.station import MakeDualArmStation, TaskFrameNote
+
+    filters, show = list(warnings.filters), warnings.showwarning
+    out = tmp_path / "opposed"
+    assert cli.main(["simulate", "transport_opposed", "--duration", "0.01", "--no-replay", "--out", str(out)]) == 0
+    err = capsys.readouterr().err
+    notes = [line for line in err.splitlines() if "note:" in line]
+    assert len(notes) == 1, err  # once, though the run builds the station more than once
+    assert notes[0].startswith("dualarm: note: station: the grasp frames are opposed"), notes
+    assert "TaskFrameNote" not in err and "UserWarning" not in err and ".py:" not in err, err
+    # A library user still gets the warning: the CLI has put Python's handling back.
+    assert warnings.filters == filters and warnings.showwarning is show
+    with pytest.warns(TaskFrameNote, match="grasp frames are opposed"):
+        MakeDualArmStation(load_scenario("transport_opposed").station)

@@ -1,11 +1,13 @@
 """The `dualarm` command."""
 
 import argparse
+import contextlib
 import json
 import math
 import signal
 import sys
 import threading
+import warnings
 from pathlib import Path
 
 
@@ -160,10 +162,10 @@ def cmd_simulate(args):
     if args.rate is not None and not args.meshcat:
         raise _UsageError("dualarm simulate: --rate sets the pace of --meshcat; a batch run goes as fast as it can "
                           "(add --meshcat or leave --rate out)")
-    scenario, warnings = _load_for_simulate(args)
+    scenario, scenario_warnings = _load_for_simulate(args)
     out = Path(args.out or f"results/{scenario.name}")
     check_out_dir(out, args.overwrite)
-    for w in warnings:
+    for w in scenario_warnings:
         print(f"dualarm: warning: {w}", file=sys.stderr)
     if args.check:
         scenario.replay = False
@@ -356,7 +358,8 @@ def main(argv=None):
             args = parser.parse_args(argv)
         except SystemExit as e:  # --help
             return e.code if isinstance(e.code, int) else 0
-        return args.func(args) or 0
+        with _notes_on_stderr():
+            return args.func(args) or 0
     except _Terminated:
         print("dualarm: terminated by SIGTERM", file=sys.stderr)
         return 128 + signal.SIGTERM
@@ -375,6 +378,30 @@ def main(argv=None):
 
 
 _UNSET = object()
+
+
+@contextlib.contextmanager
+def _notes_on_stderr():
+    """The station's TaskFrameNote (a UserWarning for library users) as one plain line,
+    "dualarm: note: ...", on stderr, once per text however often the station is built;
+    every other warning is shown as Python shows it."""
+    from dualarm_drake.station.station import TaskFrameNote
+
+    seen = set()
+    with warnings.catch_warnings():
+        show = warnings.showwarning
+        warnings.simplefilter("always", TaskFrameNote)  # the once-per-text rule is below
+
+        def show_note(message, category, filename, lineno, file=None, line=None):
+            if not issubclass(category, TaskFrameNote):
+                return show(message, category, filename, lineno, file, line)
+            text = " ".join(str(message).split())
+            if text not in seen:
+                seen.add(text)
+                print(f"dualarm: note: {text}", file=sys.stderr, flush=True)
+
+        warnings.showwarning = show_note
+        yield
 
 
 class _Terminated(BaseException):
