@@ -159,6 +159,42 @@ def test_no_legend_or_note_covers_data_and_every_time_axis_is_labelled(run, requ
     assert {round(d[0]) for d in dpis.values()} == {plotting.DPI}, dpis
 
 
+def test_the_squeeze_transient_has_a_panel_that_shows_it(squeeze_dir, squeeze_figures):
+    """squeeze reaches its internal force in a few ms of a 0.4 s run: some panel of wrenches.png
+    spans that transient (from the logs and the scenario's h_int,d) over at least a sixth of its
+    width, with at least 5 samples in its range and the decay taking a fifth of its height; and
+    it says the decay's fast part falls between two log samples."""
+    results = load_results(squeeze_dir)
+    logs, t = results.logs, results.logs["t"]
+    h_int_d = np.asarray(results.scenario.controller.force_loop.h_int_d)
+    dev = np.abs(logs["h_int"][:, :3] - h_int_d[:3]).max(axis=1)
+    assert dev[0] > 1e-2  # there is a transient to show
+    t_tr = t[np.flatnonzero(dev > 1e-3 * dev[0])[-1]]  # down to 0.1 % of the first deviation
+    assert t_tr < 0.05 * t[-1]
+    figures, _ = squeeze_figures
+    showing = []
+    for ax in figures["wrenches"].axes:
+        x0, x1 = ax.get_xlim()
+        if not (x0 <= 0.0 and x1 >= t_tr):
+            continue
+        box, to_px = ax.get_window_extent(), ax.transData.transform
+        y = ax.get_ylim()[1]
+        share = (to_px((t_tr, y))[0] - to_px((0.0, y))[0]) / box.width
+        for line in ax.lines:
+            x, v = np.asarray(line.get_xdata(), float), np.asarray(line.get_ydata(), float)
+            if len(x) < 2:
+                continue
+            inside = (x >= x0) & (x <= x1)
+            at = [np.argmin(np.abs(x)), np.argmin(np.abs(x - t_tr))]
+            drop = abs(to_px((x[at[0]], v[at[0]]))[1] - to_px((x[at[1]], v[at[1]]))[1]) / box.height
+            if share > 1 / 6 and inside.sum() >= 5 and drop > 0.2:
+                showing.append(ax)
+    assert showing, "no panel shows the internal force's transient"
+    if dev[1] < 0.1 * dev[0]:  # the decay is faster than the log period: the panel says so
+        legends = " ".join(tx.get_text() for ax in showing if ax.get_legend() for tx in ax.get_legend().get_texts())
+        assert "between two samples" in legends, legends
+
+
 def test_the_seven_joints_have_colours_a_person_can_tell_apart(transport_figures):
     figures, _ = transport_figures
     styles = []

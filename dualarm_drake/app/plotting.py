@@ -10,7 +10,11 @@
                    (the limit is the +-100 % band), saturated samples marked
   joints           q and qdot of every joint as a share of its limits
   wrenches         hand forces and moments, internal force and moment with the
-                   predicted steady state (app.summary)
+                   predicted steady state (app.summary); when the internal wrench
+                   settles in the first few percent of the run, a row more: its
+                   distance from the steady state on a log axis over the first
+                   TRANSIENT_SAMPLES log periods (or three settling times), each
+                   log sample marked, saying so when it settles within one period
   lyapunov         V (3.44) and V_o (3.56), and the power balance
                    dV/dt = -qdot^T Kd qdot + supply (3.48) with its residual
   monitors         each safety monitor's signal against its limit, violations marked
@@ -21,7 +25,8 @@ hand 1 is blue and hand 2 orange.  Errors on a log axis are drawn down to a
 floor (values below it are numerical noise); a panel whose values are all
 below it says so in the panel instead of drawing noise.  A run whose action is
 over in the first few percent of its time (every logged signal settled) gets a
-symlog time axis: linear up to the settling time, logarithmic after it.
+symlog time axis: linear up to the settling time, logarithmic after it (a signal
+whose whole range is numerical noise, NOISE, counts as settled).
 """
 
 from pathlib import Path
@@ -31,6 +36,7 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
+from matplotlib.ticker import LogLocator  # noqa: E402
 
 DPI = 170
 HAND_COLOURS = (("#08306b", "#6baed6"), ("#a63603", "#fdae6b"))  # (dark, light) per hand
@@ -40,6 +46,10 @@ XYZ = "xyz"
 #: A run whose signals settle before this share of its duration gets a symlog time axis.
 FAST_SHARE = 0.05
 SETTLED = 0.02  # a signal has settled once it stays within this share of its range of its final value
+#: Ranges of numerical noise, which the settling rule ignores: joints (rad, rad/s), positions (m), h_int (N, N m).
+NOISE = {"x": 1e-6, "position": 1e-6, "h_int": 1e-4}
+#: The transient panels of a fast internal wrench span at least this many log periods.
+TRANSIENT_SAMPLES = 10
 
 
 def _figure(rows, cols, size, **kw):
@@ -78,14 +88,16 @@ def _log_floor(ax, t, series, floor, unit):
     values = [np.abs(np.asarray(y, dtype=float)) for _, y, _ in series]
     top = max((float(np.max(y)) for y in values if y.size), default=0.0)
     if top < floor:
-        ax.set_xlim(t[0], t[-1])
+        if len(ax.get_shared_x_axes().get_siblings(ax)) == 1:
+            ax.set_xlim(t[0], t[-1])
         _nothing(ax, f"nothing to show:\nevery value stays below {floor:.0e} {unit}\n(numerical noise)")
         return
     below = False
     for (label, _, kw), y in zip(series, values):
         below |= bool(np.any(y < floor))
         ax.semilogy(t, np.maximum(y, floor), label=label, **kw)
-    ax.set_ylim(floor / 2, top * 3)
+    bottom = min((float(np.min(y)) for y in values if y.size), default=floor)
+    ax.set_ylim(max(bottom, floor) / 2, top * 3)  # from the smallest value drawn: no empty decades
     if below:
         _note(ax, f"below {floor:.0e} {unit}: numerical noise, drawn at the floor")
 
@@ -105,13 +117,14 @@ def joint_colours(n):
     return [cmap(j % 10) for j in range(n)]
 
 
-def settling_time(t, *signals) -> float:
-    """The last time any column of `signals` is farther than SETTLED x its range from its final value."""
+def settling_time(t, *signals, floor: float = 0.0) -> float:
+    """The last time any column of `signals` is farther than SETTLED x its range from its final value;
+    a column whose range is at most `floor` (numerical noise, in the signal's unit) counts as settled."""
     last = 0.0
     for y in signals:
         y = np.asarray(y, dtype=float).reshape(len(t), -1)
         span = np.ptp(y, axis=0)
-        far = np.abs(y - y[-1]) > SETTLED * np.where(span > 0, span, np.inf)
+        far = np.abs(y - y[-1]) > SETTLED * np.where(span > floor, span, np.inf)
         hits = np.flatnonzero(far.any(axis=1))
         if len(hits):
             last = max(last, float(t[hits[-1]]))
@@ -122,7 +135,9 @@ def _time_scale(r):
     """The symlog threshold (s) of a run that settles early (module docstring), else None."""
     logs, t = r.logs, r.logs["t"]
     m = t >= logs["measured_from"][0]
-    settle = max(settling_time(t, logs["x"], logs["p_a"], logs["p_r_a"]), settling_time(t[m], logs["h_int"][m]))
+    settle = max(settling_time(t, logs["x"], floor=NOISE["x"]),
+                 settling_time(t, logs["p_a"], logs["p_r_a"], floor=NOISE["position"]),
+                 settling_time(t[m], logs["h_int"][m], floor=NOISE["h_int"]))
     if settle >= FAST_SHARE * t[-1]:
         return None
     return max(settle, 2 * float(np.median(np.diff(t))))
@@ -135,7 +150,7 @@ def _time_axis(ax, linthresh):
         ax.set_xlabel("t [s]")
         return
     ax.set_xscale("symlog", linthresh=linthresh, linscale=0.5)
-    ax.set_xlabel(f"t [s] (symlog: linear up to {linthresh * 1e3:.3g} ms, where the action is; log after)")
+    ax.set_xlabel(f"t [s] (linear up to {linthresh * 1e3:.3g} ms, where the action is; log after)")
 
 
 def waypoint_times(scenario) -> np.ndarray:
@@ -147,16 +162,29 @@ def _sample(t, values, at):
     return np.array([[np.interp(a, t, values[:, i]) for i in range(values.shape[1])] for a in at])
 
 
+def _coincident(points, distance):
+    """Indices of `points` in groups, each of the points within `distance` of its group's first one."""
+    groups, left = [], list(range(len(points)))
+    while left:
+        near = [i for i in left if np.linalg.norm(points[i] - points[left[0]]) < distance]
+        groups.append(near)
+        left = [i for i in left if i not in near]
+    return groups
+
+
 def _top_view(ax, r):
     """The path of the absolute frame (the object's) from above, the waypoints numbered."""
     logs, t = r.logs, r.logs["t"]
     ax.plot(logs["p_ad"][:, 0], logs["p_ad"][:, 1], "k:", lw=1.2, label=r"desired $p_{ad}$")
     ax.plot(logs["p_a"][:, 0], logs["p_a"][:, 1], color="C2", lw=2, alpha=0.7, label=r"actual $p_a$")
-    wp = _sample(t, logs["p_ad"], waypoint_times(r.scenario))
+    wp = _sample(t, logs["p_ad"], waypoint_times(r.scenario))[:, :2]
     names = ["start"] + [w.name or f"waypoint {i + 1}" for i, w in enumerate(r.scenario.waypoints)]
-    for i, ((x, y, _), name) in enumerate(zip(wp, names)):
-        ax.plot(x, y, marker=f"${i}$", ms=9, color="C3", ls="none", label=f"{i}: {name}")
     span = np.ptp(np.r_[logs["p_ad"][:, :2], logs["p_a"][:, :2]], axis=0).max()
+    for group in _coincident(wp, 0.02 * max(span, 0.1)):  # one marker for waypoints seen as one point
+        numbers = ",".join(str(i) for i in group)
+        ax.plot(*wp[group[0]], marker=f"${numbers}$", ms=9 * max(1, 0.6 * len(numbers)), color="C3", ls="none",
+                label=f"{numbers.replace(',', ', ')}: {', '.join(names[i] for i in group)}")
+    ax.margins(0.08)  # the numbered markers at the path's ends inside the axes
     ax.set_aspect("equal", adjustable="datalim" if span >= 1e-3 else "box")
     if span < 1e-3:  # a hold: a path of noise
         cx, cy = logs["p_ad"][0, :2]
@@ -177,6 +205,7 @@ def plot_tracking(r, path, fmt="png"):
         ax = axes[row, 0]
         for i, c in enumerate(XYZ):
             ax.plot(t, logs[act][:, i], color=f"C{i}", label=f"${sym}$ {c}")
+        for i in range(3):
             ax.plot(t, logs[des][:, i], color="k", ls=":", lw=1.0, label="desired" if i == 0 else None)
         ax.set_ylabel(("absolute" if row == 0 else "relative") + " position [m]")
         _legend(ax)
@@ -266,6 +295,42 @@ def plot_joints(r, path, fmt="png"):
                       "(0 % = middle of the range)", path, fmt)
 
 
+def _transient_window(r):
+    """(t_end, settle) of a run whose internal wrench settles in the first few percent of the run
+    (module docstring): the first max(TRANSIENT_SAMPLES log periods, 3 x settle) seconds; else None."""
+    logs, t = r.logs, r.logs["t"]
+    m = t >= logs["measured_from"][0]
+    h = logs["h_int"][m]
+    if m.sum() < 2 or np.ptp(h, axis=0).max() <= NOISE["h_int"]:
+        return None
+    settle = settling_time(t[m], h, floor=NOISE["h_int"])
+    if settle >= FAST_SHARE * t[-1]:
+        return None
+    return min(float(t[-1]), max(TRANSIENT_SAMPLES * float(np.median(np.diff(t))), 3 * settle)), settle
+
+
+def _transient_panel(ax, r, rows, sym, unit, floor, window):
+    """|h_int - h_int,ss| per axis over the first `window` = (t_end, settle) seconds on a log axis,
+    each log sample marked; h_int,ss is the predicted steady state, else the final sample."""
+    logs, t = r.logs, r.logs["t"]
+    t_end, settle = window
+    m = (t >= logs["measured_from"][0]) & (t <= t_end + 1e-12)
+    p = (r.summary or {}).get("prediction")
+    ref, by = (np.asarray(p["predicted"])[rows], p["equation"]) if p is not None else (logs["h_int"][-1, rows], None)
+    dev = logs["h_int"][m, rows] - ref
+    _log_floor(ax, t[m], [(f"$|{sym} - {sym}^{{ss}}|$ {c}", dev[:, i], {"color": f"C{i}", "marker": "o", "ms": 3})
+                          for i, c in enumerate(XYZ)], floor, unit)
+    ax.set_xlim(0.0, t_end)
+    period = float(np.median(np.diff(t)))
+    ax.set_xlabel(f"t [s] (the first {t_end * 1e3:.3g} ms; markers: the log samples, every {period * 1e3:.3g} ms)")
+    ax.set_ylabel(f"$|{sym} - {sym}^{{ss}}|$ [{unit}]")
+    ax.set_title(f"the transient: ${sym}$'s distance from its steady state "
+                 + (f"predicted by {by}" if by else "(its final sample)"), fontsize=8)
+    if settle <= period:
+        _note(ax, f"it settles within one log period ({period * 1e3:.3g} ms):\n"
+                  "the fast part of the decay lies between two samples")
+
+
 def plot_wrenches(r, path, fmt="png"):
     from dualarm_drake.app.summary import format_quantity
 
@@ -273,7 +338,11 @@ def plot_wrenches(r, path, fmt="png"):
     lin = _time_scale(r)
     m = t >= logs["measured_from"][0]
     tm = t[m]
-    fig, axes = _figure(2, 2, (14, 7.5), sharex=True)
+    window = _transient_window(r)
+    fig, axes = _figure(3 if window else 2, 2, (14, 11 if window else 7.5))
+    run_axes = axes[:2].ravel()
+    for ax in run_axes[1:]:
+        ax.sharex(run_axes[0])
     for k in range(len(r.layout["grasp_frames"])):
         dark, light = HAND_COLOURS[k % 2]
         for i, c in enumerate(XYZ):
@@ -289,22 +358,31 @@ def plot_wrenches(r, path, fmt="png"):
         ax = axes[1, col]
         for i, c in enumerate(XYZ):
             ax.plot(tm, logs["h_int"][m, rows][:, i], color=f"C{i}", label=f"${sym}$ {c}")
-            if p is not None:
+        if p is not None:
+            for i in range(3):
                 ax.hlines(p["predicted"][rows][i], hold_from, t[-1], colors="k", linestyles=(0, (1, 2)),
                           lw=1.6, zorder=5, label=f"predicted {p['equation']}" if i == 0 else None)
-        if p is not None:
             pred, final = np.linalg.norm(p["predicted"][rows]), np.linalg.norm(p["final"][rows])
             ax.set_title(f"$|{sym}|$: predicted {format_quantity(pred, unit)} by {p['equation']}, "
                          f"final {format_quantity(final, unit)}", fontsize=8)
         ax.set_ylabel(f"internal {'force' if col == 0 else 'moment'} ${sym}$ [{unit}]")
         _linear_floor(ax, logs["h_int"][m, rows], floor, unit)
-    for ax in axes.flat:
+        if window:
+            _transient_panel(axes[2, col], r, rows, sym, unit, floor * 1e-3, window)
+    for ax in run_axes:
         _legend(ax, ncol=2 if ax in axes[0] else 1)
         _time_axis(ax, lin)
+    if window:
+        for ax in axes[2]:
+            _legend(ax)
     title = f"{r.scenario.name}: measured hand wrenches $h$ and internal wrench $h_{{int}} = V^\\# h$ (3.60)"
     if p is not None:
         title += f"\n(black dotted: the steady state predicted by {p['equation']}, from the last waypoint on)"
     return _save(fig, title, path, fmt)
+
+
+#: Energies and powers below these are numerical noise (a still hold): J, W.
+LYAPUNOV_NOISE = {"J": 1e-9, "W": 1e-9}
 
 
 def plot_lyapunov(r, path, fmt="png"):
@@ -320,7 +398,8 @@ def plot_lyapunov(r, path, fmt="png"):
     if has_o:
         V_o = logs["V_o"][:, 0]
         axes[0].plot(t, V_o - (V_o[0] - V[0]), color="C1", ls="--", label=r"$V_o$ (3.56), shifted to $V(0)$")
-    axes[0].set_ylabel("[J]")
+    axes[0].set_ylabel("Lyapunov function [J]")
+    _linear_floor(axes[0], np.c_[V, V_o - V_o[0]] if has_o else V, LYAPUNOV_NOISE["J"], "J")
     tm = 0.5 * (t[1:] + t[:-1])
     s_mid = 0.5 * (supply[1:] + supply[:-1])
     b = power_balance(t, V, D)
@@ -333,6 +412,7 @@ def plot_lyapunov(r, path, fmt="png"):
     axes[1].plot(tm, s_mid, color="C4", ls=":", label=supply_label)
     axes[1].plot(tm, s_mid - b.dissipation_mid, color="k", lw=0.8, ls="-.", label="dissipation + supply")
     axes[1].set_ylabel("power [W]")
+    _linear_floor(axes[1], np.c_[b.dVdt, -b.dissipation_mid, s_mid], LYAPUNOV_NOISE["W"], "W")
     series = [(r"$V$: $dV/dt + \dot q^T K_d \dot q$ - supply", b.residual - s_mid, {"color": "C0"})]
     if has_o:
         bo = power_balance(t, V_o, D)
@@ -382,7 +462,11 @@ def plot_monitors(logs: dict, violations: list, config, path, name: str = "", fm
         ax.semilogy(t, np.maximum(value, floor), color="C0", lw=1.2, label=label)
         ax.axhline(limit, color="red", lw=0.9,
                    label=f"limit: {'at least' if sense == 'min' else 'at most'} {limit:.4g} {unit}")
-        ax.set_ylim(floor / 2, 3 * max(limit, float(value.max())))
+        # Up to the decade above both, a labelled tick at every decade: the signal's size readable.
+        low = max(floor, min(limit, float(value.min())))  # no empty decades below the data and the limit
+        ax.set_ylim(low / 2, 10 ** np.ceil(np.log10(1.5 * max(limit, float(value.max())))))
+        ax.yaxis.set_major_locator(LogLocator(base=10, numticks=30))
+        ax.tick_params(axis="y", labelsize=8)
         if np.any(value < floor):
             _note(ax, f"values below {floor:.1e} {unit} drawn at it")
         ax.set_ylabel(f"[{unit}]")
