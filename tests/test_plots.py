@@ -23,7 +23,8 @@ from dualarm_drake.systems.safety_monitor import RUNTIME_SIGNALS  # noqa: E402
 
 def _simulate(tmp_path_factory, name, duration):
     out = tmp_path_factory.mktemp(name)
-    assert cli.main(["simulate", name, "--no-replay", "--duration", str(duration), "--out", str(out)]) == 0
+    # the figures are drawn by _figures (and by `dualarm show` below), not by the run
+    assert cli.main(["simulate", name, "--no-replay", "--no-plots", "--duration", str(duration), "--out", str(out)]) == 0
     return out
 
 
@@ -261,7 +262,7 @@ def test_summary_says_what_each_verdict_judges(transport_dir, capsys):
     assert not re.search(r"\s{2,}-(\s{2,}|$)", text, re.M) and ": 0:" not in text  # no "-" cell, no "law: 0:"
     assert "safety monitors: no violation" in text
     # `dualarm show` prints it within the summary, before the list of files, and redraws monitors.png too.
-    (transport_dir / "monitors.png").unlink()
+    assert not (transport_dir / "monitors.png").exists()  # the run drew no plots
     assert cli.main(["show", str(transport_dir)]) == 0
     out = capsys.readouterr().out
     assert out.index("safety monitors: no violation") < out.index("wrote ")
