@@ -1,4 +1,4 @@
-"""Any two serial arms from the scene (issue 10, items 1 and 4): a 6-joint test
+"""Any two serial arms from the scene: a 6-joint test
 arm with an iiwa (6+7 = 13 joints, J 12x13) and with itself (6+6, the
 chapter's square J), and the UR3e scenes, with rotated bases, an off-centre
 centre of mass and grasp poses off the face centres.

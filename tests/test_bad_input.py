@@ -1,4 +1,4 @@
-"""Issue 11, bad input: every input of the issue's lists ends in exit code 2, a
+"""Bad input: every bad input listed here ends in exit code 2, a
 one-line message on stderr naming the field or argument at fault, and nothing
 written (no output folder, no results/, not even an empty one).  Also the
 rules for an --out that holds a run, the guards on simulated time, ticks and

@@ -1,4 +1,4 @@
-"""The controller's damped (J^T)# (issue 10 item 6): on two UR3e arms (square J_i),
+"""The controller's damped (J^T)#: on two UR3e arms (square J_i),
 next to arm 1's wrist singularity (sin q5 = 0, station/singularities.py), the
 filtered law's task torque equals J^T W# W (J^T)#_lambda tau_j computed here with
 explicit (J_i J_i^T + lambda_i^2 I)^-1 J_i and the schedule written out below, and

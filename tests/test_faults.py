@@ -1,4 +1,4 @@
-"""Fault injection (issue 11): each fault measured against its prediction
+"""Fault injection: each fault measured against its prediction
 (docs/method.md, what the force loop predicts), computed here from
 the closed forms and the hand-written V# of tests/independent_algebra; the
 seed makes a run reproducible."""

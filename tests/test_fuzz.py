@@ -1,4 +1,4 @@
-"""Issue 11, item 6: a property-based fuzz test of the scenario loader and the CLI.
+"""A property-based fuzz test of the scenario loader and the CLI.
 
 Hypothesis mutates the shipped scenarios (changes, deletes and retypes fields,
 puts in NaN, inf, huge and tiny numbers, unknown keys), edits their text line

@@ -1,4 +1,4 @@
-"""Issue 11, nothing lost: `dualarm simulate` keeps its logs and metrics on disk
+"""Nothing lost: `dualarm simulate` keeps its logs and metrics on disk
 while it runs (partial/logs_NNNN.npz and a "running" metrics.json every
 flush_period simulated seconds); SIGINT and SIGTERM stop it with the logs, the
 metrics and the cause written (exit codes 130 and 143); SIGKILL leaves the

@@ -1,4 +1,4 @@
-"""Model options (issue 10, item 5): the rotor (reflected) inertia on or off,
+"""Model options: the rotor (reflected) inertia on or off,
 and joint damping, applied to the simulated plant and to the controller's
 model alike.
 

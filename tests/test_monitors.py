@@ -1,4 +1,4 @@
-"""Safety monitors (issue 11): each monitor trips on a run built to violate it,
+"""Safety monitors: each monitor trips on a run built to violate it,
 at the time and with the value the logs (or an independent computation) give,
 and stays quiet on every shipped scenario; stop_on_violation ends the run there
 and keeps everything; the CLI exits with 3."""

@@ -1,4 +1,4 @@
-"""Bad scenes and bad sizes give one-line errors that name the cause (issue 10):
+"""Bad scenes and bad sizes give one-line errors that name the cause:
 an arm without a grasp frame, not exactly two arms, a prismatic joint, a
 floating base, an unactuated joint, grasp poses that cannot close the chain,
 seeds and gains of the wrong size; and a start on another IK branch than

@@ -1,4 +1,4 @@
-"""A 6-joint arm's singularities in REPRODUCTION.md (issue 10 item 6): rows U1d
+"""A 6-joint arm's singularities in REPRODUCTION.md: rows U1d
 (the damped CLIK driven through a UR3e wrist singularity) and U1e (the
 controller's (J^T)# at the same configurations).
 

@@ -1,4 +1,4 @@
-"""The chapter's own setting in REPRODUCTION.md (issue 10 items 3, 7): the rows of
+"""The chapter's own setting in REPRODUCTION.md: the rows of
 dualarm_drake.analysis.reproduce.claims_square (dual_ur3e: square J, the pure
 (3.40); dual_ur3e_rotated with an off-centre centre of mass; iiwa_ur3e: 12x13 J)
 and the torque-limit rows of claims_limits (U12a-c), one test per row.

@@ -12,7 +12,7 @@ dataclass's `validate()` then checks its own fields, and the derived quantities
 (the object's inertia and weight, the run's ticks, samples and checks) are
 checked finite and in range before Drake sees them.
 
-Bad input is refused before anything runs or is written (issue 11): duplicate
+Bad input is refused before anything runs or is written: duplicate
 keys, nesting deeper than MAX_NESTING, an empty file, a `name` that is not one
 plain folder name, a NaN or inf anywhere, a run longer than its `limits`
 (simulated time, plant ticks, log samples), and a scenario that breaks one of

@@ -1,4 +1,4 @@
-"""Fault injection (issue 11): the scenario's `faults:` section as Drake systems
+"""Fault injection: the scenario's `faults:` section as Drake systems
 between the station and the loop, so the block diagram shows each one.
 
   station "h"     --> wrist_fault    (SignalFault: noise, bias, drift, delay, dropout) --> controller "h"

@@ -1,5 +1,5 @@
 """Run-time safety monitor: the cheap limit checks of a run, evaluated every
-`monitors.check_period` (issue 11; the scenario's `monitors:` section,
+`monitors.check_period` (the scenario's `monitors:` section,
 `MonitorConfig`): by default at the scenario's log period, with 0 every control
 tick.  app.monitoring puts it in the diagram only when it can do more than the
 logs (stop_on_violation, or a check_period of its own); otherwise the same

@@ -1,4 +1,4 @@
-"""Reproduction of the chapter's claims as measured rows (issue 4).
+"""Reproduction of the chapter's claims as measured rows.
 
 Every claim of docs/method.md sections 3, 5 and 6 becomes one or more `Row`s: the
 prediction (a formula of docs/method.md evaluated at the measured state, or a

@@ -1,4 +1,4 @@
-"""What a 6-joint arm adds (issue 10 items 6, 7): its singularities and its torque limits.
+"""What a 6-joint arm adds: its singularities and its torque limits.
 
 Singularities (U1d, U1e): the UR3e's J_WG is square, so on its wrist set
 (sin q5 = 0, dualarm_drake.station.singularities) J loses rank.

@@ -1,4 +1,4 @@
-"""The chapter's own setting (issue 10 item 3): two 6-joint arms, square J (12x12),
+"""The chapter's own setting: two 6-joint arms, square J (12x12),
 the chapter's (3.40) without a null-space term; and the mixed pair (12x13 J).
 
 The settings are the shipped scenarios' (dualarm_drake/scenarios/transport_ur3e.yaml,

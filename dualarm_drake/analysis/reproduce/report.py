@@ -41,7 +41,7 @@ CLAIMS = [
     claim_1a, claim_1b, claim_1c, claim_1d, claim_2a, claim_2b, claim_3, claim_4a, claim_4b, claim_5a, claim_5b,
     claim_6a, claim_6b, claim_6c, claim_7, claim_8a, claim_8b, claim_8c, claim_8d, claim_8e, claim_8f,
     claim_9a, claim_9b, claim_10, claim_11a, claim_11b, claim_11c, claim_11d, claim_11e, claim_11f, claim_11g,
-    # issue 10: the square case (S), rotated bases + off-centre COM (R), the mixed pair (M), the UR3e's
+    # the square case (S), rotated bases + off-centre COM (R), the mixed pair (M), the UR3e's
     # singularities and torque limits (U)
     *SQUARE_CLAIMS, *LIMIT_CLAIMS,
 ]
