@@ -42,8 +42,8 @@ def _laws_are_compiled() -> bool:
     """Whether numba's cache holds the two largest laws for today's sources."""
     from dualarm_drake.math import compiled  # drops machine code of other sources
 
-    caches = [compiled._PACKAGE / "systems" / "__pycache__"]
-    return all(any(c.glob(f"{name}-*.nbi")) for c in caches for name in ("clik_law.clik_tick", "controller_law.joint_torque"))
+    cache = compiled._PACKAGE / "systems" / "__pycache__"
+    return all(any(cache.glob(f"{name}-*.nbi")) for name in ("clik_law.clik_tick", "controller_law.joint_torque"))
 
 
 def pytest_sessionstart(session):

@@ -24,7 +24,8 @@ from dualarm_drake.systems.safety_monitor import RUNTIME_SIGNALS  # noqa: E402
 def _simulate(tmp_path_factory, name, duration):
     out = tmp_path_factory.mktemp(name)
     # the figures are drawn by _figures (and by `dualarm show` below), not by the run
-    assert cli.main(["simulate", name, "--no-replay", "--no-plots", "--duration", str(duration), "--out", str(out)]) == 0
+    argv = ["simulate", name, "--no-replay", "--no-plots", "--duration", str(duration), "--out", str(out)]
+    assert cli.main(argv) == 0
     return out
 
 
