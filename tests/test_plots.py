@@ -16,6 +16,7 @@ from matplotlib.colors import to_rgb  # noqa: E402
 from PIL import Image  # noqa: E402
 
 from dualarm_drake.app import cli, plotting  # noqa: E402
+from dualarm_drake.app.figures import DPI  # noqa: E402
 from dualarm_drake.app.results import load_results  # noqa: E402
 from dualarm_drake.app.summary import TrackingTolerance, format_quantity, format_summary  # noqa: E402
 from dualarm_drake.systems.safety_monitor import RUNTIME_SIGNALS  # noqa: E402
@@ -42,18 +43,18 @@ def squeeze_dir(tmp_path_factory):
 def _figures(results, out):
     """{file stem: figure} of plot_run, each drawn as it was saved, and the files written."""
     figures = {}
-    save = plotting._save
+    save = plotting.save
 
     def keep(fig, title, path, fmt="png"):
         written = save(fig, title, path, fmt)
         figures[written.stem] = fig
         return written
 
-    plotting._save = keep
+    plotting.save = keep
     try:
         files = plotting.plot_run(results, out)
     finally:
-        plotting._save = save
+        plotting.save = save
     assert sorted(f.stem for f in files) == sorted(figures)
     for fig in figures.values():
         FigureCanvasAgg(fig).draw()  # a closed figure has lost its canvas
@@ -158,7 +159,7 @@ def test_no_legend_or_note_covers_data_and_every_time_axis_is_labelled(run, requ
             says = [t.get_text() for t in ax.texts if t.get_text().startswith("nothing to show")]
             assert drawn != bool(says), (name, ax.get_ylabel())  # data, or a text saying there is none
     dpis = {f.name: Image.open(f).info["dpi"] for f in files}
-    assert {round(d[0]) for d in dpis.values()} == {plotting.DPI}, dpis
+    assert {round(d[0]) for d in dpis.values()} == {DPI}, dpis
 
 
 def test_the_squeeze_transient_has_a_panel_that_shows_it(squeeze_dir, squeeze_figures):

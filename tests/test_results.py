@@ -343,17 +343,17 @@ def test_saved_metrics_json_is_what_the_run_returned(squeeze_dir):
 def test_noise_gets_a_floor_not_a_magnified_axis():
     import matplotlib.pyplot as plt
 
-    from dualarm_drake.app.plotting import _linear_floor, _log_floor
+    from dualarm_drake.app.figures import linear_floor, log_floor
 
     fig, (a, b, c) = plt.subplots(3)
     noise = 3e-6 * np.sin(np.arange(50.0))
     a.plot(noise)
-    _linear_floor(a, noise, 1e-3, "N")
+    linear_floor(a, noise, 1e-3, "N")
     assert a.get_ylim() == (-1e-3, 1e-3) and "below 1e-03 N" in " ".join(a.get_legend_handles_labels()[1])
     signal = 2.0 * np.sin(np.arange(50.0))
     b.plot(signal)
-    _linear_floor(b, signal, 1e-3, "N")
+    linear_floor(b, signal, 1e-3, "N")
     assert b.get_ylim()[1] > 1.9 and not any("below" in label for label in b.get_legend_handles_labels()[1])
-    _log_floor(c, np.arange(50.0), [("e", np.r_[1e-15, np.full(49, 1e-3)], {})], 1e-9, "m")
+    log_floor(c, np.arange(50.0), [("e", np.r_[1e-15, np.full(49, 1e-3)], {})], 1e-9, "m")
     assert c.get_ylim()[0] == pytest.approx(0.5e-9) and "below 1e-09 m" in " ".join(c.get_legend_handles_labels()[1])
     plt.close(fig)

@@ -38,7 +38,8 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 from matplotlib.ticker import LogLocator  # noqa: E402
 
-DPI = 170
+from dualarm_drake.app.figures import figure, legend, linear_floor, log_floor, note, save  # noqa: E402
+
 HAND_COLOURS = (("#08306b", "#6baed6"), ("#a63603", "#fdae6b"))  # (dark, light) per hand
 ARM_STYLES = ("-", "--")
 STYLES = ("-", "--", ":")
@@ -50,65 +51,6 @@ SETTLED = 0.02  # a signal has settled once it stays within this share of its ra
 NOISE = {"x": 1e-6, "position": 1e-6, "h_int": 1e-4}
 #: The transient panels of a fast internal wrench span at least this many log periods.
 TRANSIENT_SAMPLES = 10
-
-
-def _figure(rows, cols, size, **kw):
-    return plt.subplots(rows, cols, figsize=size, layout="constrained", **kw)
-
-
-def _save(fig, title, path, fmt="png"):
-    """Titles, writes and closes `fig` (laid out by its constrained layout); returns the path written."""
-    fig.suptitle(title, fontsize=10)
-    path = Path(path).with_suffix("." + fmt)
-    fig.savefig(path, dpi=DPI)
-    plt.close(fig)
-    return path
-
-
-def _note(ax, text):
-    """A note in the legend (outside the axes), as an entry without a line."""
-    ax.plot([], [], ls="none", label=text)
-
-
-def _legend(ax, ncol=1):
-    """The legend of `ax` to the right of the axes, off the data; none for an axes without labels."""
-    if ax.get_legend_handles_labels()[0]:
-        ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), borderaxespad=0.0, fontsize=7, ncol=ncol)
-
-
-def _nothing(ax, text):
-    """Says in the panel that it has nothing to draw."""
-    ax.text(0.5, 0.5, text, transform=ax.transAxes, ha="center", va="center", fontsize=9, color="0.35")
-    ax.set_yticks([])
-
-
-def _log_floor(ax, t, series, floor, unit):
-    """Plots each (label, values, style) on a log axis, values below `floor` drawn at it; a panel
-    whose every value is below the floor says so instead."""
-    values = [np.abs(np.asarray(y, dtype=float)) for _, y, _ in series]
-    top = max((float(np.max(y)) for y in values if y.size), default=0.0)
-    if top < floor:
-        if len(ax.get_shared_x_axes().get_siblings(ax)) == 1:
-            ax.set_xlim(t[0], t[-1])
-        _nothing(ax, f"nothing to show:\nevery value stays below {floor:.0e} {unit}\n(numerical noise)")
-        return
-    below = False
-    for (label, _, kw), y in zip(series, values):
-        below |= bool(np.any(y < floor))
-        ax.semilogy(t, np.maximum(y, floor), label=label, **kw)
-    bottom = min((float(np.min(y)) for y in values if y.size), default=floor)
-    ax.set_ylim(max(bottom, floor) / 2, top * 3)  # from the smallest value drawn: no empty decades
-    if below:
-        _note(ax, f"below {floor:.0e} {unit}: numerical noise, drawn at the floor")
-
-
-def _linear_floor(ax, values, floor, unit):
-    """A linear axis at least +-floor wide, with a note if every value is below it."""
-    values = np.asarray(values, dtype=float)
-    peak = float(np.max(np.abs(values))) if values.size else 0.0
-    if peak < floor:
-        ax.set_ylim(-floor, floor)
-        _note(ax, f"every |value| below {floor:.0e} {unit}: noise, drawn on a +-{floor:.0e} {unit} scale")
 
 
 def joint_colours(n):
@@ -190,17 +132,17 @@ def _top_view(ax, r):
         cx, cy = logs["p_ad"][0, :2]
         ax.set_xlim(cx - 0.05, cx + 0.05)
         ax.set_ylim(cy - 0.05, cy + 0.05)
-        _note(ax, "the object holds still")
+        note(ax, "the object holds still")
     ax.set_xlabel("x [m] (world)")
     ax.set_ylabel("y [m]")
     ax.set_title("object path from above", fontsize=8)
-    _legend(ax)
+    legend(ax)
 
 
 def plot_tracking(r, path, fmt="png"):
     logs, t = r.logs, r.logs["t"]
     lin = _time_scale(r)
-    fig, axes = _figure(3, 2, (13, 9.5))
+    fig, axes = figure(3, 2, (13, 9.5))
     for row, (des, act, sym) in enumerate((("p_ad", "p_a", r"p_a"), ("p_rd_a", "p_r_a", r"p_r^a"))):
         ax = axes[row, 0]
         for i, c in enumerate(XYZ):
@@ -208,22 +150,22 @@ def plot_tracking(r, path, fmt="png"):
         for i in range(3):
             ax.plot(t, logs[des][:, i], color="k", ls=":", lw=1.0, label="desired" if i == 0 else None)
         ax.set_ylabel(("absolute" if row == 0 else "relative") + " position [m]")
-        _legend(ax)
+        legend(ax)
     axes[0, 0].set_title("absolute position $p_a$ against $p_{ad}$ (dotted)", fontsize=8)
     axes[1, 0].set_title("relative position $p_r^a$ (frame a) against $p_{rd}^a$ (dotted)", fontsize=8)
     _top_view(axes[0, 1], r)
-    _log_floor(axes[1, 1], t, [(r"absolute $\|p_{ad} - p_a\|$", 1e3 * logs["absolute_position_error"], {}),
+    log_floor(axes[1, 1], t, [(r"absolute $\|p_{ad} - p_a\|$", 1e3 * logs["absolute_position_error"], {}),
                                (r"relative $\|p_{rd}^a - p_r^a\|$", 1e3 * logs["relative_position_error"], {})],
                1e-6, "mm")
     axes[1, 1].set_ylabel("position error [mm]")
-    _log_floor(axes[2, 1], t, [(r"absolute $\angle(R_{ad}^T R_a)$", np.degrees(logs["absolute_orientation_error"]),
+    log_floor(axes[2, 1], t, [(r"absolute $\angle(R_{ad}^T R_a)$", np.degrees(logs["absolute_orientation_error"]),
                                 {}),
                                (r"relative $\angle(R_{rd}^{1T} R_r^1)$",
                                 np.degrees(logs["relative_orientation_error"]), {})], 1e-6, "deg")
     axes[2, 1].set_ylabel("orientation error [deg]")
     if "e" in logs:
         e = logs["e"]
-        _log_floor(axes[2, 0], t, [(name, np.linalg.norm(e[:, rows], axis=1), {}) for name, rows in (
+        log_floor(axes[2, 0], t, [(name, np.linalg.norm(e[:, rows], axis=1), {}) for name, rows in (
             (r"$e_{a}$ position", slice(0, 3)), (r"$e_{a}$ orientation", slice(3, 6)),
             (r"$e_{r}$ position", slice(6, 9)), (r"$e_{r}$ orientation", slice(9, 12)))], 1e-12, "m, rad")
         axes[2, 0].set_ylabel(r"CLIK error $\|e\|$ (3.24)-(3.25) [m, rad]")
@@ -235,8 +177,8 @@ def plot_tracking(r, path, fmt="png"):
         clik_axes = ()
     for ax in (axes[0, 0], axes[1, 0], axes[1, 1], *clik_axes, axes[2, 1]):
         _time_axis(ax, lin)
-        _legend(ax)
-    return _save(fig, f"{r.scenario.name}: desired against actual pose", path, fmt)
+        legend(ax)
+    return save(fig, f"{r.scenario.name}: desired against actual pose", path, fmt)
 
 
 def _percent_panel(ax, t, values, limits, names, k, what):
@@ -257,7 +199,7 @@ def plot_torques(r, path, fmt="png"):
     lin = _time_scale(r)
     limits = np.asarray(layout["limits"]["effort_N_m"])
     arms = layout["arms"]
-    fig, axes = _figure(len(arms), 1, (11, 3.6 * len(arms)), sharex=True, squeeze=False)
+    fig, axes = figure(len(arms), 1, (11, 3.6 * len(arms)), sharex=True, squeeze=False)
     for k, arm in enumerate(arms):
         cols = arm["tau"]
         ax = axes[k, 0]
@@ -267,9 +209,9 @@ def plot_torques(r, path, fmt="png"):
         if sat.any():
             ax.plot(t[sat], np.full(sat.sum(), 100.0), "rx", ms=4, label=f"saturated ({sat.sum()} samples)")
         ax.set_ylabel(rf"{arm['name']}: $\tau$ [% of limit]")
-        _legend(ax)
+        legend(ax)
         _time_axis(ax, lin)
-    return _save(fig, f"{r.scenario.name}: applied joint torques against the effort limits", path, fmt)
+    return save(fig, f"{r.scenario.name}: applied joint torques against the effort limits", path, fmt)
 
 
 def plot_joints(r, path, fmt="png"):
@@ -278,7 +220,7 @@ def plot_joints(r, path, fmt="png"):
     lo, hi = (np.asarray(layout["limits"][k]) for k in ("q_lower_rad", "q_upper_rad"))
     v_hi = np.asarray(layout["limits"]["v_upper_rad_s"])
     arms = layout["arms"]
-    fig, axes = _figure(len(arms), 2, (15, 3.6 * len(arms)), sharex=True, squeeze=False)
+    fig, axes = figure(len(arms), 2, (15, 3.6 * len(arms)), sharex=True, squeeze=False)
     for k, arm in enumerate(arms):
         qc, vc, mc = arm["x_q"], arm["x_v"], arm["q_d"]
         mid, half = (hi[mc] + lo[mc]) / 2, (hi[mc] - lo[mc]) / 2
@@ -289,9 +231,9 @@ def plot_joints(r, path, fmt="png"):
                        "velocity limit (deg/s in each label)")
         axes[k, 1].set_ylabel(rf"{arm['name']}: $\dot q$ [% of limit]")
     for ax in axes.flat:
-        _legend(ax)
+        legend(ax)
         _time_axis(ax, lin)
-    return _save(fig, f"{r.scenario.name}: joint positions and velocities against their limits "
+    return save(fig, f"{r.scenario.name}: joint positions and velocities against their limits "
                       "(0 % = middle of the range)", path, fmt)
 
 
@@ -318,7 +260,7 @@ def _transient_panel(ax, r, rows, sym, unit, floor, window):
     p = (r.summary or {}).get("prediction")
     ref, by = (np.asarray(p["predicted"])[rows], p["equation"]) if p is not None else (logs["h_int"][-1, rows], None)
     dev = logs["h_int"][m, rows] - ref
-    _log_floor(ax, t[m], [(f"$|{sym} - {sym}^{{ss}}|$ {c}", dev[:, i], {"color": f"C{i}", "marker": "o", "ms": 3})
+    log_floor(ax, t[m], [(f"$|{sym} - {sym}^{{ss}}|$ {c}", dev[:, i], {"color": f"C{i}", "marker": "o", "ms": 3})
                           for i, c in enumerate(XYZ)], floor, unit)
     ax.set_xlim(0.0, t_end)
     period = float(np.median(np.diff(t)))
@@ -327,7 +269,7 @@ def _transient_panel(ax, r, rows, sym, unit, floor, window):
     ax.set_title(f"the transient: ${sym}$'s distance from its steady state "
                  + (f"predicted by {by}" if by else "(its final sample)"), fontsize=8)
     if settle <= period:
-        _note(ax, f"it settles within one log period ({period * 1e3:.3g} ms):\n"
+        note(ax, f"it settles within one log period ({period * 1e3:.3g} ms):\n"
                   "the fast part of the decay lies between two samples")
 
 
@@ -339,7 +281,7 @@ def plot_wrenches(r, path, fmt="png"):
     m = t >= logs["measured_from"][0]
     tm = t[m]
     window = _transient_window(r)
-    fig, axes = _figure(3 if window else 2, 2, (14, 11 if window else 7.5))
+    fig, axes = figure(3 if window else 2, 2, (14, 11 if window else 7.5))
     run_axes = axes[:2].ravel()
     for ax in run_axes[1:]:
         ax.sharex(run_axes[0])
@@ -366,19 +308,19 @@ def plot_wrenches(r, path, fmt="png"):
             ax.set_title(f"$|{sym}|$: predicted {format_quantity(pred, unit)} by {p['equation']}, "
                          f"final {format_quantity(final, unit)}", fontsize=8)
         ax.set_ylabel(f"internal {'force' if col == 0 else 'moment'} ${sym}$ [{unit}]")
-        _linear_floor(ax, logs["h_int"][m, rows], floor, unit)
+        linear_floor(ax, logs["h_int"][m, rows], floor, unit)
         if window:
             _transient_panel(axes[2, col], r, rows, sym, unit, floor * 1e-3, window)
     for ax in run_axes:
-        _legend(ax, ncol=2 if ax in axes[0] else 1)
+        legend(ax, ncol=2 if ax in axes[0] else 1)
         _time_axis(ax, lin)
     if window:
         for ax in axes[2]:
-            _legend(ax)
+            legend(ax)
     title = f"{r.scenario.name}: measured hand wrenches $h$ and internal wrench $h_{{int}} = V^\\# h$ (3.60)"
     if p is not None:
         title += f"\n(black dotted: the steady state predicted by {p['equation']}, from the last waypoint on)"
-    return _save(fig, title, path, fmt)
+    return save(fig, title, path, fmt)
 
 
 #: Energies and powers below these are numerical noise (a still hold): J, W.
@@ -393,13 +335,13 @@ def plot_lyapunov(r, path, fmt="png"):
     V, D = logs["V"][:, 0], logs["dissipation"][:, 0]
     has_o = "V_o" in logs
     supply = logs["supply"][:, 0] if "supply" in logs else np.zeros_like(V)
-    fig, axes = _figure(3, 1, (11, 9), sharex=True)
+    fig, axes = figure(3, 1, (11, 9), sharex=True)
     axes[0].plot(t, V, color="C0", label=r"$V$ (3.44)")
     if has_o:
         V_o = logs["V_o"][:, 0]
         axes[0].plot(t, V_o - (V_o[0] - V[0]), color="C1", ls="--", label=r"$V_o$ (3.56), shifted to $V(0)$")
     axes[0].set_ylabel("Lyapunov function [J]")
-    _linear_floor(axes[0], np.c_[V, V_o - V_o[0]] if has_o else V, LYAPUNOV_NOISE["J"], "J")
+    linear_floor(axes[0], np.c_[V, V_o - V_o[0]] if has_o else V, LYAPUNOV_NOISE["J"], "J")
     tm = 0.5 * (t[1:] + t[:-1])
     s_mid = 0.5 * (supply[1:] + supply[:-1])
     b = power_balance(t, V, D)
@@ -412,24 +354,24 @@ def plot_lyapunov(r, path, fmt="png"):
     axes[1].plot(tm, s_mid, color="C4", ls=":", label=supply_label)
     axes[1].plot(tm, s_mid - b.dissipation_mid, color="k", lw=0.8, ls="-.", label="dissipation + supply")
     axes[1].set_ylabel("power [W]")
-    _linear_floor(axes[1], np.c_[b.dVdt, -b.dissipation_mid, s_mid], LYAPUNOV_NOISE["W"], "W")
+    linear_floor(axes[1], np.c_[b.dVdt, -b.dissipation_mid, s_mid], LYAPUNOV_NOISE["W"], "W")
     series = [(r"$V$: $dV/dt + \dot q^T K_d \dot q$ - supply", b.residual - s_mid, {"color": "C0"})]
     if has_o:
         bo = power_balance(t, V_o, D)
         series.append((r"$V_o$: the same", bo.residual - s_mid, {"color": "C1", "ls": "--"}))
-    _log_floor(axes[2], tm, series, 1e-9, "W")
+    log_floor(axes[2], tm, series, 1e-9, "W")
     if r.scenario.controller.inertia_feedforward:
-        _note(axes[2], "inertia_feedforward: the supply holds $\\dot q^T \\tau_{ff}$, with $\\ddot q_d$\n"
+        note(axes[2], "inertia_feedforward: the supply holds $\\dot q^T \\tau_{ff}$, with $\\ddot q_d$\n"
                        "differenced over the log period (the controller differences\n"
                        "over its own: the residual while the reference moves)")
     axes[2].set_ylabel("balance residual [W]")
     for ax in axes:
-        _legend(ax)
+        legend(ax)
         _time_axis(ax, lin)
     title = (f"{r.scenario.name}: Lyapunov functions and the power balance (3.48)\n"
              r"$dV/dt = -\dot q^T K_d \dot q$ + supply of a moving $q_d$; with a gravity estimate error "
              r"$V_o$ (3.56) is the function that balances")
-    return _save(fig, title, path, fmt)
+    return save(fig, title, path, fmt)
 
 
 #: The safety monitors' run-time signals as plotted: (label, unit shown, scale from SI).
@@ -454,7 +396,7 @@ def plot_monitors(logs: dict, violations: list, config, path, name: str = "", fm
 
     t, s = logs["t"], logs["monitor_signals"]
     limits = runtime_limits(config)
-    fig, axes = _figure(3, 2, (13, 8), sharex=True)
+    fig, axes = figure(3, 2, (13, 8), sharex=True)
     for ax, (i, (signal, _, _, sense)) in zip(axes.flat, enumerate(RUNTIME_SIGNALS)):
         label, unit, scale = MONITOR_LABELS[signal]
         value, limit = scale * s[:, i], scale * limits[i]  # a margin past its limit is negative
@@ -468,18 +410,18 @@ def plot_monitors(logs: dict, violations: list, config, path, name: str = "", fm
         ax.yaxis.set_major_locator(LogLocator(base=10, numticks=30))
         ax.tick_params(axis="y", labelsize=8)
         if np.any(value < floor):
-            _note(ax, f"values below {floor:.1e} {unit} drawn at it")
+            note(ax, f"values below {floor:.1e} {unit} drawn at it")
         ax.set_ylabel(f"[{unit}]")
         ax.set_title(label, fontsize=8)
         draw_violation_markers(ax, [v for v in violations if v["monitor"] == signal])
-        _legend(ax)
+        legend(ax)
         _time_axis(ax, linthresh)
     others = [v["monitor"] for v in violations if v["monitor"] not in MONITOR_LABELS]
     verdict = f"{len(violations)} violation(s)" if violations else "no violation"
     title = f"{name}: safety monitors against their limits, {verdict}"
     if others:
         title += f"\n(from the logs: {', '.join(sorted(set(others)))})"
-    return _save(fig, title, path, fmt)
+    return save(fig, title, path, fmt)
 
 
 def plot_run(results, out_dir, fmt: str = "png") -> list:
@@ -505,7 +447,7 @@ def plot_run(results, out_dir, fmt: str = "png") -> list:
 
 def plot_hold(result, path):
     """hold.png of `dualarm hold`: the hands' forces, h_int and the joints' drift."""
-    fig, axes = _figure(3, 1, (10, 8), sharex=True)
+    fig, axes = figure(3, 1, (10, 8), sharex=True)
     t = result.t
     for k in range(2):
         dark, _ = HAND_COLOURS[k]
@@ -517,15 +459,15 @@ def plot_hold(result, path):
         axes[1].plot(t, result.h_int[:, i], color=f"C{i}", label=rf"$f_{{\mathrm{{int}}}}$ {name}")
         axes[1].plot(t, result.h_int[:, 3 + i], color=f"C{i}", ls="--", label=rf"$\mu_{{\mathrm{{int}}}}$ {name}")
     axes[1].set_ylabel(r"$h_{\mathrm{int}}$ [N, N m]")
-    _linear_floor(axes[1], result.h_int, 1e-3, "N, N m")
+    linear_floor(axes[1], result.h_int, 1e-3, "N, N m")
     n = len(result.q0)
     for j, colour in enumerate(joint_colours(n // 2)):
         for k in range(2):
             axes[2].plot(t, result.x[:, k * n // 2 + j] - result.q0[k * n // 2 + j], color=colour,
                          ls=ARM_STYLES[k], label=f"arm {k + 1} joint {j + 1}")
     axes[2].set_ylabel(r"$q - q_0$ [rad]")
-    _linear_floor(axes[2], result.x[:, :n] - result.q0, 1e-6, "rad")
+    linear_floor(axes[2], result.x[:, :n] - result.q0, 1e-6, "rad")
     for ax in axes:
-        _legend(ax, ncol=2)
+        legend(ax, ncol=2)
         ax.set_xlabel("t [s]")
-    _save(fig, "static hold: measured grasp wrenches", Path(path).with_suffix(""), "png")
+    save(fig, "static hold: measured grasp wrenches", Path(path).with_suffix(""), "png")
