@@ -234,9 +234,11 @@ def cmd_analyze(args):
 
 
 def cmd_identify(args):
-    from dualarm_drake.app.identify import identify_main
+    from dualarm_drake.app.identify import ExcitationConfig, identify_main
 
-    return identify_main(args.scenario, args.out, overwrite=args.overwrite)
+    chosen = {name: getattr(args, name) for name in ("angle_deg", "shift", "segment", "rest", "settle")
+              if getattr(args, name) is not None}
+    return identify_main(args.scenario, args.out, overwrite=args.overwrite, excitation=ExcitationConfig(**chosen))
 
 
 def cmd_stress(args):
@@ -323,6 +325,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("scenario", help="scenario file, or one of the shipped names")
     p.add_argument("--out", help="output directory (default results/identify_<scenario name>)")
     p.add_argument("--overwrite", action="store_true", help="replace what --out already holds")
+    for flag, what in (("--angle-deg", "rotation about each axis of the absolute frame (deg)"),
+                       ("--shift", "translation along each world axis (m)"),
+                       ("--segment", "duration of each out and back segment (s)"),
+                       ("--rest", "the rest before the motion (s)"), ("--settle", "the rest after it (s)")):
+        p.add_argument(flag, type=float, default=None, help=f"excitation: {what}")
     p.set_defaults(func=cmd_identify)
     p = add("bench", "measure the closed loop and CLIK against peers; write BENCHMARKS.md")
     p.add_argument("--out", default=None,

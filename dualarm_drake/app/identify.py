@@ -311,13 +311,13 @@ def plot_estimates(result: IdentifyResult, path: Path) -> None:
     plt.close(fig)
 
 
-def identify_main(scenario_name, out=None, overwrite: bool = False) -> int:
+def identify_main(scenario_name, out=None, overwrite: bool = False, excitation: ExcitationConfig | None = None) -> int:
     """`dualarm identify`: run, print, write identified.json, object.yaml and identified.png to `out`."""
     from dualarm_drake.app.run import prepare_out_dir
 
     scenario = load_scenario(scenario_name)
     out_dir = prepare_out_dir(out or f"results/identify_{scenario.name}", overwrite)
-    result = run_identification(scenario)
+    result = run_identification(scenario, excitation)
     rep = report(result)
     print(format_report(rep))
     (out_dir / "identified.json").write_text(json.dumps(rep, indent=2) + "\n")

@@ -23,14 +23,18 @@ information matrix A = sum Y^T Y, the vector b = sum Y^T y, rows weighted by
 constant `memory`), started from the scenario's values theta_0 as a prior of
 information A_0 = diag(1/sigma_0^2) (sigma_0 from the object's given mass and
 size).  Estimate theta = (A_0 + A)^-1 (A_0 theta_0 + b), covariance
-P = s^2 kappa (A_0 + A)^-1 with s^2 the larger of 1 and the residual's
-chi^2 per degree of freedom and kappa = (2 - beta)/beta the variance
-inflation of the filter's correlated samples (beta its gain per tick).
+P = s^2 kappa (A_0 + A)^-1 with kappa = (2 - beta)/beta the variance
+inflation of the filter's correlated samples (beta its gain per tick) and
+s^2 the residual's chi^2 per degree of freedom, at least 1/kappa: white
+noise of the stated sigmas leaves the filtered residual a variance of
+beta/(2 - beta) per weighted row, so the floor is P = (A_0 + A)^-1, the
+stated noise, and more noise scales P by its variance.
 Kubus, Kroger and Wahl's RTLS also models the regressor's noise; here the
 regressor comes from the measured joints, whose noise the filter averages.
 
-Excitation per parameter: sigma_0_i / sqrt((A_0 + A)^-1_ii), how many times
-the data shrank the prior's uncertainty; a parameter is known when that ratio
+Excitation per parameter: sigma_0_i / sqrt(P_ii), how many times the data
+shrank the prior's uncertainty (under the stated noise, or the residual's
+when that is larger: noisier data tell less); a parameter is known when that ratio
 reaches `known_ratio` (at rest: m and the two components of m c across
 gravity).  The estimate is made physically consistent by
 `math.inertial.project_consistent` (Wensing, Kim and Slotine's pseudo-inertia
@@ -264,10 +268,11 @@ def estimate_from_information(A, b, yy, rows, samples, theta_0, sigma_0, beta, k
     theta_raw = Lam_inv @ (A0 @ theta_0 + b)
     dof = rows - N_PARAMETERS
     chi2 = max(yy - 2.0 * theta_raw @ b + theta_raw @ A @ theta_raw, 0.0)
-    s2 = max(1.0, chi2 / dof) if dof > 0 else 1.0
-    covariance = s2 * (2.0 - beta) / beta * Lam_inv
+    kappa = (2.0 - beta) / beta
+    s2 = max(1.0 / kappa, chi2 / dof) if dof > 0 else 1.0 / kappa
+    covariance = s2 * kappa * Lam_inv
     std = np.sqrt(np.diag(covariance))
-    excitation = sigma_0 / np.sqrt(np.diag(Lam_inv))
+    excitation = sigma_0 / std
     scaled = sigma_0[:, None] * A * sigma_0[None, :]
     eigenvalues = np.linalg.eigvalsh(0.5 * (scaled + scaled.T))
     condition = float(eigenvalues[-1] / eigenvalues[0]) if eigenvalues[0] > 0 else math.inf
