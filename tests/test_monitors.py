@@ -18,6 +18,7 @@ from dualarm_drake.app.cli import main
 from dualarm_drake.app.plotting import plot_monitors
 from dualarm_drake.app.scenario import load_scenario, shipped_scenarios
 from dualarm_drake.app.simulation import build_closed_loop, run_closed_loop
+from dualarm_drake.app.summary import summarize
 from dualarm_drake.math.cooperative import CooperativeState
 from dualarm_drake.station.station import closed_chain_gap
 from dualarm_drake.systems.safety_monitor import RUNTIME_SIGNALS, MonitorConfig
@@ -49,7 +50,8 @@ def test_shipped_scenarios_violate_no_default_limit(name, shipped_run):
 def test_runtime_signals_match_independent_computations():
     """At a mid-motion instant of transport: the gap from the plant's object pose
     (station.closed_chain_gap), |f_int| and |mu_int| from the estimator, p_a and
-    p_r against the reference from CooperativeState, the joint margin from the limits."""
+    p_r against the reference from CooperativeState, the joint margin and the joint
+    speed's share from the plant's position and velocity limits."""
     sc = load_scenario("transport")
     sc.replay = False
     sc.monitors.check_period = 0.0  # the run-time monitor in the diagram
@@ -81,6 +83,9 @@ def test_runtime_signals_match_independent_computations():
     np.testing.assert_allclose(signals[4], np.linalg.norm(s.p_r - ref.R_ad @ ref.p_rd_a), rtol=1e-9, atol=1e-12)
     assert abs(signals[4] - np.linalg.norm(s.p_r_a - ref.p_rd_a)) < 1e-3 * np.linalg.norm(s.p_r)
     np.testing.assert_allclose(signals[5], min(np.min(q - lower), np.min(upper - q)), rtol=0, atol=1e-12)
+    share = np.abs(plant.GetVelocities(pc)) / plant.GetVelocityUpperLimits()
+    assert share.max() > 0.05  # mid-motion
+    np.testing.assert_allclose(signals[6], share.max(), rtol=1e-12, atol=0)
 
 
 def test_internal_force_trips_at_the_first_tick_above_the_limit():
@@ -196,6 +201,34 @@ def test_joint_limit_margin_trips_at_the_start():
     assert v["time_s"] == 0.0 and abs(v["value"] - margin0) < 1e-12
 
 
+def test_joint_velocity_trips_at_the_first_logged_sample_above_a_velocity_limit():
+    """transport's carry in 1.2 s instead of 3 s drives a joint past its velocity limit:
+    the monitor (from the logs by default) trips at the first logged sample where some
+    |qdot_i| exceeds the plant's limit for joint i, with that sample's largest share."""
+    sc = load_scenario("transport")
+    sc.replay, sc.duration, sc.waypoints[0].duration = False, 0.6, 1.2
+    loop = build_closed_loop(sc)
+    result = run_closed_loop(loop)
+    plant, logs = loop.station.plant, result.logs
+    share = np.abs(logs["x"][:, plant.num_positions():]) / plant.GetVelocityUpperLimits()
+    over = np.flatnonzero(np.any(share > 1.0, axis=1))
+    assert len(over), "the fast carry stays inside the velocity limits"
+    k = over[0]
+    v = _by_name(result)["joint_velocity_share"]
+    assert v["source"] == "log" and v["limit"] == 1.0 and v["unit"] == "1"
+    assert v["time_s"] == logs["t"][k] and v["value"] == pytest.approx(share[k].max(), rel=1e-12)
+    assert v["worst"] == pytest.approx(share.max(), rel=1e-12)
+    assert v["worst_time_s"] == logs["t"][np.argmax(share.max(axis=1))]
+    assert share[k - 1].max() <= 1.0 < v["value"]
+    assert result.metrics["monitor_worst"]["joint_velocity_share"] == pytest.approx(share.max(), rel=1e-12)
+    # The summary's row (in %) and its monitor verdict.
+    summary = summarize(loop, logs, result.metrics)
+    row = next(r for r in summary["rows"] if r["name"].startswith("joint speed"))
+    assert row["peak"] == pytest.approx(100 * share.max(), rel=1e-12)
+    assert row["final"] == pytest.approx(100 * share[-1].max(), rel=1e-12)
+    assert any(line.startswith("joint_velocity_share: ") for line in summary["verdicts"][-1]["details"])
+
+
 @pytest.fixture(scope="module")
 def unstable():
     """The issue's K_F = 1.5 (bound 1 without the filter): a growing oscillation."""
@@ -275,6 +308,8 @@ def test_a_quiet_run_exits_0(tmp_path):
 def test_monitor_config_rejects_bad_limits():
     with pytest.raises(ValueError, match="monitors.max_internal_force"):
         MonitorConfig(max_internal_force=-1.0).validate()
+    with pytest.raises(ValueError, match="monitors.max_joint_velocity_share"):
+        MonitorConfig(max_joint_velocity_share=float("nan")).validate()
     with pytest.raises(ValueError, match="monitors.instability_windows"):
         MonitorConfig(instability_windows=0).validate()
 

@@ -220,8 +220,10 @@ def test_monitors_plot_shows_each_signal_against_its_absolute_limit(transport_di
     for expected in (f"at most {config.max_internal_force:.4g} N", f"at most {config.max_internal_moment:.4g} N m",
                      f"at most {1e3 * config.max_closed_chain_gap:.4g} mm",
                      f"at most {1e3 * config.max_task_position_error:.4g} mm",
-                     f"at least {np.degrees(config.min_joint_limit_margin):.4g} deg"):
+                     f"at least {np.degrees(config.min_joint_limit_margin):.4g} deg",
+                     f"at most {100 * config.max_joint_velocity_share:.4g} %"):
         assert expected in legends
+    assert len(figures["monitors"].axes) == len(RUNTIME_SIGNALS)  # one panel per signal, no empty one
     assert not any(name in legends for name, *_ in RUNTIME_SIGNALS)  # readable names, not snake_case
     assert "no violation" in figures["monitors"].get_suptitle()
 

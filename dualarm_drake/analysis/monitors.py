@@ -9,6 +9,7 @@ every tick with monitors.check_period 0) and from the logs; app.plotting.plot_mo
   task_position_error     max_task_position_error      run-time record (|p_a - p_ad|)
   relative_position_error max_task_position_error      run-time record (|p_r^a - p_rd^a|)
   joint_limit_margin      min_joint_limit_margin       run-time record
+  joint_velocity_share    max_joint_velocity_share     run-time record (max |qdot_i| / qdot_max,i)
   task_orientation_error  max_task_orientation_error   logs: absolute and relative orientation errors
   saturated_fraction      max_saturated_fraction       logs: samples with tau_commanded != actuation
   force_loop_instability  instability_*                logs: persistent envelope of the change of f_int

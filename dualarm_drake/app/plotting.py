@@ -440,6 +440,7 @@ MONITOR_LABELS = {
     "task_position_error": (r"absolute position error $|p_a - p_{ad}|$", "mm", 1e3),
     "relative_position_error": (r"relative position error $|p_r^a - p_{rd}^a|$", "mm", 1e3),
     "joint_limit_margin": ("smallest joint-limit margin", "deg", 180 / np.pi),
+    "joint_velocity_share": (r"largest joint speed $|\dot q_i|$, share of its velocity limit", "%", 100.0),
 }
 
 
@@ -454,7 +455,10 @@ def plot_monitors(logs: dict, violations: list, config, path, name: str = "", fm
 
     t, s = logs["t"], logs["monitor_signals"]
     limits = runtime_limits(config)
-    fig, axes = _figure(3, 2, (13, 8), sharex=True)
+    rows = (len(RUNTIME_SIGNALS) + 1) // 2
+    fig, axes = _figure(rows, 2, (13, 2.7 * rows), sharex=True)
+    for ax in axes.flat[len(RUNTIME_SIGNALS):]:
+        ax.remove()  # an odd number of signals
     for ax, (i, (signal, _, _, sense)) in zip(axes.flat, enumerate(RUNTIME_SIGNALS)):
         label, unit, scale = MONITOR_LABELS[signal]
         value, limit = scale * s[:, i], scale * limits[i]  # a margin past its limit is negative

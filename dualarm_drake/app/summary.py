@@ -77,12 +77,17 @@ def _norms(a):
     return np.linalg.norm(a, axis=1)
 
 
-def summary_rows(logs: dict, metrics: dict, effort_limits, joint_names=None) -> list[dict]:
-    """Final and peak values of a run's logs (units in each row; final None where only the peak is kept)."""
+def summary_rows(logs: dict, metrics: dict, effort_limits, velocity_limits, joint_names=None,
+                 velocity_names=None) -> list[dict]:
+    """Final and peak values of a run's logs (units in each row; final None where only the peak is kept);
+    effort_limits and velocity_limits: the arms' (N m, rad/s, one per joint); joint_names and
+    velocity_names name the torques' and the velocities' joints."""
     measured = logs["t"] >= logs["measured_from"][0]
     f_int, mu_int = _norms(logs["h_int"][measured, :3]), _norms(logs["h_int"][measured, 3:])
     effort = np.asarray(effort_limits, dtype=float)
     percent = 100.0 * np.abs(logs["tau"]) / effort
+    n = len(velocity_limits)
+    speed = 100.0 * np.abs(logs["x"][:, n:2 * n]) / np.asarray(velocity_limits, dtype=float)
     V = logs["V"][:, 0]
     rows = [
         _row("absolute position error |p_ad - p_a|", "mm", logs["absolute_position_error"][-1],
@@ -99,6 +104,8 @@ def summary_rows(logs: dict, metrics: dict, effort_limits, joint_names=None) -> 
         _row("closed-chain gap", "mm", None, metrics["closed_chain_gap_max_m"], 1e3, note="peak only"),
         _row("joint torque, largest share of its effort limit", "%", percent[-1].max(), percent.max(),
              note=f"{_joint(joint_names, int(np.argmax(percent.max(axis=0))))} at the peak"),
+        _row("joint speed, largest share of its velocity limit", "%", speed[-1].max(), speed.max(),
+             note=f"{_joint(velocity_names, int(np.argmax(speed.max(axis=0))))} at the peak"),
         _row("Lyapunov function V (3.44)", "J", V[-1], V.max()),
     ]
     return rows
@@ -261,7 +268,9 @@ def summarize(loop, logs: dict, metrics: dict, joint_names=None) -> dict:
     """The summary of a run of `loop` (app.simulation.ClosedLoop): rows, saturation, prediction and verdicts;
     `joint_names` name the torque columns."""
     prediction = None if metrics.get("failure") else steady_state_prediction(loop, logs)
-    rows = summary_rows(logs, metrics, loop.station.control_model.effort_limits, joint_names) if len(logs["t"]) else []
+    model = loop.station.control_model
+    rows = (summary_rows(logs, metrics, model.effort_limits, model.v_upper, joint_names, model.joint_names)
+            if len(logs["t"]) else [])
     judged = verdicts(logs, metrics, prediction, getattr(loop.scenario, "tracking", None))
     ok = all(v["ok"] is not False for v in judged)
     return {

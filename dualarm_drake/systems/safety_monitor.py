@@ -19,6 +19,8 @@ and the reference,
                     orientation error times |p_r|, without the half-angle
                     rotation R_a per tick)
   joint_margin      min over joints of the distance to the position limits (rad)
+  joint_velocity    max over joints of |qdot_i| / qdot_max,i, the share of the
+                    arm models' velocity limits (the plant's; 1 = at the limit)
 
 and keeps, per signal, the time and value of the first violation and the worst
 value with its time (discrete state, so a run's record is in its context): the
@@ -79,6 +81,8 @@ class MonitorConfig:
     # Fraction of logged samples with at least one joint at its effort limit.
     max_saturated_fraction: float = 0.02
     min_joint_limit_margin: float = 0.01  # rad
+    # Largest joint speed as a share of its velocity limit (the arm models' limits in the plant).
+    max_joint_velocity_share: float = 1.0
     # Force-loop instability: a growing oscillation of the force loop ends in divergence or in a
     # saturated limit cycle; either keeps the envelope (max over a window of `instability_window` s)
     # of the sample-to-sample change of f_int above `instability_floor` N for `instability_windows`
@@ -92,6 +96,7 @@ class MonitorConfig:
     def validate(self):
         for name in ("max_internal_force", "max_internal_moment", "max_closed_chain_gap", "max_task_position_error",
                      "max_task_orientation_error", "max_saturated_fraction", "min_joint_limit_margin",
+                     "max_joint_velocity_share",
                      "instability_window", "instability_floor", "instability_ratio", "check_period"):
             v = getattr(self, name)
             if v is None and name == "check_period":
@@ -113,6 +118,7 @@ RUNTIME_SIGNALS = (
     ("task_position_error", "max_task_position_error", "m", "max"),
     ("relative_position_error", "max_task_position_error", "m", "max"),
     ("joint_limit_margin", "min_joint_limit_margin", "rad", "min"),
+    ("joint_velocity_share", "max_joint_velocity_share", "1", "max"),
 )
 N_SIGNALS = len(RUNTIME_SIGNALS)
 # Record layout per signal: [first violation time (NaN: none), value then, worst value, its time].
@@ -126,10 +132,7 @@ def runtime_limits(config: MonitorConfig) -> np.ndarray:
 
 def violated(values, limits) -> np.ndarray:
     """Which run-time signals violate their limits (the joint margin from below)."""
-    values = np.asarray(values, dtype=float)
-    out = values > limits
-    out[-1] = values[-1] < limits[-1]
-    return out
+    return _SENSE * np.asarray(values, dtype=float) > _SENSE * limits
 
 
 class SafetyMonitor(WitnessFreeLeafSystem):
@@ -152,11 +155,12 @@ class SafetyMonitor(WitnessFreeLeafSystem):
     h (in)     12   the station's hand wrenches [f1; mu1; f2; mu2]          W     N, N m
     reference  36   the stacked reference (REFERENCE_SLICES)                W     (reference)
     (in)
-    signals    6    RUNTIME_SIGNALS: |f_int|, |mu_int|, gap, |p_a - p_ad|,  --    N, N m, m,
-    (out)           |p_r^a - p_rd^a|, joint-limit margin                          m, m, rad
+    signals    7    RUNTIME_SIGNALS: |f_int|, |mu_int|, gap, |p_a - p_ad|,  --    N, N m, m,
+    (out)           |p_r^a - p_rd^a|, joint-limit margin, largest                 m, m, rad, 1
+                    |qdot_i| / qdot_max,i
     ========== ==== ======================================================= ===== ==========
 
-    control_model: the arms' plant (grasp frames, position limits); X_G1G2: the
+    control_model: the arms' plant (grasp frames, position and velocity limits); X_G1G2: the
     rigid object's grasp-2 frame in grasp frame 1 (X_OG1^-1 X_OG2)."""
 
     def __init__(self, control_model, X_G1G2, config: MonitorConfig, period: float):
@@ -168,6 +172,7 @@ class SafetyMonitor(WitnessFreeLeafSystem):
         self._G1, self._G2 = control_model.G1, control_model.G2
         self._q_lower = np.asarray(control_model.q_lower, dtype=float)
         self._q_upper = np.asarray(control_model.q_upper, dtype=float)
+        self._inv_v_upper = inverse_velocity_limits(control_model.v_upper)
         self._p_G1G2 = np.asarray(X_G1G2.translation(), dtype=float)
         nq = self._plant.num_positions()
         self._nq = nq
@@ -229,7 +234,7 @@ class SafetyMonitor(WitnessFreeLeafSystem):
         return self._plant.CreateDefaultContext()
 
     def signals_at(self, plant_context, x, h, reference, out=None) -> np.ndarray:
-        """The RUNTIME_SIGNALS (into `out` (6) if given) at the station state x,
+        """The RUNTIME_SIGNALS (into `out` (N_SIGNALS) if given) at the station state x,
         the wrist reading h (12) and the stacked reference: this system's
         "signals" at those inputs, in `plant_context` (a control-model plant
         context, `new_plant_context`, set here).  The system and app.derived_logs'
@@ -239,8 +244,9 @@ class SafetyMonitor(WitnessFreeLeafSystem):
         self._plant.SetPositions(plant_context, q)
         X1 = self._G1.CalcPoseInWorld(plant_context)
         X2 = self._G2.CalcPoseInWorld(plant_context)
-        runtime_signals(q, self._q_lower, self._q_upper, X1.translation(), X1.rotation().matrix(),
-                        X2.translation(), h, reference, _P_AD, _R_AD, _P_RD_A, self._p_G1G2, out)
+        runtime_signals(q, x[self._nq:2 * self._nq], self._q_lower, self._q_upper, self._inv_v_upper,
+                        X1.translation(), X1.rotation().matrix(), X2.translation(), h, reference, _P_AD, _R_AD,
+                        _P_RD_A, self._p_G1G2, out)
         return out
 
     def _calc_signals(self, context, value):
@@ -262,11 +268,22 @@ class SafetyMonitor(WitnessFreeLeafSystem):
         return None
 
 
+def inverse_velocity_limits(v_upper) -> np.ndarray:
+    """1 / qdot_max,i of the velocity limits `v_upper` (rad/s), 0 for a joint without
+    a (finite, positive) limit, so that |qdot_i| / qdot_max,i is |qdot_i| times it."""
+    v = np.asarray(v_upper, dtype=float)
+    out = np.zeros(v.shape)
+    limited = np.isfinite(v) & (v > 0.0)
+    out[limited] = 1.0 / v[limited]
+    return out
+
+
 @compiled
-def runtime_signals(q, q_lower, q_upper, p1, R1, p2, h, ref, i_p_ad, i_R_ad, i_p_rd_a, p_G1G2, out):
-    """The RUNTIME_SIGNALS into out (6), from the grasp poses (p1, R1), p2, the wrist
-    reading h (12) and the stacked reference, where p_ad, R_ad and p_rd_a start at
-    the indices i_* (REFERENCE_SLICES)."""
+def runtime_signals(q, v, q_lower, q_upper, inv_v_upper, p1, R1, p2, h, ref, i_p_ad, i_R_ad, i_p_rd_a, p_G1G2, out):
+    """The RUNTIME_SIGNALS into out (N_SIGNALS), from the joint positions q and
+    velocities v, the grasp poses (p1, R1), p2, the wrist reading h (12) and the
+    stacked reference, where p_ad, R_ad and p_rd_a start at the indices i_*
+    (REFERENCE_SLICES); inv_v_upper: inverse_velocity_limits."""
     h_int = V_dual_times(p1, p2, h)  # (3.60)
     out[0] = math.sqrt(h_int[0] ** 2 + h_int[1] ** 2 + h_int[2] ** 2)
     out[1] = math.sqrt(h_int[3] ** 2 + h_int[4] ** 2 + h_int[5] ** 2)
@@ -278,6 +295,7 @@ def runtime_signals(q, q_lower, q_upper, p1, R1, p2, h, ref, i_p_ad, i_R_ad, i_p
     e_r = (p2 - p1) - R_ad @ ref[i_p_rd_a:i_p_rd_a + 3]  # p_r (3.3) - R_ad p_rd^a (3.5)
     out[4] = math.sqrt(e_r[0] ** 2 + e_r[1] ** 2 + e_r[2] ** 2)
     out[5] = min(np.min(q - q_lower), np.min(q_upper - q))
+    out[6] = np.max(np.abs(v) * inv_v_upper)
 
 
 @compiled
