@@ -24,7 +24,8 @@ from dualarm_drake.systems.safety_monitor import RUNTIME_SIGNALS  # noqa: E402
 def _simulate(tmp_path_factory, name, duration):
     out = tmp_path_factory.mktemp(name)
     # the figures are drawn by _figures (and by `dualarm show` below), not by the run
-    assert cli.main(["simulate", name, "--no-replay", "--no-plots", "--duration", str(duration), "--out", str(out)]) == 0
+    args = ["simulate", name, "--no-replay", "--no-plots", "--duration", str(duration), "--out", str(out)]
+    assert cli.main(args) == 0
     return out
 
 
@@ -36,6 +37,11 @@ def transport_dir(tmp_path_factory):
 @pytest.fixture(scope="module")
 def squeeze_dir(tmp_path_factory):
     return _simulate(tmp_path_factory, "squeeze", 0.4)  # a hold at 20 N: flat panels, some with nothing to show
+
+
+@pytest.fixture(scope="module")
+def transport_mixed_dir(tmp_path_factory):
+    return _simulate(tmp_path_factory, "transport_mixed", 0.1)  # the first step's internal force, and the move's start
 
 
 def _figures(results, out):
@@ -67,6 +73,11 @@ def transport_figures(transport_dir, tmp_path_factory):
 @pytest.fixture(scope="module")
 def squeeze_figures(squeeze_dir, tmp_path_factory):
     return _figures(load_results(squeeze_dir), tmp_path_factory.mktemp("squeeze_plots"))
+
+
+@pytest.fixture(scope="module")
+def transport_mixed_figures(transport_mixed_dir, tmp_path_factory):
+    return _figures(load_results(transport_mixed_dir), tmp_path_factory.mktemp("transport_mixed_plots"))
 
 
 def _segments(ax):
@@ -141,7 +152,7 @@ def test_the_overlap_check_sees_a_legend_on_the_data(tmp_path):
     plt.close(fig)
 
 
-@pytest.mark.parametrize("run", ["transport", "squeeze"])
+@pytest.mark.parametrize("run", ["transport", "squeeze", "transport_mixed"])
 def test_no_legend_or_note_covers_data_and_every_time_axis_is_labelled(run, request):
     results = load_results(request.getfixturevalue(f"{run}_dir"))
     figures, files = request.getfixturevalue(f"{run}_figures")
@@ -194,6 +205,40 @@ def test_the_squeeze_transient_has_a_panel_that_shows_it(squeeze_dir, squeeze_fi
     if dev[1] < 0.1 * dev[0]:  # the decay is faster than the log period: the panel says so
         legends = " ".join(tx.get_text() for ax in showing if ax.get_legend() for tx in ax.get_legend().get_texts())
         assert "between two samples" in legends, legends
+
+
+def _internal_wrench_panels(figure):
+    return [next(ax for ax in figure.axes if ax.get_ylabel().startswith(f"internal {what}"))
+            for what in ("force", "moment")]
+
+
+@pytest.mark.parametrize("run", ["transport_mixed", "transport"])
+def test_the_first_steps_internal_wrench_does_not_set_the_scale(run, request):
+    """transport_mixed's first logged h_int (the first plant step's, its weld constraint on
+    hand 2 still unloaded) is several times anything after it: the internal force and moment
+    panels are scaled to the later samples, every one of them inside, and the first sample's
+    values off the scale are marked at the edge and named in the legend.  transport's first
+    sample is no outlier: its panels hold every sample, with no such mark."""
+    results = load_results(request.getfixturevalue(f"{run}_dir"))
+    figures, _ = request.getfixturevalue(f"{run}_figures")
+    logs = results.logs
+    measured = logs["t"] >= logs["measured_from"][0]
+    h_int = logs["h_int"][measured]
+    for ax, cols in zip(_internal_wrench_panels(figures["wrenches"]), (slice(0, 3), slice(3, 6))):
+        first, rest = h_int[0, cols], h_int[1:, cols]
+        bottom, top = ax.get_ylim()
+        assert bottom <= rest.min() and rest.max() <= top, ax.get_ylabel()
+        marks = [line for line in ax.lines if "the first step" in line.get_label()]
+        outside = (first < bottom) | (first > top)
+        assert len(marks) == np.count_nonzero(outside), ax.get_ylabel()
+        if run == "transport":
+            assert not marks and bottom <= first.min() and first.max() <= top
+            continue
+        stretch = max(rest.max(), first.max()) - min(rest.min(), first.min())
+        assert stretch > 3 * np.ptp(rest) and marks, ax.get_ylabel()  # an outlier, and marked
+        assert top - bottom < 1.2 * np.ptp(rest)  # the scale is the later samples'
+        for line, value in zip(marks, first[outside]):
+            assert f"{value:.3g}" in line.get_label() and line.get_ydata()[0] in (bottom, top)
 
 
 def test_the_seven_joints_have_colours_a_person_can_tell_apart(transport_figures):

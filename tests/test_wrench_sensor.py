@@ -337,3 +337,50 @@ def test_drakes_sampled_weld_reaction_lags_by_less_than_a_step():
         assert 0.0 < gap <= change
         gaps.append(gap)
     assert 1.7 < gaps[0] / gaps[1] < 2.3
+
+
+def _v_cm(plant, pc, body):
+    """The velocity of the object's centre of mass in world."""
+    V = body.EvalSpatialVelocityInWorld(pc)
+    r_cm = body.EvalPoseInWorld(pc).rotation().matrix() @ body.default_spatial_inertia().get_com()
+    return V.translational() + np.cross(V.rotational(), r_cm)
+
+
+def test_first_step_reading_of_the_mixed_pair_is_the_wrench_the_plant_applied():
+    """transport_mixed (iiwa 14 and UR3e) in its closed loop: the first step's reading (the
+    logs' h at t = 0, whose internal force is the largest of the run's start) is what the
+    plant applied in that step: hand 1's is the weld joint's sampled reaction, the hands'
+    total force the object's momentum change over the step minus its weight.  Its unequal
+    sharing is the weld constraint on hand 2 settling: the chain starts closed, the
+    compliant constraint stretches to its loaded length over the first steps, and hand 1
+    carries more meanwhile."""
+    from dualarm_drake.app.scenario import load_scenario
+    from dualarm_drake.app.simulation import build_closed_loop
+    from dualarm_drake.station.station import closed_chain_gap
+
+    scenario = load_scenario("transport_mixed")
+    scenario.replay = False
+    loop = build_closed_loop(scenario)
+    parts, plant = loop.station, loop.station.plant
+    simulator = Simulator(loop.diagram)
+    simulator.Initialize()
+    root = simulator.get_context()
+    pc = plant.GetMyContextFromRoot(root)
+    station_context = parts.diagram.GetMyContextFromRoot(root)
+    body, dt, W = parts.object_body, plant.time_step(), plant.world_frame()
+    R_WG1 = plant.CalcRelativeTransform(pc, W, parts.arms.grasp_frames[0]).rotation().matrix()  # step 1's start
+    v0, gap0 = _v_cm(plant, pc, body), closed_chain_gap(parts, pc)
+    simulator.AdvanceTo(dt)
+    h = parts.diagram.GetOutputPort("h").Eval(station_context)
+    F = plant.get_reaction_forces_output_port().Eval(pc)[parts.weld_joint.index()]  # step 1's, sampled
+    m, g = body.default_mass(), plant.gravity_field().gravity_vector()
+    weight = m * np.linalg.norm(g)
+    np.testing.assert_allclose(h[:6], np.r_[R_WG1 @ F.translational(), R_WG1 @ F.rotational()],
+                               rtol=0, atol=1e-6 * weight)
+    np.testing.assert_allclose(h[:3] + h[6:9], m * (_v_cm(plant, pc, body) - v0) / dt - m * g,
+                               rtol=0, atol=1e-6 * weight)
+    assert h[2] - h[8] > 0.1 * weight  # hand 1 carries the larger share at the first step
+    simulator.AdvanceTo(15 * dt)
+    h = parts.diagram.GetOutputPort("h").Eval(station_context)
+    assert abs(h[2] - h[8]) < 1e-3 * weight  # shared once the constraint is loaded
+    assert gap0 < 1e-9 < 1e-6 < closed_chain_gap(parts, pc)  # closed at the start, then stretched

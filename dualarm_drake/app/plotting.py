@@ -111,6 +111,37 @@ def _linear_floor(ax, values, floor, unit):
         _note(ax, f"every |value| below {floor:.0e} {unit}: noise, drawn on a +-{floor:.0e} {unit} scale")
 
 
+#: The first sample is left off a panel's scale when it would stretch the axis more than this many times.
+FIRST_SAMPLE_STRETCH = 2.0
+
+
+def _scale_past_first_sample(ax, t, values, labels, unit) -> np.ndarray:
+    """Scales `ax` (a linear axis of the columns of `values`, one per label) to the
+    samples after the first when the first alone would stretch the axis more than
+    FIRST_SAMPLE_STRETCH times: the first measured wrench is the first plant step's,
+    with the weld constraint holding hand 2 still unloaded (docs/method.md, "First
+    sample").  Each of its values off the scale is marked at the axis edge and
+    named with its value in the legend.  Returns the values that set the scale."""
+    values = np.asarray(values, dtype=float)
+    if len(values) < 3:
+        return values
+    rest = values[1:]
+    lo, hi = float(rest.min()), float(rest.max())
+    span = hi - lo
+    first = values[0]
+    if span <= 0.0 or max(hi, first.max()) - min(lo, first.min()) <= FIRST_SAMPLE_STRETCH * span:
+        return values
+    bottom, top = lo - 0.05 * span, hi + 0.05 * span
+    ax.set_ylim(bottom, top)
+    for i, (v, label) in enumerate(zip(first, labels)):
+        if bottom <= v <= top:
+            continue
+        ax.plot([t[0]], [top if v > top else bottom], ls="none", marker="^" if v > top else "v", ms=7,
+                color=f"C{i}", clip_on=False, zorder=6,
+                label=f"t = {t[0]:.3g} s (the first step): {label} = {v:.3g} {unit}, off the scale")
+    return rest
+
+
 def joint_colours(n):
     """One tab10 colour per joint (joint j: C_j)."""
     cmap = plt.get_cmap("tab10")
@@ -366,7 +397,8 @@ def plot_wrenches(r, path, fmt="png"):
             ax.set_title(f"$|{sym}|$: predicted {format_quantity(pred, unit)} by {p['equation']}, "
                          f"final {format_quantity(final, unit)}", fontsize=8)
         ax.set_ylabel(f"internal {'force' if col == 0 else 'moment'} ${sym}$ [{unit}]")
-        _linear_floor(ax, logs["h_int"][m, rows], floor, unit)
+        scaled = _scale_past_first_sample(ax, tm, logs["h_int"][m, rows], [f"${sym}$ {c}" for c in XYZ], unit)
+        _linear_floor(ax, scaled, floor, unit)
         if window:
             _transient_panel(axes[2, col], r, rows, sym, unit, floor * 1e-3, window)
     for ax in run_axes:
