@@ -29,6 +29,7 @@ symlog time axis: linear up to the settling time, logarithmic after it (a signal
 whose whole range is numerical noise, NOISE, counts as settled).
 """
 
+import warnings
 from pathlib import Path
 
 import matplotlib
@@ -38,6 +39,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 from matplotlib.ticker import LogLocator  # noqa: E402
 
+from dualarm_drake.app import figures  # noqa: E402
 from dualarm_drake.app.figures import figure, legend, linear_floor, log_floor, note, save  # noqa: E402
 
 HAND_COLOURS = (("#08306b", "#6baed6"), ("#a63603", "#fdae6b"))  # (dark, light) per hand
@@ -308,7 +310,8 @@ def plot_wrenches(r, path, fmt="png"):
             ax.set_title(f"$|{sym}|$: predicted {format_quantity(pred, unit)} by {p['equation']}, "
                          f"final {format_quantity(final, unit)}", fontsize=8)
         ax.set_ylabel(f"internal {'force' if col == 0 else 'moment'} ${sym}$ [{unit}]")
-        linear_floor(ax, logs["h_int"][m, rows], floor, unit)
+        scaled = figures.scale_past_first_sample(ax, tm, logs["h_int"][m, rows], [f"${sym}$ {c}" for c in XYZ], unit)
+        linear_floor(ax, scaled, floor, unit)
         if window:
             _transient_panel(axes[2, col], r, rows, sym, unit, floor * 1e-3, window)
     for ax in run_axes:
@@ -382,6 +385,7 @@ MONITOR_LABELS = {
     "task_position_error": (r"absolute position error $|p_a - p_{ad}|$", "mm", 1e3),
     "relative_position_error": (r"relative position error $|p_r^a - p_{rd}^a|$", "mm", 1e3),
     "joint_limit_margin": ("smallest joint-limit margin", "deg", 180 / np.pi),
+    "joint_velocity_share": (r"largest joint speed $|\dot q_i|$, share of its velocity limit", "%", 100.0),
 }
 
 
@@ -396,7 +400,10 @@ def plot_monitors(logs: dict, violations: list, config, path, name: str = "", fm
 
     t, s = logs["t"], logs["monitor_signals"]
     limits = runtime_limits(config)
-    fig, axes = figure(3, 2, (13, 8), sharex=True)
+    rows = (len(RUNTIME_SIGNALS) + 1) // 2
+    fig, axes = figure(rows, 2, (13, 2.7 * rows), sharex=True)
+    for ax in axes.flat[len(RUNTIME_SIGNALS):]:
+        ax.remove()  # an odd number of signals
     for ax, (i, (signal, _, _, sense)) in zip(axes.flat, enumerate(RUNTIME_SIGNALS)):
         label, unit, scale = MONITOR_LABELS[signal]
         value, limit = scale * s[:, i], scale * limits[i]  # a margin past its limit is negative
@@ -439,7 +446,13 @@ def plot_run(results, out_dir, fmt: str = "png") -> list:
         plot_wrenches(results, out_dir / "wrenches", fmt),
         plot_lyapunov(results, out_dir / "lyapunov", fmt),
     ]
-    if "monitor_signals" in results.logs:
+    from dualarm_drake.systems.safety_monitor import RUNTIME_SIGNALS
+
+    monitor_columns = results.logs["monitor_signals"].shape[1] if "monitor_signals" in results.logs else None
+    if monitor_columns is not None and monitor_columns != len(RUNTIME_SIGNALS):
+        warnings.warn(f"monitors.png not drawn: the logs' monitor_signals has {monitor_columns} columns, this "
+                      f"version's monitors {len(RUNTIME_SIGNALS)} (a folder of an older dualarm_drake; rerun it)")
+    elif monitor_columns is not None:
         files.append(plot_monitors(results.logs, results.metrics.get("violations", []), results.scenario.monitors,
                                    out_dir / "monitors", results.scenario.name, fmt, _time_scale(results)))
     return files
