@@ -451,7 +451,8 @@ def plot_run(results, out_dir, fmt: str = "png") -> list:
     monitor_columns = results.logs["monitor_signals"].shape[1] if "monitor_signals" in results.logs else None
     if monitor_columns is not None and monitor_columns != len(RUNTIME_SIGNALS):
         warnings.warn(f"monitors.png not drawn: the logs' monitor_signals has {monitor_columns} columns, this "
-                      f"version's monitors {len(RUNTIME_SIGNALS)} (a folder of an older dualarm_drake; rerun it)")
+                      f"version's monitors {len(RUNTIME_SIGNALS)} (a folder of an older dualarm_drake; rerun it)",
+                      stacklevel=2)
     elif monitor_columns is not None:
         files.append(plot_monitors(results.logs, results.metrics.get("violations", []), results.scenario.monitors,
                                    out_dir / "monitors", results.scenario.name, fmt, _time_scale(results)))
