@@ -301,7 +301,8 @@ class KinetostaticFilterController(WitnessFreeLeafSystem):
         tick.Jd2 = self._jacobian(pc, _KV, self._G2, _ORIGIN, W, W)
         tick.X_WG1, tick.X_WG2 = self._X_WG1(pc).GetAsMatrix34(), self._X_WG2(pc).GetAsMatrix34()
         if self._need_M:
-            tick.M = self._mass_matrix(pc)
+            # C order like the scratch's M and the analysis path's: one compiled law, not one per layout
+            tick.M = np.ascontiguousarray(self._mass_matrix(pc))
         h_int_command = None
         if self._force_i is not None:
             loop = self._config.force_loop
@@ -338,7 +339,9 @@ class _ControllerScratch:
     def __init__(self, plant_context, plant, n):
         self.plant_context, self.forces, self.no_forces = plant_context, MultibodyForces(plant), MultibodyForces(plant)
         self.Jd1 = self.Jd2 = self.X_WG1 = self.X_WG2 = self.tau_g = None
-        self.M, self.bias, self.zero_vdot = _frozen(np.zeros((n, n))), _frozen(np.zeros(n)), _frozen(np.zeros(n))
+        # Writable C arrays like the ones Drake returns each tick (never written): numba compiles a law
+        # per array layout and flag, so one kind of array keeps it one law.
+        self.M, self.bias, self.zero_vdot = np.zeros((n, n)), np.zeros(n), np.zeros(n)
         self.h_f, self.lambda2, self.q_qdot_d = np.zeros(6), np.zeros(2), np.zeros(2 * n)
         self.out = np.zeros((2, n))  # [tau_commanded; actuation], written by controller_law.joint_torque
 

@@ -361,9 +361,8 @@ class ControllerLaw:
             object.__setattr__(self, name, float(getattr(self, name)))
         object.__setattr__(self, "dynamically_consistent", self.filtered and self.projector == "dynamic")
         object.__setattr__(self, "null_space_term", self.projector != "none")
-        zero = np.zeros(n)
-        zero.flags.writeable = False
-        object.__setattr__(self, "_zero", zero)
+        # Writable like the controller's own bias: numba compiles one law per array flag (never written).
+        object.__setattr__(self, "_zero", np.zeros(n))
         record = np.zeros((), dtype=controller_law_dtype(n))
         for name in record.dtype.names:
             record[name] = n1 if name == "n1" else getattr(self, name)
