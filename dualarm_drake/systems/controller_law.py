@@ -402,6 +402,9 @@ class ControllerLaw:
                              "and has_previous")
         else:
             ff_bias = self._zero
+        # The layouts the controller system passes (Drake's Jacobians in F order, a C mass matrix): numba
+        # compiles the law once per argument layout, so every caller passing these shares one law.
+        Jd_WG1, Jd_WG2, M = np.asfortranarray(Jd_WG1), np.asfortranarray(Jd_WG2), np.ascontiguousarray(M)
         # Positional: through numba's dispatcher keyword arguments cost about a microsecond per call.
         return joint_torque(state, q_d, qdot_d, Jd_WG1, Jd_WG2, X_WG1, X_WG2, tau_g, M, h_int_command, ff_bias,
                             history, self.record, lambda2_out, out)
