@@ -29,6 +29,8 @@ and stacked, for logging and analysis:
   output "reference.{port}"           the reference's ports (with a reference system inside)
   input  "reference"                  the stacked reference (36), when it comes from outside
   input  "q_d", "qdot_d"              an external set point (no CLIK)
+  input  "object_estimate"            the ObjectIdentifier's estimate (43), with
+                                      controller.object_model "identified"
 
 With `stacked_ports` the per-arm ports are left out and the stacked inputs
 "state" [q1; q2; v1; v2] and "h" [h1; h2] go straight to the law: the
@@ -188,6 +190,8 @@ def MakeDualArmController(
         q_d_port, qdot_d_port = record["q_d_source"].get_output_port(), record["qdot_d_source"].get_output_port()
 
     _add(builder, "controller", controller)
+    if controller_config.object_model == "identified":
+        builder.ExportInput(controller.get_object_estimate_input_port(), "object_estimate")
     builder.Connect(q_d_port, controller.get_q_d_input_port())
     builder.Connect(qdot_d_port, controller.get_qdot_d_input_port())
     if controller.config.inertia_feedforward:

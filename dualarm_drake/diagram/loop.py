@@ -8,6 +8,8 @@
                                                        [qdot_d; 1] --ZeroOrderHold--> controller)
   station --(state, h)--> InternalForceEstimator (h_ext, h_int)
   station state, q_d --> LyapunovMonitor (V, dissipation[, V_o])
+  "h", "state" read by the controller --> ObjectIdentifier --(estimate)--> controller diagram
+                                          "object_estimate"   (controller.object_model "identified")
 
 `AddDualArmLoop` adds the station and the controller diagram (the same one a
 process facing real drivers runs) to a DiagramBuilder, connects its stacked
@@ -57,7 +59,7 @@ from dualarm_drake.systems.clik import ClikConfig, ClikIntegrator
 from dualarm_drake.systems.controller import ControllerConfig, KinetostaticFilterController
 from dualarm_drake.systems.estimator import InternalForceEstimator
 from dualarm_drake.systems.lyapunov import LyapunovMonitor
-from dualarm_drake.systems.object_identification import ObjectIdentifier
+from dualarm_drake.systems.object_identification import IdentificationConfig, ObjectIdentifier, controller_prior
 from dualarm_drake.systems.reference import TaskSpaceReference
 from dualarm_drake.systems.reference_ports import REFERENCE_SIZE
 from dualarm_drake.systems.safety_monitor import SafetyMonitor
@@ -256,6 +258,9 @@ def AddDualArmLoop(
       still read the station's).
     identifier: an ObjectIdentifier (systems.object_identification) not yet in
       the builder, added here and fed what the controller reads ("h", "state").
+      With controller_config.object_model "identified" its estimate feeds the
+      controller's g^_o; without one given, one is made (IdentificationConfig's
+      defaults, the controller's object estimate as its prior: `controller_prior`).
 
     Raises TypeError for a set_point of another type, ValueError when clik_config
     or q_d0 does not fit it or its values are malformed."""
@@ -299,6 +304,9 @@ def AddDualArmLoop(
         q_d=None if with_clik or external_q_d else q_d, qdot_d=None if with_clik or external_q_d else qdot_d,
         q_d_input=external_q_d, measurement_offset=measurement_offset,
         torque_command=False, stacked_ports=True, time_step=time_step)
+    if identifier is None and controller_config.object_model == "identified":
+        theta_0, sigma_0 = controller_prior(station, estimate, controller_config.object_mass_factor)
+        identifier = ObjectIdentifier(model, IdentificationConfig(), time_step, theta_0, sigma_0)
     est = InternalForceEstimator(model, estimate) if estimator else None
     lyapunov = (LyapunovMonitor.ForController(station.plant, controller_config, estimate if monitor_V_o else None)
                 if monitor else None)
@@ -334,4 +342,6 @@ def AddDualArmLoop(
         builder.Connect(h_port, identifier.get_h_input_port())
         builder.Connect(station.get_state_output_port() if state_source is None else state_source,
                         identifier.get_state_input_port())
+        if controller_config.object_model == "identified":
+            builder.Connect(identifier.get_estimate_output_port(), diagram.GetInputPort("object_estimate"))
     return DualArmLoop(q_d=q_d_port, qdot_d=qdot_d_port, h=h_port, **record)

@@ -20,6 +20,13 @@ periodic unrestricted update at the plant's time step so that they sample the wr
 instant as the plant's step (docs/method.md sections 5 "The internal-force loop", 7).  Until the first
 update the reading is not a measurement: h_f holds `initial_h_int` (docs/method.md "First sample").
 
+Object model.  With `object_model: identified` the controller reads the ObjectIdentifier's estimate
+(input "object_estimate", systems.object_identification) and, at the ticks where the identifier knows
+the mass and at least two components of m c (`identified_object`: at rest, the two across gravity,
+all that J^T W# g^_o needs there: the third moves g^_o along its line of action, which changes no W#
+solution), puts m^ = m and p_G1Ocm_G1 = c of the estimate into its law's g^_o and W# (3.38), (3.52);
+at the other ticks the given ones.  The law's record is then the tick's own copy (per context).
+
 The law itself is written once, in systems/controller_law.py; this system makes the Drake queries at
 the measured q once per context change (one cache entry) and hands them to it.  The config classes
 live in systems/controller_config.py and are importable from here.
@@ -46,6 +53,7 @@ from dualarm_drake.systems.controller_law import (
     filtered_internal_force,
     internal_force_command,
 )
+from dualarm_drake.systems.object_identification import ESTIMATE_SIZE, identified_object
 
 __all__ = ["MODES", "NULL_SPACE", "FORCE_LOOP_STATE_SIZE", "ControllerConfig", "ForceLoopConfig",
            "KinetostaticFilterController",
@@ -71,6 +79,7 @@ class KinetostaticFilterController(WitnessFreeLeafSystem):
         - qdot_d
         - h
         - qdot_d_previous
+        - object_estimate
         output_ports:
         - actuation
         - tau_commanded
@@ -93,6 +102,8 @@ class KinetostaticFilterController(WitnessFreeLeafSystem):
     previous (in)       one, 0.0 before]: only with inertia_feedforward; the
                         CLIK's "qdot_d_previous", or a ZeroOrderHold of
                         [qdot_d; 1] at `period` (`AddQdotDHistory`)
+    object_       43   the ObjectIdentifier's "estimate": only with         G1    kg, kg m
+    estimate (in)       object_model "identified" (module docstring)
     actuation      n    joint torque applied: tau_commanded limited to the   --    N m
     (out)               effort limits
     tau_commanded  n    joint torque of the law, before limiting             --    N m
@@ -138,6 +149,9 @@ class KinetostaticFilterController(WitnessFreeLeafSystem):
         )
         self._dynamic = self._law.dynamically_consistent
         self._law_record = self._law.record  # joint_torque's constants
+        self._g_vec = g_vec
+        self._object_estimate = (self.DeclareVectorInputPort("object_estimate", ESTIMATE_SIZE)
+                                 if config.object_model == "identified" else None)
         if self._dynamic:
             # The per-arm (J_i^T)# (controller_law.transpose_pinv_per_arm) needs M block-diagonal:
             # the arms share no body (structural, so one configuration tells).
@@ -218,6 +232,13 @@ class KinetostaticFilterController(WitnessFreeLeafSystem):
             raise ValueError("get_qdot_d_previous_input_port: the controller has no inertia feed-forward "
                              "(config.inertia_feedforward is false)")
         return self._qdot_d_previous
+
+    def get_object_estimate_input_port(self):
+        """The ObjectIdentifier's estimate (43); only with object_model "identified"."""
+        if self._object_estimate is None:
+            raise ValueError("get_object_estimate_input_port: the controller's object model is given "
+                             "(controller.object_model is not 'identified')")
+        return self._object_estimate
 
     def get_actuation_output_port(self):
         return self.GetOutputPort("actuation")
@@ -313,9 +334,10 @@ class KinetostaticFilterController(WitnessFreeLeafSystem):
                                                    loop.filter_a)  # a h_f[k-1] + (1 - a) V# h  (3.60)
             h_int_command = internal_force_command(self._h_int_d, tick.h_f, xd[_Z_ROWS], loop.k_f,
                                                    loop.integral_gain)  # (3.61)
+        record = self._law_record if self._object_estimate is None else self._object_record(context, tick)
         try:
             controller_law.joint_torque(x, self._eval_q_d(context), qdot_d, tick.Jd1, tick.Jd2, tick.X_WG1, tick.X_WG2,
-                                        tick.tau_g, tick.M, h_int_command, tick.bias, previous, self._law_record,
+                                        tick.tau_g, tick.M, h_int_command, tick.bias, previous, record,
                                         tick.lambda2, tick.out)
         except np.linalg.LinAlgError as e:
             raise RuntimeError(
@@ -326,18 +348,41 @@ class KinetostaticFilterController(WitnessFreeLeafSystem):
             ) from e
 
 
+    def _object_record(self, context, tick):
+        """The law's record with the identified g^_o and p_G1Ocm_G1 where the estimate knows them,
+        else the given ones (module docstring): the tick's own copy, read-only outside this call."""
+        if not self._object_estimate.HasValue(context):
+            raise RuntimeError("controller.object_model is 'identified' but the controller's input "
+                               "'object_estimate' is not connected: the loop needs an ObjectIdentifier "
+                               "(diagram.loop.AddDualArmLoop adds one)")
+        if tick.record is None:
+            tick.record = self._law_record.copy()
+        record = tick.record
+        found = identified_object(self._object_estimate.Eval(context))
+        record.flags.writeable = True
+        if found is None:
+            record["g_o_hat"], record["p_G1Ocm_G1"] = self._law_record["g_o_hat"], self._law_record["p_G1Ocm_G1"]
+        else:
+            mass, c = found
+            record["g_o_hat"][:3], record["g_o_hat"][3:] = -mass * self._g_vec, 0.0  # (3.30), (3.52)
+            record["p_G1Ocm_G1"] = c
+        record.flags.writeable = False
+        return record
+
+
 class _ControllerScratch:
     """The value of the "controller tick" cache entry, per context: a control-model plant context and
     what one tick computes at q: J_WG1, J_WG2 as Drake returns them, the grasp poses, tau_g, M, bias =
     C(q, qdot_d) qdot_d (with the one inverse dynamics: C qdot_d - tau_g, and tau_g zeros), h_f, the
-    torques, lambda_i^2; and the buffers it fills in place ([q; qdot_d], the force elements' forces)."""
+    torques, lambda_i^2, the law's record with the identified object (object_model "identified"); and
+    the buffers it fills in place ([q; qdot_d], the force elements' forces)."""
 
     __slots__ = ("plant_context", "Jd1", "Jd2", "X_WG1", "X_WG2", "tau_g", "M", "bias", "h_f", "out", "lambda2",
-                 "q_qdot_d", "forces", "no_forces", "zero_vdot")
+                 "q_qdot_d", "forces", "no_forces", "zero_vdot", "record")
 
     def __init__(self, plant_context, plant, n):
         self.plant_context, self.forces, self.no_forces = plant_context, MultibodyForces(plant), MultibodyForces(plant)
-        self.Jd1 = self.Jd2 = self.X_WG1 = self.X_WG2 = self.tau_g = None
+        self.Jd1 = self.Jd2 = self.X_WG1 = self.X_WG2 = self.tau_g = self.record = None
         self.M, self.bias, self.zero_vdot = _frozen(np.zeros((n, n))), _frozen(np.zeros(n)), _frozen(np.zeros(n))
         self.h_f, self.lambda2, self.q_qdot_d = np.zeros(6), np.zeros(2), np.zeros(2 * n)
         self.out = np.zeros((2, n))  # [tau_commanded; actuation], written by controller_law.joint_torque

@@ -17,6 +17,9 @@ from dualarm_drake.systems.controller_law import PROJECTORS
 
 MODES = ("pd", "filtered")
 NULL_SPACE = PROJECTORS  # which (J^T)# and null-space projector (controller_law)
+#: Where g^_o comes from: the scenario's values ("given"), or the object identifier's estimate
+#: once it is excited enough ("identified": systems.controller, systems.object_identification).
+OBJECT_MODELS = ("given", "identified")
 
 
 @dataclass
@@ -67,6 +70,10 @@ class ControllerConfig:
     # Estimates: g^_o = object_mass_factor * m g;  g^ = arm_gravity_factor * g.
     object_mass_factor: float = 1.0
     arm_gravity_factor: float = 1.0
+    # The object model of g^_o (3.52): "given" (object_mass_factor times the scenario's mass, at its
+    # centre of mass), or "identified": the loop's ObjectIdentifier's mass and centre of mass once it
+    # knows them, the given values before that.
+    object_model: str = "given"
     # Internal-force loop (3.61); None: off.
     force_loop: typing.Optional[ForceLoopConfig] = None
     # Damped (J^T)# of the filtered law, per arm, as the CLIK's J# (clik.sigma_threshold, clik.lambda_max):
@@ -80,6 +87,7 @@ class ControllerConfig:
         `nq` (n1 + n2), kp and kd must have nq entries."""
         choice(self.mode, MODES, "controller.mode")
         choice(self.null_space_projector, NULL_SPACE, "controller.null_space_projector")
+        choice(self.object_model, OBJECT_MODELS, "controller.object_model")
         for name in ("kp", "kd"):
             v = vector(getattr(self, name), None, f"controller.{name}", non_negative=True)
             if nq is not None and v.shape != (nq,):
@@ -87,6 +95,10 @@ class ControllerConfig:
                                  f"got {v.size}")
         for name in ("object_mass_factor", "arm_gravity_factor"):
             number(getattr(self, name), f"controller.{name}", non_negative=True)  # < 0 reverses the term
+        if self.object_model == "identified" and not self.object_mass_factor > 0:
+            raise ValueError("controller.object_model: 'identified' starts the identifier from the given mass, "
+                             "so controller.object_mass_factor must be positive, got "
+                             f"{self.object_mass_factor!r}")
         for name in ("sigma_threshold", "lambda_max"):
             number(getattr(self, name), f"controller.{name}", non_negative=True)
         if self.force_loop is not None:

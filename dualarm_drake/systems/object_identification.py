@@ -41,6 +41,7 @@ gravity).  The estimate is made physically consistent by
 J > 0), and "projected" says when it was.
 """
 
+import dataclasses
 import math
 from dataclasses import dataclass
 
@@ -160,6 +161,19 @@ class ObjectIdentification:
 
 
 ESTIMATE_SIZE = 4 * N_PARAMETERS + 3
+_KNOWN = slice(3 * N_PARAMETERS, 4 * N_PARAMETERS)  # the known flags in the estimate vector
+
+
+def identified_object(estimate) -> tuple[float, np.ndarray] | None:
+    """(m, c = p_G1Ocm_G1) of an "estimate" vector (`ObjectIdentification.vector`) when its
+    known flags say the mass and at least two components of m c are known (at rest: the
+    two across gravity, all that the object's weight about the grasp points depends on),
+    else None."""
+    known = np.asarray(estimate[_KNOWN]) != 0.0
+    mass = float(estimate[0])
+    if not (known[0] and np.count_nonzero(known[1:4]) >= 2 and mass > 0.0):
+        return None
+    return mass, np.asarray(estimate[1:4], dtype=float) / mass
 
 
 class _Scratch:
@@ -297,12 +311,29 @@ def values_in_object_frame(theta, X_OG1) -> tuple[float, np.ndarray, np.ndarray]
     return mass, X_OG1 @ c_G1, R_OG1 @ I_cm_G1 @ R_OG1.T
 
 
+def _prior_sigma(obj, mass) -> np.ndarray:
+    L = float(max(obj.size))
+    return np.array([mass] + [mass * L] * 3 + [mass * L * L] * 6)
+
+
+def controller_prior(parts, object_estimate, object_mass_factor: float) -> tuple[np.ndarray, np.ndarray]:
+    """(theta_0, sigma_0) in the controller's frame 1 (task frame T1, about its origin): what the
+    controller believes before identifying, m^ = object_mass_factor * object_estimate.mass at
+    object_estimate.p_G1Ocm_G1 (the scenario's inertia about the COM), with the spreads of
+    `station_prior` about m^."""
+    mass, p_T1Ocm_T1 = object_estimate.checked()
+    mass *= object_mass_factor
+    if not (math.isfinite(mass) and mass > 0):
+        raise ValueError(f"controller.object_model 'identified': the identifier's prior needs a positive object "
+                         f"mass estimate (controller.object_mass_factor * mass = {mass!r})")
+    X_OT1 = parts.X_OT1
+    obj = dataclasses.replace(parts.config.object, mass=mass, p_OoOcm_O=list(X_OT1 @ p_T1Ocm_T1))
+    return theta_in_G1(object_spatial_inertia(obj), X_OT1), _prior_sigma(obj, mass)
+
+
 def station_prior(parts) -> tuple[np.ndarray, np.ndarray]:
     """(theta_0, sigma_0): the scenario's object (G1, about p_1) as the prior, with
     standard deviations m, m L, m L^2 (L the object's largest side): broad enough
     that the data, not the prior, decide every parameter they excite."""
     obj = parts.config.object
-    theta_0 = theta_in_G1(object_spatial_inertia(obj), parts.X_OG1)
-    L = float(max(obj.size))
-    m = float(obj.mass)
-    return theta_0, np.array([m] + [m * L] * 3 + [m * L * L] * 6)
+    return theta_in_G1(object_spatial_inertia(obj), parts.X_OG1), _prior_sigma(obj, float(obj.mass))
