@@ -26,6 +26,12 @@ def run(request, shipped_run):
     return name, mode, *shipped_run(name, mode)
 
 
+@pytest.fixture(scope="module", params=[r for r in RUNS if r[1] == "filtered"], ids=lambda r: f"{r[0]}-{r[1]}")
+def filtered_run(request, shipped_run):
+    name, mode = request.param
+    return name, mode, *shipped_run(name, mode)
+
+
 def test_object_arrives_with_the_grasp_held(run):
     name, mode, scenario, loop, result = run
     plant = loop.station.plant
@@ -59,12 +65,11 @@ def test_commanded_torques_stay_inside_the_effort_limits(run):
     assert share.max() < MAX_SHARE
 
 
-def test_filtered_law_at_rest_commands_the_static_torques(run):
+def test_filtered_law_at_rest_commands_the_static_torques(filtered_run):
     """After the motion (1.5 s of hold), tau = g(q) + J^T W# g_o (3.32), (3.34) at
-    the simulated q, from an independent plant of the scene."""
-    name, mode, scenario, loop, result = run
-    if mode != "filtered":
-        pytest.skip("the PD law's rest torques carry the internal force its error leaves")
+    the simulated q, from an independent plant of the scene (the filtered law
+    only: the PD law's rest torques carry the internal force its error leaves)."""
+    name, mode, scenario, loop, result = filtered_run
     scene = SceneArms(model_path(SCENES[name]))
     q = result.logs["x"][-1][:scene.plant.num_positions()]
     q_arms = [q[idx] for *_, idx in scene.arms]
