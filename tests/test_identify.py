@@ -1,7 +1,9 @@
 """`dualarm identify` in Simulator runs: an object with an off-centre centre of mass,
 held by the shipped iiwa and UR3e scenes, identified from the wrist wrenches
 against the built plant's own SpatialInertia (the identifier's prior is a wrong
-guess, a centred box 25 % heavier); the seeded wrist faults against what they
+guess, a centred box 25 % heavier); the prior and the object-frame report in the
+identifier's frame, task frame T1, where it differs from grasp frame G1 (the opposed
+grasps' scene); the seeded wrist faults against what they
 predict (a force bias b_f: a mass error -b_f . g / |g|^2; noise: standard
 deviations that scale with its sigma); and the command's refusals."""
 
@@ -12,12 +14,12 @@ import numpy as np
 import pytest
 
 from dualarm_drake.app.cli import main
-from dualarm_drake.app.identify import ExcitationConfig, report, run_identification
+from dualarm_drake.app.identify import ExcitationConfig, IdentifyResult, report, run_identification
 from dualarm_drake.app.scenario import load_scenario, validate_scenario
 from dualarm_drake.diagram.faults import FaultConfig
 from dualarm_drake.station.held_object import ObjectConfig, object_spatial_inertia
-from dualarm_drake.station.station import MakeDualArmStation
-from dualarm_drake.systems.object_identification import station_prior, theta_in_G1
+from dualarm_drake.station.station import MakeDualArmStation, TaskFrameNote
+from dualarm_drake.systems.object_identification import ObjectIdentification, station_prior, theta_in_T1
 
 COM = [0.03, -0.02, 0.015]  # p_OoOcm_O of the held object (m)
 #: The UR3e's box is small (I ~ 0.005 kg m^2): 7 deg in 0.6 s leaves its inertia under the
@@ -30,7 +32,7 @@ BIAS = np.array([0.0, 0.0, -1.0] + [0.0] * 9)  # hand 1's force, 1 N along gravi
 
 def _identify(name, **faults):
     """(report, truth) of one identify run of scene `name` with the off-centre object;
-    truth = (mass, p_OoOcm_O, I_OcmOcm_O, theta in G1 about p_1) of the built plant's object body."""
+    truth = (mass, p_OoOcm_O, I_OcmOcm_O, theta in T1 about p_1) of the built plant's object body."""
     scenario = load_scenario(name, validate=False)
     scenario.station.object.p_OoOcm_O = list(COM)
     scenario.faults = FaultConfig(**faults)
@@ -39,12 +41,12 @@ def _identify(name, **faults):
     M_BBo_B = station.object_body.CalcSpatialInertiaInBodyFrame(station.plant.CreateDefaultContext())
     com = M_BBo_B.get_com()
     truth = (M_BBo_B.get_mass(), com, M_BBo_B.Shift(com).CalcRotationalInertia().CopyToFullMatrix3(),
-             theta_in_G1(M_BBo_B, station.X_OG1))
+             theta_in_T1(M_BBo_B, station.X_OT1))
     obj = scenario.station.object
     guess = SimpleNamespace(config=SimpleNamespace(object=ObjectConfig(mass=1.25 * obj.mass, size=list(obj.size))),
-                            X_OG1=station.X_OG1)
+                            X_OT1=station.X_OT1)
     theta_0, sigma_0 = station_prior(guess)
-    assert np.allclose(theta_0, theta_in_G1(object_spatial_inertia(guess.config.object), station.X_OG1))
+    assert np.allclose(theta_0, theta_in_T1(object_spatial_inertia(guess.config.object), station.X_OT1))
     result = run_identification(scenario, EXCITATION[name], theta_0=theta_0, sigma_0=sigma_0)
     return report(result), truth
 
@@ -75,13 +77,48 @@ def test_identify_recovers_the_plants_object(clean):
     parameter known, and the reported standard deviations cover the errors (3 sigma)."""
     name, rep, truth = clean
     mass, com, inertia, _ = truth
-    assert all(p["known"] for p in rep["parameters_G1"]), [p["name"] for p in rep["parameters_G1"] if not p["known"]]
+    assert all(p["known"] for p in rep["parameters_T1"]), [p["name"] for p in rep["parameters_T1"] if not p["known"]]
     assert abs(rep["mass"]["value"] - mass) <= 0.01 * mass
     assert np.linalg.norm(np.asarray(rep["com"]["value"]) - com) <= 2e-3
     moments, true_moments = np.linalg.eigvalsh(rep["inertia"]["value"]), np.linalg.eigvalsh(inertia)
     np.testing.assert_array_less(np.abs(moments - true_moments), 0.1 * true_moments)
     _assert_covered(rep, truth)
     assert not rep["projected"]
+
+
+def test_opposed_grasps_prior_and_report_are_in_the_task_frame():
+    """transport_opposed (task frames chosen as O, rotated from the grasp frames) with an
+    off-centre COM: the prior equals the plant's object body in the identifier's frame T1
+    (the plant's task frame on arm 1), and the report of that exact T1 estimate gives back
+    the body's mass, COM and central inertia in O."""
+    scenario = load_scenario("transport_opposed", validate=False)
+    scenario.station.object.p_OoOcm_O = list(COM)
+    with pytest.warns(TaskFrameNote):
+        validate_scenario(scenario)
+        station = MakeDualArmStation(scenario.station)
+    plant = station.plant
+    context = plant.CreateDefaultContext()
+    M_BBo_B = station.object_body.CalcSpatialInertiaInBodyFrame(context)
+    mass, com = M_BBo_B.get_mass(), M_BBo_B.get_com()
+    I_cm = M_BBo_B.Shift(com).CalcRotationalInertia().CopyToFullMatrix3()
+    # T1 on the object from the plant's frames (the weld fixes it for every q).
+    X_BT1 = plant.CalcRelativeTransform(context, station.object_body.body_frame(), station.arms.task_frames[0])
+    X_BG1 = plant.CalcRelativeTransform(context, station.object_body.body_frame(), station.arms.grasp_frames[0])
+    assert not np.allclose(X_BT1.rotation().matrix(), X_BG1.rotation().matrix(), atol=0.1)  # the frames differ
+    R, p = X_BT1.rotation().matrix(), X_BT1.translation()
+    c = R.T @ (com - p)  # p_T1Ocm_T1
+    I_T1 = R.T @ I_cm @ R + mass * ((c @ c) * np.eye(3) - np.outer(c, c))  # parallel axes to p_1
+    theta = np.concatenate(([mass], mass * c, np.diag(I_T1), [I_T1[0, 1], I_T1[0, 2], I_T1[1, 2]]))
+    theta_0, _ = station_prior(station)
+    np.testing.assert_allclose(theta_0, theta, atol=1e-12)
+    std = 1e-6 * np.ones(10)
+    exact = ObjectIdentification(theta, theta, std, np.diag(std**2), np.full(10, 1e6), np.ones(10, bool), 1.0,
+                                 False, 1)
+    rep = report(IdentifyResult(np.zeros(1), np.zeros((1, 43)), exact, theta_0, station.X_OT1, 0.0))
+    assert rep["mass"]["value"] == pytest.approx(mass)
+    np.testing.assert_allclose(rep["com"]["value"], com, atol=1e-9)
+    np.testing.assert_allclose(rep["com"]["scenario"], com, atol=1e-12)
+    np.testing.assert_allclose(rep["inertia"]["value"], I_cm, atol=1e-9)
 
 
 def test_noise_is_covered_and_scales_the_standard_deviations(noisy):
@@ -92,13 +129,13 @@ def test_noise_is_covered_and_scales_the_standard_deviations(noisy):
     (rep1, truth), (rep2, _) = noisy
     theta = truth[3]
     for rep in (rep1, rep2):
-        known = [i for i, p in enumerate(rep["parameters_G1"]) if p["known"]]
+        known = [i for i, p in enumerate(rep["parameters_T1"]) if p["known"]]
         assert {0, 1, 2} <= set(known) and not set(range(4, 10)) <= set(known), known
         for i in known:
-            p = rep["parameters_G1"][i]
+            p = rep["parameters_T1"][i]
             assert abs(p["value"] - theta[i]) <= 3 * p["std"], (p, theta[i])
         assert rep["inertia"]["value"] is None
-    ratios = [p2["std"] / p1["std"] for p1, p2 in zip(rep1["parameters_G1"], rep2["parameters_G1"])]
+    ratios = [p2["std"] / p1["std"] for p1, p2 in zip(rep1["parameters_T1"], rep2["parameters_T1"])]
     np.testing.assert_allclose(ratios, 2.0, rtol=0.1)
 
 

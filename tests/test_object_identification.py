@@ -19,7 +19,7 @@ from dualarm_drake.math.inertial import (
 from dualarm_drake.systems.object_identification import (
     IdentificationConfig,
     estimate_from_information,
-    theta_in_G1,
+    theta_in_T1,
     values_in_object_frame,
 )
 
@@ -64,12 +64,12 @@ def test_theta_round_trips_through_drakes_spatial_inertia():
     rng = np.random.default_rng(7)
     mass, c, I_cm = _random_body(rng)
     M_OOo_O = SpatialInertia.MakeFromCentralInertia(mass, c, _rotational(I_cm))
-    X_OG1 = RigidTransform(RollPitchYaw(0.3, -0.4, 0.9), [-0.12, 0.02, 0.01])
-    theta = theta_in_G1(M_OOo_O, X_OG1)
-    # Independently: Drake's own shift and re-expression of the inertia about the grasp point.
-    M = M_OOo_O.Shift(X_OG1.translation()).ReExpress(X_OG1.rotation().inverse())
+    X_OT1 = RigidTransform(RollPitchYaw(0.3, -0.4, 0.9), [-0.12, 0.02, 0.01])
+    theta = theta_in_T1(M_OOo_O, X_OT1)
+    # Independently: Drake's own shift and re-expression of the inertia about the task frame's origin.
+    M = M_OOo_O.Shift(X_OT1.translation()).ReExpress(X_OT1.rotation().inverse())
     np.testing.assert_allclose(theta[4:7], np.diag(M.CalcRotationalInertia().CopyToFullMatrix3()), atol=1e-14)
-    m, p_O, I_O = values_in_object_frame(theta, X_OG1)
+    m, p_O, I_O = values_in_object_frame(theta, X_OT1)
     assert m == pytest.approx(mass)
     np.testing.assert_allclose(p_O, c, atol=1e-14)
     np.testing.assert_allclose(I_O, I_cm, atol=1e-14)

@@ -157,7 +157,7 @@ def _check_torques(station, t, q_d, qdot_d, config: ExcitationConfig) -> float:
         kin = model.calc(context, with_dynamics=True)
         tau = model.plant.CalcInverseDynamics(context, qddot_d[k], forces) + kin.g
         # The object's share: W# [m (a_c - g); 0] about its centre of mass (3.34), a_c ~ grasp 1's acceleration.
-        p_Wo = kin.X_WG1 @ (station.X_OG1.inverse() @ np.asarray(obj.p_OoOcm_O, dtype=float))
+        p_Wo = kin.X_WG1 @ (station.X_OT1.inverse() @ np.asarray(obj.p_OoOcm_O, dtype=float))  # kin's G1 is T1
         a_o = kin.J_WG1[:3] @ qddot_d[k][model.arm_slices[0]]
         h = W_pinv_times(kin.X_WG1.translation(), kin.X_WG2.translation(), p_Wo,
                          np.concatenate((obj.mass * (a_o - g_W), np.zeros(3))))
@@ -182,8 +182,8 @@ class IdentifyResult:
     times: np.ndarray  # (k,) s
     estimates: np.ndarray  # (k, 43): ObjectIdentification.vector over time
     final: object  # ObjectIdentification at the end
-    truth: np.ndarray  # the scenario's theta (G1, about p_1)
-    X_OG1: RigidTransform
+    truth: np.ndarray  # the scenario's theta (T1, about p_1)
+    X_OT1: RigidTransform  # the identifier's frame, task frame T1, on the object
     torque_share: float  # the largest share of an effort limit in the check
 
 
@@ -218,18 +218,18 @@ def run_identification(scenario: Scenario, excitation: ExcitationConfig | None =
     simulator.AdvanceTo(duration)
     log = logger.FindLog(simulator.get_context())
     final = identifier.identification(identifier.GetMyContextFromRoot(simulator.get_context()))
-    return IdentifyResult(log.sample_times(), log.data().T, final, prior, station.X_OG1, torque_share)
+    return IdentifyResult(log.sample_times(), log.data().T, final, prior, station.X_OT1, torque_share)
 
 
 def report(result: IdentifyResult) -> dict:
     """identified.json's content: mass, com (O, m), inertia (3x3 about the COM, O, kg m^2),
-    each with its standard deviation and the scenario's value; the ten parameters (G1, about
+    each with its standard deviation and the scenario's value; the ten parameters (T1, about
     p_1) with theirs, and which of them the data tell.  An unexcited quantity has value None."""
     final = result.final
     known = final.known
-    mass, com, inertia = values_in_object_frame(final.theta, result.X_OG1)
-    m0, com0, inertia0 = values_in_object_frame(result.truth, result.X_OG1)
-    std_m, std_com, std_I = object_frame_std(final, result.X_OG1)
+    mass, com, inertia = values_in_object_frame(final.theta, result.X_OT1)
+    m0, com0, inertia0 = values_in_object_frame(result.truth, result.X_OT1)
+    std_m, std_com, std_I = object_frame_std(final, result.X_OT1)
     com_known = bool(known[0] and np.all(known[1:4]))
     inertia_known = bool(com_known and np.all(known[4:]))
     return {
@@ -238,7 +238,7 @@ def report(result: IdentifyResult) -> dict:
         "com": {"value": com.tolist() if com_known else None, "std": std_com.tolist(), "scenario": com0.tolist()},
         "inertia": {"value": inertia.tolist() if inertia_known else None, "std": std_I.tolist(),
                     "scenario": inertia0.tolist()},
-        "parameters_G1": [
+        "parameters_T1": [
             {"name": name, "value": float(final.theta[i]) if known[i] else None, "std": float(final.std[i]),
              "scenario": float(result.truth[i]), "excitation": float(final.excitation[i]), "known": bool(known[i])}
             for i, name in enumerate(PARAMETER_NAMES)],
@@ -249,13 +249,13 @@ def report(result: IdentifyResult) -> dict:
     }
 
 
-def object_frame_std(final, X_OG1, samples: int = 2000, seed: int = 0):
+def object_frame_std(final, X_OT1, samples: int = 2000, seed: int = 0):
     """Standard deviations of mass, COM (O) and inertia about the COM (O), by sampling the
     parameters' Gaussian (the estimate's covariance) through the nonlinear map."""
     rng = np.random.default_rng(seed)
     draws = rng.multivariate_normal(final.theta, final.covariance, size=samples, method="eigh")
     draws = draws[draws[:, 0] > 0]
-    values = [values_in_object_frame(th, X_OG1) for th in draws]
+    values = [values_in_object_frame(th, X_OT1) for th in draws]
     return (float(np.std([v[0] for v in values])), np.std([v[1] for v in values], axis=0),
             np.std([v[2] for v in values], axis=0))
 
@@ -271,12 +271,12 @@ def station_object_yaml(rep: dict) -> str:
 
 
 def format_report(rep: dict) -> str:
-    """The ten parameters (G1, about p_1) with standard deviations beside the scenario's values."""
+    """The ten parameters (T1, about p_1) with standard deviations beside the scenario's values."""
     lines = [f"{'parameter':<10}{'estimate':>14}{'std':>12}{'scenario':>14}{'excitation':>12}"]
-    for p in rep["parameters_G1"]:
+    for p in rep["parameters_T1"]:
         value = f"{p['value']:14.6g}" if p["known"] else f"{'not excited':>14}"
         lines.append(f"{p['name']:<10}{value}{p['std']:12.3g}{p['scenario']:14.6g}{p['excitation']:12.3g}")
-    lines.append("(frame G1 about the grasp point p_1: m kg, m c kg m, I kg m^2; excitation = prior sigma / "
+    lines.append("(task frame T1 about its origin p_1: m kg, m c kg m, I kg m^2; excitation = prior sigma / "
                  "posterior sigma)")
     if rep["projected"]:
         lines.append("the least-squares estimate was not physically consistent: projected onto the consistent set")
@@ -305,7 +305,7 @@ def plot_estimates(result: IdentifyResult, path: Path) -> None:
     axes[0, 0].legend(fontsize=8)
     for ax in axes[-1]:
         ax.set_xlabel("t (s)")
-    fig.suptitle("identified object parameters (frame G1, about p_1)")
+    fig.suptitle("identified object parameters (task frame T1, about p_1)")
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)

@@ -1,11 +1,15 @@
 """Identifying the held object's ten inertial parameters from the wrist wrenches.
 
 What a real controller has: the hand wrenches h and the measured joints
-[q; v].  From the control model (the arms only) the grasp frame G1, which is
-welded to the object, gives the object's pose X_WG1 and twist V_WG1; the
-resultant of the hands on the object about the grasp point p_1 is W h (3.31,
-`math.grasp.W_times` with p_o = p_1).  Newton-Euler about p_1 in G1
-(math/inertial.py) makes it linear in theta = [m, m c, I_G1] (c = p_G1Ocm_G1):
+[q; v].  From the control model (the arms only) the controller's frame 1,
+task frame T1 (the model's G1: the grasp frame unless the scenario gives or
+the station chooses task frames), which is fixed to the object, gives the
+object's pose X_WG1 and twist V_WG1; the resultant of the hands on the object
+about T1's origin p_1 is W h (3.31, `math.grasp.W_times` with p_o = p_1).
+Newton-Euler about p_1 in T1 (math/inertial.py) makes it linear in
+theta = [m, m c, I_T1] (c = p_T1Ocm_T1).  Every theta here, the prior and the
+estimate, is in T1 about p_1; `theta_in_T1` and `values_in_object_frame` map
+between it and the object frame O (through X_OT1).
 
   y_k = [R^T f; R^T n] = Y(omega, alpha, a - g) theta
 
@@ -135,7 +139,7 @@ def identification_step(x, R, p1, p2, V, h, g_W, dt, beta, lam, w_force, w_torqu
 
 @dataclass
 class ObjectIdentification:
-    """The estimate in a state of the identifier (frame G1, about p_1; module docstring).
+    """The estimate in a state of the identifier (frame T1, about p_1; module docstring).
 
     theta: the physically consistent estimate (10, math.inertial's order);
     theta_raw: the least-squares one before the projection; std: standard
@@ -197,7 +201,7 @@ class ObjectIdentifier(WitnessFreeLeafSystem):
 
     h (12, W, N and N m): the hand wrenches on the object at the grasp points;
     state (2n): the measured [q; v]; estimate (43): `ObjectIdentification.vector`.
-    theta_0 (10): the prior (the scenario's values, frame G1 about p_1);
+    theta_0 (10): the prior (the scenario's values, frame T1 about p_1);
     sigma_0 (10): its standard deviations."""
 
     def __init__(self, control_model: ControlModel, config: IdentificationConfig, period: float, theta_0, sigma_0):
@@ -295,20 +299,21 @@ def estimate_from_information(A, b, yy, rows, samples, theta_0, sigma_0, beta, k
                                 projected, samples)
 
 
-def theta_in_G1(M_OOo_O, X_OG1) -> np.ndarray:
-    """theta (frame G1, about p_1) of a Drake SpatialInertia M_OOo_O (about the object
-    origin Oo, in O), with grasp frame 1 at X_OG1 on the object."""
-    M_OG1_G1 = M_OOo_O.Shift(X_OG1.translation()).ReExpress(X_OG1.rotation().inverse())
-    I_G1 = M_OG1_G1.CalcRotationalInertia().CopyToFullMatrix3()
-    mass, c = M_OG1_G1.get_mass(), M_OG1_G1.get_com()
-    return np.concatenate(([mass], mass * c, inertia_entries(I_G1)))
+def theta_in_T1(M_OOo_O, X_OT1) -> np.ndarray:
+    """theta (frame T1, about its origin p_1) of a Drake SpatialInertia M_OOo_O (about the
+    object origin Oo, in O), with task frame 1 at X_OT1 on the object."""
+    M_OT1_T1 = M_OOo_O.Shift(X_OT1.translation()).ReExpress(X_OT1.rotation().inverse())
+    I_T1 = M_OT1_T1.CalcRotationalInertia().CopyToFullMatrix3()
+    mass, c = M_OT1_T1.get_mass(), M_OT1_T1.get_com()
+    return np.concatenate(([mass], mass * c, inertia_entries(I_T1)))
 
 
-def values_in_object_frame(theta, X_OG1) -> tuple[float, np.ndarray, np.ndarray]:
-    """(mass, p_OoOcm_O, I_OcmOcm_O 3x3) of theta (G1, about p_1): the scenario's fields."""
-    mass, c_G1, I_cm_G1 = body_from_theta(theta)
-    R_OG1 = X_OG1.rotation().matrix()
-    return mass, X_OG1 @ c_G1, R_OG1 @ I_cm_G1 @ R_OG1.T
+def values_in_object_frame(theta, X_OT1) -> tuple[float, np.ndarray, np.ndarray]:
+    """(mass, p_OoOcm_O, I_OcmOcm_O 3x3) of theta (T1, about p_1; task frame 1 at X_OT1 on
+    the object): the scenario's fields.  The inverse of `theta_in_T1`."""
+    mass, c_T1, I_cm_T1 = body_from_theta(theta)
+    R_OT1 = X_OT1.rotation().matrix()
+    return mass, X_OT1 @ c_T1, R_OT1 @ I_cm_T1 @ R_OT1.T
 
 
 def _prior_sigma(obj, mass) -> np.ndarray:
@@ -328,12 +333,12 @@ def controller_prior(parts, object_estimate, object_mass_factor: float) -> tuple
                          f"mass estimate (controller.object_mass_factor * mass = {mass!r})")
     X_OT1 = parts.X_OT1
     obj = dataclasses.replace(parts.config.object, mass=mass, p_OoOcm_O=list(X_OT1 @ p_T1Ocm_T1))
-    return theta_in_G1(object_spatial_inertia(obj), X_OT1), _prior_sigma(obj, mass)
+    return theta_in_T1(object_spatial_inertia(obj), X_OT1), _prior_sigma(obj, mass)
 
 
 def station_prior(parts) -> tuple[np.ndarray, np.ndarray]:
-    """(theta_0, sigma_0): the scenario's object (G1, about p_1) as the prior, with
-    standard deviations m, m L, m L^2 (L the object's largest side): broad enough
-    that the data, not the prior, decide every parameter they excite."""
+    """(theta_0, sigma_0): the scenario's object (T1, about p_1: the identifier's frame) as
+    the prior, with standard deviations m, m L, m L^2 (L the object's largest side): broad
+    enough that the data, not the prior, decide every parameter they excite."""
     obj = parts.config.object
-    return theta_in_G1(object_spatial_inertia(obj), parts.X_OG1), _prior_sigma(obj, float(obj.mass))
+    return theta_in_T1(object_spatial_inertia(obj), parts.X_OT1), _prior_sigma(obj, float(obj.mass))
