@@ -8,7 +8,7 @@ Session-scoped (one per worker process), for any module that needs them:
   as shipped but for the controller's mode), as (scenario, loop, result); treat all three as read-only.
   Shared by test_monitors, test_transport and test_ur3e_transport.
 
-Compilation: a fresh clone compiles the laws once, in two processes, before the workers start
+Compilation: under xdist, a fresh clone compiles the laws once, in two processes, before the workers start
 (`pytest_sessionstart`, tests/compile_laws.py).
 
 Scheduling (README's `--dist loadgroup`): every module is one xdist group, as under loadscope, except
@@ -47,9 +47,11 @@ def _laws_are_compiled() -> bool:
 
 
 def pytest_sessionstart(session):
-    """Before the workers start: the laws compiled once, in two parallel processes (tests/compile_laws.py),
-    instead of by every worker and every CLI subprocess on its own."""
-    if hasattr(session.config, "workerinput") or _laws_are_compiled():
+    """Before the xdist workers start: the laws compiled once, in two parallel processes
+    (tests/compile_laws.py), instead of by every worker and every CLI subprocess on its own."""
+    if hasattr(session.config, "workerinput") or not getattr(session.config.option, "numprocesses", None):
+        return  # a worker, or one process that compiles just the laws its tests meet
+    if _laws_are_compiled():
         return
     reporter = session.config.pluginmanager.get_plugin("terminalreporter")
     start = time.perf_counter()
