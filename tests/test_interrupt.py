@@ -40,12 +40,28 @@ def _scenario(tmp_path) -> Path:
     return path
 
 
-def _start(tmp_path, *extra):
+#: The CLI with its plots phase held open until a signal comes: the signal lands in that phase on
+#: any machine, however slow the test's own process is to send it.
+_PLOTS_HELD = """
+import sys, time
+from dualarm_drake.app import plotting
+from dualarm_drake.app.cli import main
+
+def held(results, out_dir, fmt="png"):
+    while True:
+        time.sleep(0.01)
+
+plotting.plot_run = held
+sys.exit(main(sys.argv[1:]))
+"""
+
+
+def _start(tmp_path, *extra, hold_plots=False):
     out = tmp_path / "out"
     env = {**os.environ, "PYTHONPATH": str(REPO) + os.pathsep + os.environ.get("PYTHONPATH", "")}
+    entry = ["-c", _PLOTS_HELD] if hold_plots else ["-m", "dualarm_drake.app.cli"]
     proc = subprocess.Popen(
-        [sys.executable, "-m", "dualarm_drake.app.cli", "simulate", str(_scenario(tmp_path)), "--out", str(out),
-         "--no-replay", *extra],
+        [sys.executable, *entry, "simulate", str(_scenario(tmp_path)), "--out", str(out), "--no-replay", *extra],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env, cwd=tmp_path,
     )
     return proc, out
@@ -192,7 +208,7 @@ def test_a_run_stopped_before_its_first_sample_opens_and_is_replaced(tmp_path, s
 
 @pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGKILL], ids=["SIGINT", "SIGKILL"])
 def test_a_run_stopped_while_its_plots_are_written_keeps_its_simulation(tmp_path, signum, capsys):
-    proc, out = _start(tmp_path, "--duration", "0.3")
+    proc, out = _start(tmp_path, "--duration", "0.3", hold_plots=True)
     _wait_for_metrics(proc, out, lambda m: str(m.get("writing", "")).startswith("the plots"))
     err = _stop(proc, signum)
     results, status, shown = _opens(out, capsys)
