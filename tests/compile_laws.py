@@ -1,7 +1,7 @@
 """Compiles the numba laws into their on-disk cache, half of them per process.
 
 A fresh clone has no cache, and every test process would compile the laws it
-meets itself (about 40-70 s each on a 2-core machine).  `tests/conftest.py`
+meets itself.  `tests/conftest.py`
 runs this script twice in parallel before the suite's workers start: part
 "clik" evaluates the CLIK's discrete update (clik_tick and its callees), part
 "law" the controller's torque, the wrist sensor, the estimator and the monitors,

@@ -15,7 +15,13 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from dualarm_drake.math.grasp import grasp_matrix, grasp_matrix_pinv, internal_force_basis, internal_force_basis_dual
+from dualarm_drake.math.grasp import (
+    grasp_matrix,
+    grasp_matrix_pinv,
+    internal_force_basis,
+    internal_force_basis_dual,
+    object_gravity_wrench,
+)
 from dualarm_drake.station.station import ObjectEstimate
 from dualarm_drake.systems.controller import ControllerConfig
 
@@ -192,10 +198,10 @@ def rest_conditions(control_model, config: ControllerConfig, object_estimate: Ob
     JtT, N = A.JtT(config), A.N(config)
     kp_q = np.asarray(config.kp) * (q_d - q)
     g_vec = np.asarray(control_model.plant.gravity_field().gravity_vector(), dtype=float)
-    g_o = np.r_[-object_mass * g_vec, np.zeros(3)]  # (3.30): up for a resting object
+    g_o = object_gravity_wrench(object_mass, g_vec)  # (3.30)
     if p_Wo_true is not None:
         g_o[3:] = np.cross(np.asarray(p_Wo_true, dtype=float) - A.p_Wo, g_o[:3])
-    g_o_hat = np.r_[-config.object_mass_factor * object_estimate.mass * g_vec, np.zeros(3)]
+    g_o_hat = object_gravity_wrench(config.object_mass_factor * object_estimate.mass, g_vec)
     w = np.zeros(6) if w_ext is None else np.asarray(w_ext, dtype=float)
     dg = (1.0 - config.arm_gravity_factor) * A.g  # g - g^
     exact = config.object_mass_factor * object_estimate.mass == object_mass and config.arm_gravity_factor == 1.0

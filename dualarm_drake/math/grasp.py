@@ -268,6 +268,12 @@ def _matrix(linear_map, n):
     return np.column_stack([linear_map(e) for e in np.eye(n)])
 
 
+def object_gravity_wrench(mass, g_vec):
+    """g_o = [-m g_vec; 0] (3.30): the wrench the hands apply to hold an object of `mass` still
+    against gravity `g_vec` (up for a resting object), moment about its centre of mass."""
+    return np.r_[-mass * np.asarray(g_vec, dtype=float), np.zeros(3)]
+
+
 def grasp_matrix(p_W1, p_W2, p_Wo):
     """W (6x12) of (3.31): h_ext = W h, with r_i = p_i - p_o (see `W_times`)."""
     p1, p2 = _grasp_points(p_W1, p_W2)

@@ -42,6 +42,7 @@ from pydrake.systems.framework import BasicVector, ValueProducer
 from pydrake.systems.primitives import ConstantVectorSource, Multiplexer, ZeroOrderHold
 
 from dualarm_drake.framework.leaf_system import WitnessFreeLeafSystem
+from dualarm_drake.math.grasp import object_gravity_wrench
 from dualarm_drake.station.control_model import ControlModel
 from dualarm_drake.station.station import ObjectEstimate
 from dualarm_drake.systems import controller_law
@@ -130,10 +131,10 @@ class KinetostaticFilterController(WitnessFreeLeafSystem):
         config = copy.deepcopy(config).validate(n)
         self._config = config
         mass, p_G1Ocm = object_estimate.checked()
-        # g^_o = [-m^ g_vec; 0] (3.30), (3.52): up for a resting object.
+        # g^_o (3.30), (3.52): up for a resting object.
         g_vec = np.asarray(control_model.plant.gravity_field().gravity_vector(), dtype=float)
         with np.errstate(over="ignore"):
-            g_o_hat = np.r_[-config.object_mass_factor * mass * g_vec, np.zeros(3)]
+            g_o_hat = object_gravity_wrench(config.object_mass_factor * mass, g_vec)
         if not np.all(np.isfinite(g_o_hat)):
             raise ValueError(f"controller.object_mass_factor: the object weight estimate factor * mass * g = "
                              f"{config.object_mass_factor:g} * {mass:g} kg * g overflows")
@@ -348,7 +349,6 @@ class KinetostaticFilterController(WitnessFreeLeafSystem):
                 "(controller.lambda_max = 0) is undefined there"
             ) from e
 
-
     def _object_record(self, context, tick):
         """The law's record with the identified g^_o and p_G1Ocm_G1 where the estimate knows them,
         else the given ones (module docstring): the tick's own copy, read-only outside this call."""
@@ -365,7 +365,7 @@ class KinetostaticFilterController(WitnessFreeLeafSystem):
             record["g_o_hat"], record["p_G1Ocm_G1"] = self._law_record["g_o_hat"], self._law_record["p_G1Ocm_G1"]
         else:
             mass, c = found
-            record["g_o_hat"][:3], record["g_o_hat"][3:] = -mass * self._g_vec, 0.0  # (3.30), (3.52)
+            record["g_o_hat"] = object_gravity_wrench(mass, self._g_vec)  # (3.52)
             record["p_G1Ocm_G1"] = c
         record.flags.writeable = False
         return record
